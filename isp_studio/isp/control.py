@@ -1,0 +1,293 @@
+"""The controller of the report's Algorithms 1 (ControlSet) and 2 (SDControl).
+
+Both work on the horizon band of an ISP field: `band_rows` picks the rows, `reduce_band` turns
+them into a per-column profile, `erode_profile` widens every hazard by the erosion margin,
+`control_set` maps the eroded profile to the allowed accelerations per column and `sd_control`
+adds the guidance and control-set bias profiles and chooses the command.
+
+Contract: potentials are "higher is better"; `-inf` marks a hard constraint and survives every
+stage (a `-inf` column allows only full braking and is never chosen while any finite column
+exists). Potentials and their rates stay paired: the rate of a reduced or eroded column is the
+rate of the pixel whose potential was taken. No stage produces NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from .camera import PinholeCamera
+from .transforms import ShapeParams, soft_constraint
+
+BandReduce = Literal["min", "mean"]
+EdgePolicy = Literal["open", "blocked"]
+
+
+@dataclass(frozen=True)
+class Command:
+    """The command sent to the vehicle.
+
+    Attributes:
+        steer_rad: steering bearing, positive to the left.
+        accel: normalised acceleration in [accel_shape.range_min, accel_shape.range_max].
+        column: the chosen image column, or -1 when blocked.
+        desired_column: the column nearest the desired bearing θ_d (clipped into the image).
+        blocked: every column is `-inf`: full brake.
+        braking_adequate: eq. (9) on the most urgent object in the band (True if none).
+    """
+
+    steer_rad: float
+    accel: float
+    column: int
+    desired_column: int
+    blocked: bool
+    braking_adequate: bool = True
+
+
+@dataclass(frozen=True)
+class ControlSet:
+    """The intermediates and result of Algorithm 1, each a (W,) array.
+
+    Attributes:
+        band_potential, band_rate: the band reduced per column (p, ṗ), weighted.
+        eroded_potential, eroded_rate: the profile after the erosion w_θ (M_θ of Algorithm 1).
+        a_max: per column, the largest allowed normalised acceleration; the allowed set of a
+            column is [a_min, a_max].
+        a_min: full brake, `accel_shape.range_min`.
+    """
+
+    band_potential: np.ndarray
+    band_rate: np.ndarray
+    eroded_potential: np.ndarray
+    eroded_rate: np.ndarray
+    a_max: np.ndarray
+    a_min: float
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The result of Algorithm 2 with every intermediate kept for display.
+
+    Attributes:
+        command: the chosen command.
+        guidance_bias: (W,) F_B^d along the band (finite).
+        control_set_bias: (W,) F_B^u along the band (finite).
+        h_profile: (W,) H, the profile the column is chosen on.
+        tied: (W,) bool, the columns within `inertia` of the best (the chosen set).
+    """
+
+    command: Command
+    guidance_bias: np.ndarray
+    control_set_bias: np.ndarray
+    h_profile: np.ndarray
+    tied: np.ndarray
+
+
+def band_rows(height_px: int, *, horizon_frac: float, band_height_frac: float) -> slice:
+    """The rows of the horizon band: centred on `horizon_frac`·H, at least one row, inside.
+
+    Raises:
+        ValueError: if height_px < 1.
+    """
+    if height_px < 1:
+        raise ValueError(f"height_px must be >= 1, got {height_px}")
+    rows = int(np.clip(round(band_height_frac * height_px), 1, height_px))
+    centre = horizon_frac * height_px
+    start = int(np.clip(round(centre - rows / 2), 0, height_px - rows))
+    return slice(start, start + rows)
+
+
+def erosion_width_px(width_px: int, *, erosion_width_frac: float) -> int:
+    """The odd erosion window nearest `erosion_width_frac`·W (at least 1)."""
+    k = int(round(erosion_width_frac * width_px / 2))
+    return 2 * max(k, 0) + 1
+
+
+def yaw_decay_weights(
+    bearings_rad: np.ndarray, *, decay_left: float, decay_right: float
+) -> np.ndarray:
+    """Per-column positive weights w = decay^|bearing in degrees| (left or right of centre).
+
+    Multiplying a field by these weights (Lemma 2's w·F) makes finite potentials off to the
+    side count less than those straight ahead; `-inf` stays `-inf`.
+    """
+    degrees = np.degrees(np.abs(bearings_rad))
+    decay = np.where(bearings_rad >= 0.0, decay_left, decay_right)
+    return np.power(decay, degrees)
+
+
+def reduce_band(
+    band_potential: np.ndarray, band_rate: np.ndarray, *, how: BandReduce = "min"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reduce an (h, W) band to a per-column profile (p, ṗ).
+
+    "min" takes each column's lowest potential and the rate of that same pixel (the report);
+    "mean" averages both (a column holding `-inf` stays `-inf` with rate 0).
+    """
+    if band_potential.ndim != 2 or band_potential.shape != band_rate.shape:
+        raise ValueError(
+            f"band potential and rate must be equal (h, W) arrays, got {band_potential.shape} "
+            f"and {band_rate.shape}"
+        )
+    if how == "min":
+        rows = np.argmin(band_potential, axis=0)
+        cols = np.arange(band_potential.shape[1])
+        return band_potential[rows, cols], band_rate[rows, cols]
+    if how == "mean":
+        potential = band_potential.mean(axis=0)
+        rate = np.where(np.isneginf(potential), 0.0, band_rate.mean(axis=0))
+        return potential, rate.astype(band_rate.dtype, copy=False)
+    raise ValueError(f"band_reduce must be 'min' or 'mean', got {how!r}")
+
+
+def erode_profile(
+    potential: np.ndarray, rate: np.ndarray, *, width_px: int, edge: EdgePolicy = "open"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Min-filter a per-column profile with a symmetric window of `width_px` (odd) columns.
+
+    out[i] = min(potential[i - k : i + k + 1]), k = width_px // 2, and the rate of the column
+    that gave the minimum (the nearest to i on ties). With edge="blocked" the columns beyond the
+    image count as `-inf`; with "open" they are ignored.
+
+    Raises:
+        ValueError: if width_px is even or < 1, or edge is unknown.
+    """
+    if width_px < 1 or width_px % 2 == 0:
+        raise ValueError(f"erosion width must be odd and >= 1, got {width_px}")
+    if edge not in ("open", "blocked"):
+        raise ValueError(f"erosion edge must be 'open' or 'blocked', got {edge!r}")
+    k = width_px // 2
+    if k == 0:
+        return potential.copy(), rate.copy()
+    pad_value = np.inf if edge == "open" else -np.inf
+    padded = np.pad(potential, k, constant_values=pad_value)
+    padded_rate = np.pad(rate, k, constant_values=0.0)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, width_px)
+    # Visit the window from its centre outwards so that argmin's "first minimum" is the nearest
+    # one: the rate then comes from the hazard closest to the column.
+    offsets = np.array(sorted(range(-k, k + 1), key=lambda o: (abs(o), o)))
+    nearest_first = windows[:, offsets + k]
+    pick = offsets[np.argmin(nearest_first, axis=1)]
+    source = np.arange(potential.shape[0]) + k + pick
+    return padded[source], padded_rate[source]
+
+
+def control_set(
+    band_potential: np.ndarray,
+    band_rate: np.ndarray,
+    *,
+    k_p: float,
+    k_d: float,
+    accel_shape: ShapeParams,
+    band_reduce: BandReduce = "min",
+    erosion_width_px: int = 1,
+    erosion_edge: EdgePolicy = "open",
+    column_weights: np.ndarray | None = None,
+) -> ControlSet:
+    """Algorithm 1: the allowed accelerations per column from the horizon band of F.
+
+    The band (h, W) is weighted per column (Lemma 2; weights finite and > 0), reduced per
+    column, eroded with w_θ, and each column's u = k_p·p + k_d·ṗ is mapped to
+    a_max = C_s(u; Γ_u). A `-inf` column allows only `accel_shape.range_min` (full brake).
+
+    Reference: report Algorithm 1.
+    """
+    if column_weights is not None:
+        if not (np.all(np.isfinite(column_weights)) and np.all(column_weights > 0)):
+            raise ValueError("column weights must be finite and > 0 (Lemma 2)")
+        # -inf · w stays -inf for w > 0, so this never produces NaN.
+        band_potential = band_potential * column_weights
+        band_rate = band_rate * column_weights
+    potential, rate = reduce_band(band_potential, band_rate, how=band_reduce)
+    eroded_potential, eroded_rate = erode_profile(
+        potential, rate, width_px=erosion_width_px, edge=erosion_edge
+    )
+    finite = np.isfinite(eroded_potential)
+    u = np.zeros_like(eroded_potential)
+    # Only finite columns get a u: k_p·(-inf) would be NaN for k_p = 0.
+    u[finite] = k_p * eroded_potential[finite] + k_d * eroded_rate[finite]
+    a_max, _ = soft_constraint(u, accel_shape)
+    a_max = np.where(finite, a_max, accel_shape.range_min)
+    return ControlSet(
+        band_potential=potential,
+        band_rate=rate,
+        eroded_potential=eroded_potential,
+        eroded_rate=eroded_rate,
+        a_max=a_max,
+        a_min=accel_shape.range_min,
+    )
+
+
+def sd_control(
+    cset: ControlSet,
+    *,
+    camera: PinholeCamera,
+    desired_bearing_rad: float,
+    desired_accel: float,
+    soft_shape: ShapeParams,
+    guidance_gain: float,
+    control_set_gain: float,
+    inertia: float,
+) -> Decision:
+    """Algorithm 2: choose the steering column and the acceleration.
+
+    H = M_θ + F_B^d + F_B^u along the band, where M_θ is the eroded profile of Algorithm 1 and
+    the bias profiles are soft constraints, C_s(-guidance_gain·|θ_i - θ_d| in degrees) and
+    C_s(control_set_gain·a_max_i), so they are finite. Bias fields are constant down the rows,
+    so the min over the band of F + F_B equals the band profile plus the bias profiles.
+
+    The chosen set is every finite column within `inertia` of max H; the chosen column is the
+    one of that set nearest the desired column (never "leftmost"). Steer is θ_d exactly when
+    θ_d is in view and its column is in the chosen set (a free field never biases steering),
+    else the chosen column's bearing. accel = the allowed value nearest a_d,
+    clip(a_d, a_min, a_max[chosen]). If every column is `-inf`: full brake, `blocked`.
+
+    Reference: report Algorithm 2. Departure: H is built on the eroded profile M_θ rather than
+    on the raw band so that the erosion margin also keeps the steering away from hazards.
+    """
+    width = cset.eroded_potential.shape[0]
+    if width != camera.width_px:
+        raise ValueError(f"profile has {width} columns, camera has {camera.width_px}")
+    bearings = camera.bearings()
+    half_fov = float(bearings[0]) + float(np.arctan(0.5 / camera.fx_px))
+    in_view = abs(desired_bearing_rad) <= half_fov
+    desired_column = int(camera.column_of_bearing(desired_bearing_rad))
+
+    offset_deg = np.degrees(np.abs(bearings - desired_bearing_rad))
+    guidance_bias, _ = soft_constraint(-guidance_gain * offset_deg, soft_shape)
+    control_set_bias, _ = soft_constraint(control_set_gain * cset.a_max, soft_shape)
+    h_profile = cset.eroded_potential + guidance_bias + control_set_bias
+
+    finite = np.isfinite(h_profile)
+    if not finite.any():
+        command = Command(
+            steer_rad=0.0,
+            accel=float(cset.a_min),
+            column=-1,
+            desired_column=desired_column,
+            blocked=True,
+        )
+        return Decision(command, guidance_bias, control_set_bias, h_profile, finite)
+
+    best = float(h_profile[finite].max())
+    tied = finite & (h_profile >= best - inertia)
+    # The tied column nearest the desired one; of two equally near, the higher H, then the left.
+    distance = np.where(tied, np.abs(np.arange(width) - desired_column), width)
+    nearest = np.flatnonzero(distance == distance.min())
+    chosen = int(nearest[np.argmax(h_profile[nearest])])
+    if in_view and tied[desired_column]:
+        chosen = desired_column
+        steer = float(desired_bearing_rad)
+    else:
+        steer = float(bearings[chosen])
+    accel = float(np.clip(desired_accel, cset.a_min, cset.a_max[chosen]))
+    command = Command(
+        steer_rad=steer,
+        accel=accel,
+        column=chosen,
+        desired_column=desired_column,
+        blocked=False,
+    )
+    return Decision(command, guidance_bias, control_set_bias, h_profile, tied)

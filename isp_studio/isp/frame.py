@@ -1,0 +1,33 @@
+"""The input of one pipeline step: what the camera saw and what guidance asks for."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera frame and the guidance command u^d = <θ_d, a_d> for it.
+
+    Attributes:
+        labels: (H, W) uint16 label image; 0 is "nothing", any other value one object.
+        depth_m: (H, W) float32 depth along the optical axis; +inf where nothing was hit.
+        t_s: simulation time of the frame.
+        dt_s: time since the previous frame (> 0).
+        desired_bearing_rad: θ_d, bearing of the goal, positive to the left.
+        desired_accel: a_d, normalised acceleration the guidance asks for.
+        speed_mps: the ego's forward speed (for display and metrics only).
+        true_tau_s: ground-truth τ [s] per label id (depth / closing speed along the optical
+            axis), for labels in view; only metrics read it, never the pipeline.
+    """
+
+    labels: np.ndarray
+    depth_m: np.ndarray
+    t_s: float
+    dt_s: float
+    desired_bearing_rad: float = 0.0
+    desired_accel: float = 0.0
+    speed_mps: float = 0.0
+    true_tau_s: dict[int, float] = field(default_factory=dict)

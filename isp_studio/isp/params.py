@@ -1,0 +1,439 @@
+"""The declaration of every parameter of the pipeline, the world and the studio.
+
+One declaration per parameter gives its default, bounds, unit, step and help text. Validation
+(here and in preset files), the studio's sliders and the preset schema all derive from these
+declarations; nothing else states a default or a bound.
+
+A section is a frozen dataclass whose fields carry a `Spec` in their metadata. `Params` holds one
+instance of each section and is the immutable snapshot used for a whole tick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from .transforms import ShapeParams
+
+BandReduce = Literal["min", "mean"]
+EdgePolicy = Literal["open", "blocked"]
+FirstSeenPolicy = Literal["block", "ignore"]
+TauEstimator = Literal["two_frame", "least_squares"]
+
+
+@dataclass(frozen=True)
+class Spec:
+    """What one parameter is: its bounds, unit, help text and, for a closed choice, the choices.
+
+    `lo`/`hi` are inclusive unless `lo_open`/`hi_open` say otherwise. `step` is the slider step.
+    """
+
+    help: str
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    step: float | None = None
+    choices: tuple[str, ...] | None = None
+
+
+def param(default: Any, spec: Spec) -> Any:
+    """Declare a dataclass field with its default and its `Spec`."""
+    return field(default=default, metadata={"spec": spec})
+
+
+class ParamError(ValueError):
+    """A parameter value breaks its declaration. `path` is the dotted key, e.g. `hard.alpha`."""
+
+    def __init__(self, path: str, message: str) -> None:
+        super().__init__(f"{path}: {message}")
+        self.path = path
+        self.message = message
+
+
+def spec_of(section: type, name: str) -> Spec:
+    """The `Spec` of field `name` of a section class."""
+    return {f.name: f for f in dataclasses.fields(section)}[name].metadata["spec"]
+
+
+def check_value(path: str, value: Any, spec: Spec, kind: type) -> None:
+    """Raise ParamError unless `value` satisfies `spec` (type, finiteness, bounds, choices)."""
+    if spec.choices is not None:
+        if value not in spec.choices:
+            raise ParamError(path, f"must be one of {', '.join(spec.choices)}, got {value!r}")
+        return
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ParamError(path, f"expected a boolean, got {value!r}")
+        return
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParamError(path, f"expected a number, got {value!r}")
+    if kind is int and not isinstance(value, int):
+        raise ParamError(path, f"expected an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise ParamError(path, f"must be finite, got {value!r}")
+    if spec.lo is not None:
+        if spec.lo_open and not value > spec.lo:
+            raise ParamError(path, f"must be > {spec.lo:g}, got {value!r}")
+        if not spec.lo_open and not value >= spec.lo:
+            raise ParamError(path, f"must be >= {spec.lo:g}, got {value!r}")
+    if spec.hi is not None:
+        if spec.hi_open and not value < spec.hi:
+            raise ParamError(path, f"must be < {spec.hi:g}, got {value!r}")
+        if not spec.hi_open and not value <= spec.hi:
+            raise ParamError(path, f"must be <= {spec.hi:g}, got {value!r}")
+
+
+def field_kind(section: type, name: str) -> type:
+    """The Python type of a leaf field: float, int, bool or str (closed choices)."""
+    annotation = {f.name: f for f in dataclasses.fields(section)}[name].type
+    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", "")
+    return {"float": float, "int": int, "bool": bool}.get(text, str)
+
+
+class _Section:
+    """Shared behaviour of parameter sections: validation on construction, iteration of leaves."""
+
+    #: Dotted prefix used in error messages; set on the instance by its parent.
+    _path: str = ""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if "spec" in f.metadata:
+                kind = field_kind(type(self), f.name)
+                # An integral float is fine for a float field (YAML `1` for `1.0`).
+                if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                    object.__setattr__(self, f.name, float(value))
+                    value = float(value)
+                check_value(f.name, value, f.metadata["spec"], kind)
+        self._check()
+
+    def _check(self) -> None:
+        """Rules that tie several fields together; raise ParamError."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Shape sections: the Γ = <t, c_min, c_max, α, β> of a constraint transform.
+
+
+@dataclass(frozen=True)
+class ShapeSection(_Section):
+    """Shape parameters Γ of a constraint transform (report eqs. 3 and 5)."""
+
+    translation: float = param(
+        0.0, Spec("shift of the transform (y for C_h, x for C_s)", lo=-1000.0, hi=1000.0, step=0.1)
+    )
+    range_min: float = param(0.0, Spec("lower bound of the range", lo=-1000.0, hi=1000.0, step=0.1))
+    range_max: float = param(1.0, Spec("upper bound of the range", lo=-1000.0, hi=1000.0, step=0.1))
+    alpha: float = param(1.0, Spec("shape α (scale)", lo=0.0, lo_open=True, hi=1000.0, step=0.1))
+    beta: float = param(1.0, Spec("shape β (exponent)", lo=0.0, lo_open=True, hi=1000.0, step=0.05))
+
+    def _check(self) -> None:
+        if self.range_min > self.range_max:
+            raise ParamError(
+                "range_min",
+                f"must be <= range_max ({self.range_max:g}), got {self.range_min:g}",
+            )
+
+    def shape(self) -> ShapeParams:
+        """The transform's `ShapeParams`."""
+        return ShapeParams(
+            translation=self.translation,
+            range_min=self.range_min,
+            range_max=self.range_max,
+            alpha=self.alpha,
+            beta=self.beta,
+        )
+
+
+@dataclass(frozen=True)
+class HardParams(ShapeSection):
+    """C_h on τ [s]: τ in [range_min, range_max] is a hard constraint (-inf)."""
+
+    translation: float = param(0.0, Spec("y-translation t_y of C_h", lo=-100.0, hi=100.0, step=0.1))
+    range_min: float = param(
+        0.0, Spec("lower end of the forbidden τ range", unit="s", lo=-10.0, hi=30.0, step=0.05)
+    )
+    range_max: float = param(
+        1.5, Spec("upper end of the forbidden τ range", unit="s", lo=-10.0, hi=30.0, step=0.05)
+    )
+    alpha: float = param(
+        25.0, Spec("α: scale of the potential near the range", lo=0.0, lo_open=True, hi=500.0,
+                   step=0.5)
+    )
+    beta: float = param(
+        1.0, Spec("β: how fast the potential falls off away from the range", lo=0.0, lo_open=True,
+                  hi=10.0, step=0.05)
+    )
+
+
+@dataclass(frozen=True)
+class SoftParams(ShapeSection):
+    """C_s on bias values (guidance and control-set bias fields)."""
+
+    translation: float = param(0.0, Spec("x-translation t_x of C_s", lo=-100.0, hi=100.0, step=0.1))
+    range_min: float = param(
+        -50.0, Spec("lowest bias potential", lo=-1000.0, hi=1000.0, step=1.0)
+    )
+    range_max: float = param(50.0, Spec("highest bias potential", lo=-1000.0, hi=1000.0, step=1.0))
+    alpha: float = param(
+        0.2, Spec("α: steepness of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.01)
+    )
+    beta: float = param(
+        1.0, Spec("β: asymmetry of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.05)
+    )
+
+
+@dataclass(frozen=True)
+class AccelShapeParams(ShapeSection):
+    """Γ_u: C_s from u = k_p·p + k_d·ṗ onto the normalised acceleration range (Algorithm 1)."""
+
+    translation: float = param(
+        -6.0, Spec("x-translation t_x: the u at which a_max is mid-range", lo=-100.0, hi=100.0,
+                   step=0.1)
+    )
+    range_min: float = param(
+        -1.0, Spec("full brake (normalised acceleration)", lo=-1.0, hi=0.0, step=0.05)
+    )
+    range_max: float = param(
+        1.0, Spec("full throttle (normalised acceleration)", lo=0.0, hi=1.0, step=0.05)
+    )
+    alpha: float = param(
+        0.8, Spec("α: steepness of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05)
+    )
+    beta: float = param(1.0, Spec("β: asymmetry of a_max(u)", lo=0.0, lo_open=True, hi=100.0,
+                                  step=0.05))
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ControlParams(_Section):
+    """Algorithms 1 and 2: band, erosion, gains, guidance and control-set biases."""
+
+    k_p: float = param(1.0, Spec("K_P: gain on the potential p", lo=0.0, hi=100.0, step=0.05))
+    k_d: float = param(0.0, Spec("K_D: gain on the potential rate ṗ", lo=-100.0, hi=100.0,
+                                 step=0.05))
+    horizon_frac: float = param(
+        # The camera is level, so the horizon is the principal row (0.5): every object taller
+        # than the camera's mount height crosses it at any range. A band lower in the image
+        # only sees objects nearer than fx·mount_height / (row − cy).
+        0.5, Spec("centre row of the horizon band, as a fraction of the image height", lo=0.0,
+                  hi=1.0, step=0.01)
+    )
+    band_height_frac: float = param(
+        0.05, Spec("height of the band, as a fraction of the image height", lo=0.0, hi=1.0,
+                   step=0.01)
+    )
+    band_reduce: str = param(
+        "min", Spec("how the band is reduced per column", choices=("min", "mean"))
+    )
+    erosion_width_frac: float = param(
+        0.10, Spec("width of the erosion window w_θ, as a fraction of the image width", lo=0.0,
+                   hi=1.0, step=0.01)
+    )
+    erosion_edge: str = param(
+        "open", Spec("columns beyond the image edge: ignored (open) or -inf (blocked)",
+                     choices=("open", "blocked"))
+    )
+    inertia: float = param(
+        0.25, Spec("columns within this potential of the best count as tied; ties go to the "
+                   "desired column", lo=0.0, hi=100.0, step=0.05)
+    )
+    yaw_decay_left: float = param(
+        0.995, Spec("per-degree weight on the field left of centre (w·F, Lemma 2)", lo=0.0,
+                    lo_open=True, hi=1.0, step=0.001)
+    )
+    yaw_decay_right: float = param(
+        0.995, Spec("per-degree weight on the field right of centre (w·F, Lemma 2)", lo=0.0,
+                    lo_open=True, hi=1.0, step=0.001)
+    )
+    guidance_gain: float = param(
+        1.0, Spec("bias value per degree away from the desired bearing", unit="1/deg", lo=0.0,
+                  hi=100.0, step=0.05)
+    )
+    control_set_gain: float = param(
+        0.0, Spec("bias value per unit of a_max (prefers columns that allow more speed)",
+                  lo=0.0, hi=100.0, step=0.05)
+    )
+    accel_shape: AccelShapeParams = field(default_factory=AccelShapeParams)
+
+
+@dataclass(frozen=True)
+class PerceptionParams(_Section):
+    """τ from the change of scale of segmented objects."""
+
+    estimator: str = param(
+        "least_squares",
+        Spec("τ estimator: two-frame s/ṡ − Δt, or a least-squares fit of 1/s over a window",
+             choices=("two_frame", "least_squares")),
+    )
+    window_frames: int = param(
+        12, Spec("frames in the least-squares window", lo=2, hi=60, step=1)
+    )
+    first_seen: str = param(
+        "block", Spec("τ of a label seen for the first time: block it (τ = 0, fail safe) or "
+                      "ignore it (τ = +inf) until it has a history", choices=("block", "ignore"))
+    )
+    min_scale_px: float = param(
+        3.0, Spec("labels smaller than this are not measured (τ = +inf)", unit="px", lo=1.0,
+                  hi=100.0, step=0.5)
+    )
+
+
+@dataclass(frozen=True)
+class CameraParams(_Section):
+    """The ego's pinhole camera."""
+
+    width_px: int = param(640, Spec("image width", unit="px", lo=16, hi=1920, step=16))
+    height_px: int = param(480, Spec("image height", unit="px", lo=16, hi=1080, step=16))
+    hfov_deg: float = param(90.0, Spec("horizontal field of view", unit="deg", lo=10.0, hi=170.0,
+                                       step=1.0))
+    mount_height_m: float = param(
+        1.0, Spec("height of the optical centre above the ground", unit="m", lo=0.1, hi=5.0,
+                  step=0.05)
+    )
+    max_range_m: float = param(
+        60.0, Spec("longest ray the camera sees", unit="m", lo=1.0, hi=500.0, step=1.0)
+    )
+
+
+@dataclass(frozen=True)
+class VehicleParams(_Section):
+    """The ego vehicle: a unicycle with speed, acceleration and yaw-rate limits."""
+
+    cruise_speed_mps: float = param(
+        4.0, Spec("speed the guidance asks for", unit="m/s", lo=0.0, hi=30.0, step=0.1)
+    )
+    max_speed_mps: float = param(6.0, Spec("top speed", unit="m/s", lo=0.1, hi=40.0, step=0.1))
+    max_accel_mps2: float = param(
+        2.0, Spec("acceleration at accel = +1", unit="m/s²", lo=0.1, hi=20.0, step=0.1)
+    )
+    max_decel_mps2: float = param(
+        6.0, Spec("deceleration at accel = -1", unit="m/s²", lo=0.1, hi=20.0, step=0.1)
+    )
+    max_yaw_rate_radps: float = param(
+        1.5, Spec("yaw-rate limit", unit="rad/s", lo=0.05, hi=10.0, step=0.05)
+    )
+    steer_gain_per_s: float = param(
+        2.5, Spec("yaw rate per radian of steering bearing", unit="1/s", lo=0.0, hi=20.0,
+                  step=0.1)
+    )
+    speed_gain_per_s: float = param(
+        1.0, Spec("guidance: desired accel per m/s of speed error (normalised)", unit="1/s",
+                  lo=0.0, hi=20.0, step=0.1)
+    )
+    radius_m: float = param(0.5, Spec("collision radius of the ego", unit="m", lo=0.1, hi=5.0,
+                                      step=0.05))
+
+
+SECTION_NAMES = ("hard", "soft", "control", "perception", "camera", "vehicle")
+
+
+@dataclass(frozen=True)
+class Params:
+    """The immutable parameter snapshot used for a whole tick."""
+
+    hard: HardParams = field(default_factory=HardParams)
+    soft: SoftParams = field(default_factory=SoftParams)
+    control: ControlParams = field(default_factory=ControlParams)
+    perception: PerceptionParams = field(default_factory=PerceptionParams)
+    camera: CameraParams = field(default_factory=CameraParams)
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict (sections → keys → values), as written in preset files."""
+        return dataclasses.asdict(self)
+
+    def flat(self) -> dict[str, Any]:
+        """Every leaf as `{"control.accel_shape.alpha": 0.8, ...}`."""
+        return dict(iter_leaves(self))
+
+    def replace(self, path: str, value: Any) -> Params:
+        """A copy with the leaf at dotted `path` set to `value`; raises ParamError if invalid."""
+        return from_flat({**self.flat(), path: value})
+
+
+def iter_leaves(obj: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """(dotted path, value) for every leaf of a Params or a section, in declaration order."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        path = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            yield from iter_leaves(value, path + ".")
+        else:
+            yield path, value
+
+
+@dataclass(frozen=True)
+class Leaf:
+    """One declared parameter: where it lives, its default, Python type and `Spec`."""
+
+    path: str
+    default: Any
+    kind: type
+    spec: Spec
+
+
+def declarations(section: type = Params, prefix: str = "") -> list[Leaf]:
+    """Every declared leaf parameter below `section`, in declaration order."""
+    leaves: list[Leaf] = []
+    for f in dataclasses.fields(section):
+        path = f"{prefix}{f.name}"
+        if "spec" in f.metadata:
+            leaves.append(Leaf(path, f.default, field_kind(section, f.name), f.metadata["spec"]))
+        else:
+            child = f.default_factory  # type: ignore[misc]
+            leaves.extend(declarations(child, path + "."))  # type: ignore[arg-type]
+    return leaves
+
+
+def section_classes(section: type = Params) -> dict[str, type]:
+    """The section class of every nested (non-leaf) field, by name."""
+    return {f.name: f.default_factory for f in dataclasses.fields(section)  # type: ignore[misc]
+            if "spec" not in f.metadata}
+
+
+def from_nested(data: dict[str, Any], section: type = Params, prefix: str = "") -> Any:
+    """Build `section` from a nested dict; missing keys take defaults.
+
+    Raises:
+        ParamError: naming the dotted key path, for an unknown key, a wrong type, a value out of
+            its bounds or a broken cross-field rule.
+    """
+    names = {f.name: f for f in dataclasses.fields(section)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        if key not in names:
+            raise ParamError(path, "unknown key")
+        f = names[key]
+        if "spec" in f.metadata:
+            check_value(path, value, f.metadata["spec"], field_kind(section, key))
+            kwargs[key] = value
+        else:
+            if not isinstance(value, dict):
+                raise ParamError(path, f"expected a mapping, got {value!r}")
+            kwargs[key] = from_nested(value, f.default_factory, path + ".")  # type: ignore[arg-type]
+    try:
+        return section(**kwargs)
+    except ParamError as err:
+        raise ParamError(f"{prefix}{err.path}", err.message) from None
+
+
+def from_flat(flat: dict[str, Any]) -> Params:
+    """Build Params from `{"hard.alpha": 25.0, ...}`; raises ParamError like `from_nested`."""
+    nested: dict[str, Any] = {}
+    for path, value in flat.items():
+        node = nested
+        *parents, leaf = path.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return from_nested(nested)

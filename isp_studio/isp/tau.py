@@ -1,0 +1,419 @@
+"""Time-to-contact τ from the change of an object's image scale, its rate τ̇ and the braking test.
+
+Reference: report section "Obtaining Hard Constraint Values", eq. (7) (τ = s/ṡ) and eq. (9)
+(the τ̇ >= -0.5 braking decision, Lee 1976).
+
+Model. A face parallel to the image plane at depth Z, of physical extent S, has image scale
+`s = f*S/Z` under a pinhole camera, so `s ∝ 1/Z` and the inverse scale `q = 1/s ∝ Z`. Under a
+constant closing speed v, `Z(t) = Z_k - v*(t - t_k)` is linear in time, hence so is q, and
+`τ = Z/v = s/ṡ`. Every estimator here is exact for that model (up to rounding).
+
+Contracts:
+- τ [s] is `+inf` for an unchanged scale (not approaching) and negative for a receding object
+  (its magnitude is then the time since the object would have been at the camera).
+- Invalid scales (non-positive or non-finite, except NaN as "missing" where documented) and
+  `dt_s <= 0` raise `ValueError` naming the value; nothing here emits a numpy warning.
+- Scalar inputs give numpy scalars, array inputs arrays (like a ufunc).
+
+`measure_label_scales` turns a label image into per-label scales in one pass over the image.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = [
+    "BRAKING_TAU_RATE_THRESHOLD",
+    "LabelScales",
+    "braking_adequate",
+    "measure_label_scales",
+    "tau_from_scale",
+    "tau_from_scale_history",
+    "tau_rate",
+]
+
+BRAKING_TAU_RATE_THRESHOLD = -0.5
+"""τ̇ at or above this means the current deceleration stops short of contact (eq. 9, Lee 1976).
+
+τ̇ = -0.5 is constant deceleration that stops exactly at contact; τ̇ = -1 is no braking at all.
+"""
+
+
+def _check_dt(dt_s: float) -> float:
+    dt = float(dt_s)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt_s must be finite and > 0, got {dt!r}")
+    return dt
+
+
+def _first(values: np.ndarray, bad: np.ndarray) -> float:
+    """The first offending element, for error messages."""
+    return float(values[bad].flat[0])
+
+
+def _check_scale(name: str, scale: np.ndarray, *, allow_nan: bool) -> None:
+    valid = np.isfinite(scale) & (scale > 0.0)
+    bad = ~(valid | np.isnan(scale)) if allow_nan else ~valid
+    if bad.any():
+        kind = "finite and > 0 (NaN = not measured)" if allow_nan else "finite and > 0"
+        raise ValueError(f"{name} must be {kind}, got {_first(scale, bad)!r}")
+
+
+def tau_from_scale(scale: ArrayLike, prev_scale: ArrayLike, dt_s: float) -> np.ndarray | np.float64:
+    """Two-frame time-to-contact τ [s] from the scale now and one frame earlier.
+
+    The discrete form of eq. (7) with the backward difference ṡ = (s_k - s_{k-1})/Δt is
+    `τ = s_k/ṡ - Δt = Δt*s_{k-1}/(s_k - s_{k-1})`. Derivation of its exactness: with s = c/Z
+    (pinhole camera, c = f*S) and a constant closing speed v, Z_{k-1} = Z_k + v*Δt, so
+
+        Δt*s_{k-1}/(s_k - s_{k-1}) = Δt*(c/Z_{k-1}) / (c/Z_k - c/Z_{k-1})
+                                   = Δt*Z_k / (Z_{k-1} - Z_k) = Δt*Z_k/(v*Δt) = Z_k/v,
+
+    the true τ at frame k. The bare s_k/ṡ equals Z_{k-1}/v, τ one frame ago; hence the `- Δt`.
+    The result is independent of c, so any measure proportional to the true extent works.
+
+    Args:
+        scale: s_k, image scale now [px or any unit], finite and > 0. Broadcasts with
+            `prev_scale`.
+        prev_scale: s_{k-1}, the scale one frame earlier, same unit, finite and > 0.
+        dt_s: Δt, the time between the two frames [s], finite and > 0.
+
+    Returns:
+        τ [s]: `+inf` where the scale is unchanged, negative where it shrank (receding),
+        float64. Huge but finite approach rates can overflow to `±inf`, which is their limit.
+
+    Raises:
+        ValueError: if any scale is not finite and > 0, or `dt_s` is not finite and > 0.
+
+    Reference: eq. (7).
+    """
+    dt = _check_dt(dt_s)
+    s_k = np.asarray(scale, dtype=np.float64)
+    s_prev = np.asarray(prev_scale, dtype=np.float64)
+    _check_scale("scale", s_k, allow_nan=False)
+    _check_scale("prev_scale", s_prev, allow_nan=False)
+    s_k, s_prev = np.broadcast_arrays(s_k, s_prev)
+    change = s_k - s_prev
+    changed = change != 0.0
+    tau = np.full(s_k.shape, np.inf)
+    # Tiny changes of huge scales overflow to ±inf, the correct limit; not worth a warning.
+    with np.errstate(over="ignore"):
+        np.divide(dt * s_prev, change, out=tau, where=changed)
+    return tau[()]
+
+
+def tau_from_scale_history(scales: ArrayLike, dt_s: float) -> np.ndarray:
+    """Least-squares τ [s] per label from a window of (noisy, e.g. pixel-quantised) scales.
+
+    Under a constant closing speed the inverse scale q = 1/s is linear in time (q ∝ Z, see the
+    module docstring). Per label, fit `q = a + b*t` by ordinary least squares over the frames
+    where the label was measured, with t = 0 at the current frame, and return
+    `τ = -q̂(0)/b = -a/b`, where q̂(0) = a is the fitted inverse scale now and -b/q̂(0) the
+    relative closing rate. For noise-free data this is exactly Z_k/v; with two samples at
+    consecutive frames it equals `tau_from_scale` (the line through two points). Fitting q
+    rather than s is what makes the model linear; pixel noise on s is then weighted ∝ 1/s², i.e.
+    the fit trusts the large (near, relatively precise) scales more, which is what we want.
+
+    Computed with masked sums over the window (no loop over labels), O(K*L) time and memory.
+    The fit is centred on the current sample and the mean sample time, so unchanged scales give
+    a slope of exactly 0 and hence τ = +inf.
+
+    Args:
+        scales: (K, L) scales, K frames oldest -> newest (row K-1 is the current frame), one
+            column per label; NaN where the label was not measured in that frame; every other
+            value finite and > 0. The frames are Δt apart.
+        dt_s: Δt, the time between consecutive frames [s], finite and > 0.
+
+    Returns:
+        (L,) float64 τ [s]:
+        - NaN where the current frame's sample is missing or fewer than 2 samples are valid;
+        - `+inf` where the fitted slope b is exactly 0 (not approaching);
+        - negative where b > 0 (receding), consistent with `tau_from_scale`;
+        - 0.0 (contact now, fail safe) where b < 0 but the fitted inverse scale now is <= 0.
+          That needs grossly inconsistent data (e.g. a label whose scale jumped a hundredfold
+          because two objects merged); reporting the negative ratio would call an approaching
+          object receding.
+
+    Raises:
+        ValueError: if `scales` is not 2-D, holds a value that is neither NaN nor finite and
+            > 0, or `dt_s` is not finite and > 0.
+
+    Reference: eq. (7).
+    """
+    dt = _check_dt(dt_s)
+    s = np.asarray(scales, dtype=np.float64)
+    if s.ndim != 2:
+        raise ValueError(f"scales must be a (K, L) array, got shape {s.shape}")
+    _check_scale("scales", s, allow_nan=True)
+    n_frames, n_labels = s.shape
+    tau = np.full(n_labels, np.nan)
+    if n_frames < 2:
+        return tau
+
+    valid = ~np.isnan(s)
+    n_valid = valid.sum(axis=0)
+    fit = valid[-1] & (n_valid >= 2)
+    if not fit.any():
+        return tau
+    # Work on the fittable labels only; every reduction below is a masked sum over axis 0.
+    valid = valid[:, fit]
+    n = n_valid[fit].astype(np.float64)
+    q = 1.0 / np.where(valid, s[:, fit], 1.0)
+    q_now = q[-1]
+    # Frame index relative to now (K-1 -> 0). Using frames, not seconds, keeps t integral so
+    # the mean sample time is exact for gap-free windows; Δt rescales at the end.
+    t = (np.arange(n_frames, dtype=np.float64) - (n_frames - 1))[:, np.newaxis]
+    t_mean = np.where(valid, t, 0.0).sum(axis=0) / n
+    t_dev = np.where(valid, t - t_mean, 0.0)
+    dq = np.where(valid, q - q_now, 0.0)  # exactly 0 for an unchanged scale
+    s_tt = (t_dev * t_dev).sum(axis=0)  # > 0: at least two distinct frames
+    s_tq = (t_dev * dq).sum(axis=0)
+    slope = s_tq / s_tt  # b, inverse scale per frame
+    intercept = q_now + (dq.sum(axis=0) / n - slope * t_mean)  # q̂(0)
+
+    tau_fit = np.full(slope.shape, np.inf)
+    moving = slope != 0.0
+    with np.errstate(over="ignore"):  # slopes of ~1e-300 give ±inf, their limit
+        np.divide(-intercept * dt, slope, out=tau_fit, where=moving)
+    tau_fit[(slope < 0.0) & (intercept <= 0.0)] = 0.0
+    tau[fit] = tau_fit
+    return tau
+
+
+def tau_rate(tau: ArrayLike, prev_tau: ArrayLike, dt_s: float) -> np.ndarray | np.float64:
+    """τ̇ = (τ_k - τ_{k-1})/Δt, and 0 where either τ is not finite.
+
+    A constant closing speed gives τ̇ = -1 exactly (τ falls by Δt per frame); constant
+    deceleration that stops exactly at contact gives -0.5. A non-finite τ (nothing approaching,
+    or no estimate) has no meaningful derivative, so τ̇ = 0 there, which `braking_adequate`
+    reads as adequate; the hard constraint on τ itself still applies.
+
+    Args:
+        tau: τ_k [s], broadcasts with `prev_tau`.
+        prev_tau: τ_{k-1} [s].
+        dt_s: Δt [s], finite and > 0.
+
+    Returns:
+        τ̇ (dimensionless), float64, always finite except where finite τ differences overflow.
+
+    Raises:
+        ValueError: if `dt_s` is not finite and > 0.
+
+    Reference: eq. (9) consumes this.
+    """
+    dt = _check_dt(dt_s)
+    tau_k = np.asarray(tau, dtype=np.float64)
+    tau_prev = np.asarray(prev_tau, dtype=np.float64)
+    tau_k, tau_prev = np.broadcast_arrays(tau_k, tau_prev)
+    both_finite = np.isfinite(tau_k) & np.isfinite(tau_prev)
+    rate = np.zeros(tau_k.shape)
+    with np.errstate(over="ignore"):  # differences near ±1e308 overflow to ±inf, their limit
+        np.subtract(tau_k, tau_prev, out=rate, where=both_finite)
+        np.divide(rate, dt, out=rate, where=both_finite)
+    return rate[()]
+
+
+def braking_adequate(tau_rate: ArrayLike) -> np.ndarray | np.bool_:
+    """Whether the current deceleration avoids contact: `τ̇ >= -0.5` (eq. 9, Lee 1976).
+
+    -0.5 itself is adequate (the closed branch of eq. 9). NaN is *not* adequate: an unknown
+    rate must not be reported as safe (fail safe). Use `tau_rate` to get τ̇; it already maps
+    non-finite τ to τ̇ = 0.
+
+    Args:
+        tau_rate: τ̇, scalar or array.
+
+    Returns:
+        `np.bool_` for a scalar, else a bool array of the same shape.
+
+    Reference: eq. (9).
+    """
+    rate = np.asarray(tau_rate, dtype=np.float64)
+    # A comparison with NaN is False, which is exactly the fail-safe answer.
+    return (rate >= BRAKING_TAU_RATE_THRESHOLD)[()]
+
+
+@dataclass(frozen=True)
+class LabelScales:
+    """Per-label image measurements of one label image, each an (L,) array indexed by label id.
+
+    Label 0 ("nothing") and labels absent from the image have `area_px == 0`, NaN extents and
+    all edge flags False. The arrays are read-only.
+
+    Extents come from second moments of the pixel coordinates. For a label covering rows with
+    variance var_r (pixel centres), `height_px = sqrt(12*var_r + 1)`, and likewise `width_px`
+    from the columns. Why:
+    - It is EXACTLY the row count h for every shape that covers h consecutive rows with the
+      same number of pixels in each (a rectangle, or one sheared or shifted horizontally row by
+      row): the variance of h consecutive integers is (h² - 1)/12. The `+ 1` undoes the pixel
+      sampling: a continuous span of length h has variance h²/12, its pixel centres 1/12 less.
+      It is not the bounding extent for other shapes: a vertically sheared shape adds the
+      spread of its column centres, and an L counts its mass, not its box (see the tests).
+    - It scales ∝ 1/Z for a planar face parallel to the image plane: rows are cy - f*Y/Z, so
+      their standard deviation is f*std(Y)/Z. For the faces above it is exact whenever the
+      rendered span is a whole number of pixels; for others the constant factor between it and
+      the bounding extent cancels in τ = s/ṡ (which only needs s ∝ 1/Z) up to the pixel-sampling
+      term, i.e. to sub-pixel accuracy.
+    - It varies smoothly (sub-pixel) as a shape grows instead of in whole-pixel steps, which
+      matters because ṡ is a small difference of two scales, and it costs three bincounts.
+    The report says "maximum extent"; min/max per label cannot be had from bincount, and the
+    rotation-invariant variant (largest eigenvalue of the 2x2 covariance) would mix in the
+    width, which edge clipping corrupts (see `scale_px`).
+
+    Attributes:
+        area_px: int64 pixel count.
+        height_px: float64 vertical extent [px], see above; NaN if the label is absent.
+        width_px: float64 horizontal extent [px]; NaN if the label is absent.
+        touches_left: bool, the label has a pixel in column 0.
+        touches_right: bool, the label has a pixel in the last column.
+        touches_top: bool, the label has a pixel in row 0.
+        touches_bottom: bool, the label has a pixel in the last row.
+    """
+
+    area_px: np.ndarray
+    height_px: np.ndarray
+    width_px: np.ndarray
+    touches_left: np.ndarray
+    touches_right: np.ndarray
+    touches_top: np.ndarray
+    touches_bottom: np.ndarray
+
+    def __post_init__(self) -> None:
+        n_labels = np.shape(self.area_px)
+        for spec in fields(self):
+            value = getattr(self, spec.name)
+            if np.ndim(value) != 1 or np.shape(value) != n_labels:
+                raise ValueError(
+                    f"{spec.name} must be a 1-D array of shape {n_labels}, got "
+                    f"shape {np.shape(value)}"
+                )
+
+    @property
+    def num_labels(self) -> int:
+        """L, the number of label ids covered (max label id + 1)."""
+        return int(self.area_px.shape[0])
+
+    @property
+    def scale_px(self) -> np.ndarray:
+        """The scale s used for τ: the vertical extent `height_px`.
+
+        Vertical, because an object entering or leaving the image at the left or right edge
+        changes its visible width without approaching (so width would report a false τ),
+        whereas for a vehicle on flat ground the height only changes when the object approaches
+        or is cut by the top/bottom image edge, which `touches_top`/`touches_bottom` report.
+        """
+        return self.height_px
+
+
+@lru_cache(maxsize=4)
+def _coordinate_weights(height_px: int, width_px: int) -> tuple[np.ndarray, ...]:
+    """Flat (H*W,) row and column offsets and their squares, as float64 bincount weights.
+
+    The offsets are taken from the integer image centre to limit cancellation in
+    E[r²] - E[r]²; being integers, every bincount partial sum is exact below 2**53. Cached per
+    image size (read-only arrays) because every frame of a run has the same size.
+    """
+    rows = np.arange(height_px, dtype=np.float64) - height_px // 2
+    cols = np.arange(width_px, dtype=np.float64) - width_px // 2
+    row_w = np.repeat(rows, width_px)
+    col_w = np.tile(cols, height_px)
+    weights = (row_w, row_w * row_w, col_w, col_w * col_w)
+    for w in weights:
+        w.flags.writeable = False
+    return weights
+
+
+def _extent_px(area: np.ndarray, total: np.ndarray, total_sq: np.ndarray) -> np.ndarray:
+    """sqrt(12*var + 1) per label from counts, sums and sums of squares; NaN where area is 0."""
+    extent = np.full(area.shape, np.nan)
+    present = area > 0
+    n = area[present].astype(np.float64)
+    mean = total[present] / n
+    # Rounding can push a zero variance (single row) slightly negative.
+    var = np.maximum(total_sq[present] / n - mean * mean, 0.0)
+    extent[present] = np.sqrt(12.0 * var + 1.0)
+    return extent
+
+
+def _edge_flags(edge_labels: np.ndarray, n_labels: int) -> np.ndarray:
+    flags = np.zeros(n_labels, dtype=bool)
+    flags[edge_labels] = True
+    flags[0] = False
+    return flags
+
+
+def measure_label_scales(labels: ArrayLike, *, max_label: int | None = None) -> LabelScales:
+    """Measure area, extents and edge contact of every label in one pass over a label image.
+
+    Costs five `np.bincount` passes over the H*W pixels plus O(L) work, independent of how
+    many labels are present: no loop over labels, nothing of size L*H or L*W.
+
+    Args:
+        labels: (H, W) integer label image (uint16 in the pipeline), 0 = nothing, values >= 0.
+        max_label: the largest label id to report; L = max_label + 1. Fixing it keeps the
+            output shape stable from frame to frame. Default: the image's largest label.
+
+    Returns:
+        LabelScales with (L,) arrays; see its docstring for the extent definition.
+
+    Raises:
+        ValueError: if `labels` is not a 2-D integer array, holds a negative value or one above
+            `max_label`, or `max_label` is negative.
+    """
+    image = np.asarray(labels)
+    if image.ndim != 2:
+        raise ValueError(f"labels must be a 2-D (H, W) array, got shape {image.shape}")
+    if not np.issubdtype(image.dtype, np.integer):
+        raise ValueError(f"labels must have an integer dtype, got {image.dtype}")
+    height_px, width_px = image.shape
+    image_max = int(image.max()) if image.size else 0
+    if image.size and int(image.min()) < 0:
+        raise ValueError(f"labels must be >= 0, got {int(image.min())}")
+    if max_label is None:
+        n_labels = image_max + 1
+    else:
+        if isinstance(max_label, bool) or int(max_label) != max_label or max_label < 0:
+            raise ValueError(f"max_label must be an integer >= 0, got {max_label!r}")
+        if image_max > max_label:
+            raise ValueError(f"labels holds label {image_max} > max_label={max_label}")
+        n_labels = int(max_label) + 1
+
+    flat = image.ravel()
+    if not np.can_cast(flat.dtype, np.intp):
+        # bincount only takes indices that cast safely to intp (uint64 does not); the values
+        # were checked to be small and non-negative above.
+        flat = flat.astype(np.intp)
+    area = np.bincount(flat, minlength=n_labels)
+    area[0] = 0
+    if image.size:
+        row_w, row_sq_w, col_w, col_sq_w = _coordinate_weights(height_px, width_px)
+        height = _extent_px(
+            area,
+            np.bincount(flat, weights=row_w, minlength=n_labels),
+            np.bincount(flat, weights=row_sq_w, minlength=n_labels),
+        )
+        width = _extent_px(
+            area,
+            np.bincount(flat, weights=col_w, minlength=n_labels),
+            np.bincount(flat, weights=col_sq_w, minlength=n_labels),
+        )
+        touches = [
+            _edge_flags(image[:, 0], n_labels),
+            _edge_flags(image[:, -1], n_labels),
+            _edge_flags(image[0, :], n_labels),
+            _edge_flags(image[-1, :], n_labels),
+        ]
+    else:
+        height = np.full(n_labels, np.nan)
+        width = np.full(n_labels, np.nan)
+        touches = [np.zeros(n_labels, dtype=bool) for _ in range(4)]
+
+    arrays = [area.astype(np.int64), height, width, *touches]
+    for array in arrays:
+        array.flags.writeable = False
+    return LabelScales(*arrays)

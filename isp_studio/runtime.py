@@ -1,0 +1,196 @@
+"""The closed loop without any UI: world step + camera + pipeline + metrics.
+
+`Session(params, scenario, seed)` owns one world, the pipeline state and the run's metrics; one
+`tick()` is one control period. The studio runs a Session on its sim thread; `isp-studio run`,
+`isp-studio check` and the tests run it headless. Nothing here imports viser.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import sim2d
+from .isp.control import Command
+from .isp.frame import Frame
+from .isp.params import Params
+from .isp.pipeline import PipelineOutput, PipelineState, initial_state, run_pipeline
+
+#: τ_true window over which `tau_rel_error_median` is taken (DESIGN.md: 0 < τ_true <= 10 s).
+TAU_ERROR_MAX_S = 10.0
+
+#: Metric keys of `Metrics.to_dict`, in the order `isp-studio run --json` prints them.
+METRIC_KEYS = (
+    "scenario",
+    "preset",
+    "seed",
+    "agents",
+    "collisions",
+    "reached_goal",
+    "time_to_goal_s",
+    "min_ttc_s",
+    "min_clearance_m",
+    "path_length_m",
+    "frames",
+    "sim_time_s",
+    "wall_time_s",
+    "pipeline_ms_median",
+    "pipeline_ms_p95",
+    "tau_rel_error_median",
+)
+
+
+@dataclass
+class Metrics:
+    """What one run achieved so far. Owned and updated by the Session's thread."""
+
+    scenario: str
+    preset: str
+    seed: int
+    agents: int | None
+    collisions: int = 0
+    reached_goal: bool = False
+    time_to_goal_s: float = math.inf
+    min_ttc_s: float = math.inf
+    min_clearance_m: float = math.inf
+    path_length_m: float = 0.0
+    frames: int = 0
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    pipeline_ms: list[float] = field(default_factory=list)
+    tau_rel_errors: list[float] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The metrics with the keys of METRIC_KEYS (non-finite numbers stay floats)."""
+        ms = np.asarray(self.pipeline_ms) if self.pipeline_ms else np.array([math.nan])
+        errors = self.tau_rel_errors
+        return {
+            "scenario": self.scenario,
+            "preset": self.preset,
+            "seed": self.seed,
+            "agents": self.agents,
+            "collisions": self.collisions,
+            "reached_goal": self.reached_goal,
+            "time_to_goal_s": self.time_to_goal_s,
+            "min_ttc_s": self.min_ttc_s,
+            "min_clearance_m": self.min_clearance_m,
+            "path_length_m": self.path_length_m,
+            "frames": self.frames,
+            "sim_time_s": self.sim_time_s,
+            "wall_time_s": self.wall_time_s,
+            "pipeline_ms_median": float(np.median(ms)),
+            "pipeline_ms_p95": float(np.percentile(ms, 95)),
+            "tau_rel_error_median": float(np.median(errors)) if errors else math.nan,
+        }
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One tick's results, immutable, handed to whoever displays them."""
+
+    frame: Frame
+    output: PipelineOutput
+    command: Command
+    snapshot: sim2d.WorldSnapshot
+    metrics: dict[str, Any]
+
+
+class Session:
+    """One closed-loop run: a world, the pipeline state and the metrics.
+
+    Args:
+        params: the parameter snapshot; replace it between ticks with `set_params`.
+        scenario: one of `sim2d.SCENARIOS`.
+        seed: seeds the world's one generator: same seed, same run, bit for bit.
+        agents: agent count for scenarios that take one (crowd).
+        preset: the preset name, for the metrics only.
+        full: build the full-frame fields every tick (the studio) or only the band (headless).
+
+    Raises:
+        sim2d.UnknownScenarioError: for an unknown scenario.
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        scenario: str,
+        seed: int = 0,
+        *,
+        agents: int | None = None,
+        preset: str = "default",
+        full: bool = False,
+    ) -> None:
+        self.scenario = scenario
+        self.seed = seed
+        self.agents = agents
+        self.full = full
+        self._params = params
+        self.world = sim2d.make_world(scenario, seed=seed, params=params, agents=agents)
+        self._state: PipelineState = initial_state(params.perception.window_frames)
+        self.metrics = Metrics(scenario=scenario, preset=preset, seed=seed, agents=agents)
+        self.last: Tick | None = None
+
+    @property
+    def params(self) -> Params:
+        """The parameter snapshot the next tick uses."""
+        return self._params
+
+    def set_params(self, params: Params) -> None:
+        """Use `params` from the next tick on (the world takes its vehicle and camera parts)."""
+        self._params = params
+        self.world.set_params(params)
+
+    @property
+    def done(self) -> bool:
+        """The goal is reached or the scenario's time limit has passed."""
+        return self.world.done
+
+    def tick(self) -> Tick:
+        """Render the camera, run the pipeline, apply the command and step the world once."""
+        start = time.perf_counter()
+        params = self._params
+        frame = self.world.frame()
+        output = run_pipeline(frame, params, self._state, full=self.full)
+        self._state = output.state
+        command = output.command
+        self.world.step(command.steer_rad, command.accel)
+        self._update_metrics(frame, output)
+        self.metrics.wall_time_s += time.perf_counter() - start
+        tick = Tick(
+            frame=frame,
+            output=output,
+            command=command,
+            snapshot=self.world.snapshot() if self.full else None,  # type: ignore[arg-type]
+            metrics=self.metrics.to_dict() if self.full else {},
+        )
+        self.last = tick
+        return tick
+
+    def run(self, *, duration_s: float | None = None) -> dict[str, Any]:
+        """Tick until done (or `duration_s` of simulated time) and return the metrics dict."""
+        limit = math.inf if duration_s is None else duration_s
+        while not self.done and self.metrics.sim_time_s < limit - 1e-9:
+            self.tick()
+        return self.metrics.to_dict()
+
+    def _update_metrics(self, frame: Frame, output: PipelineOutput) -> None:
+        m, world = self.metrics, self.world
+        m.frames += 1
+        m.sim_time_s = world.t_s
+        m.collisions = world.collisions
+        m.path_length_m = world.path_length_m
+        m.pipeline_ms.append(output.timings_ms["total"])
+        m.min_ttc_s = min(m.min_ttc_s, world.true_ttc_s())
+        m.min_clearance_m = min(m.min_clearance_m, world.clearance_m())
+        if world.reached_goal and not m.reached_goal:
+            m.reached_goal = True
+            m.time_to_goal_s = world.t_s
+        for label, tau_true in frame.true_tau_s.items():
+            if 0.0 < tau_true <= TAU_ERROR_MAX_S and label < output.tau_s.shape[0]:
+                # Every estimate counts, an infinite one and the first-seen placeholder too.
+                estimate = float(output.tau_s[label])
+                m.tau_rel_errors.append(abs(estimate - tau_true) / tau_true)

@@ -62,12 +62,17 @@ class Metrics:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     pipeline_ms: list[float] = field(default_factory=list)
-    tau_rel_errors: list[float] = field(default_factory=list)
+    #: (τ_true, τ_est) of every visible approaching object with 0 < τ_true <= 10 s, per frame.
+    tau_pairs: list[tuple[float, float]] = field(default_factory=list)
+
+    def tau_rel_error_median(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> float:
+        """Median of |τ_est − τ_true|/τ_true over the pairs with lo_s < τ_true <= hi_s."""
+        errors = [abs(est - true) / true for true, est in self.tau_pairs if lo_s < true <= hi_s]
+        return float(np.median(errors)) if errors else math.nan
 
     def to_dict(self) -> dict[str, Any]:
         """The metrics with the keys of METRIC_KEYS (non-finite numbers stay floats)."""
         ms = np.asarray(self.pipeline_ms) if self.pipeline_ms else np.array([math.nan])
-        errors = self.tau_rel_errors
         return {
             "scenario": self.scenario,
             "preset": self.preset,
@@ -84,7 +89,7 @@ class Metrics:
             "wall_time_s": self.wall_time_s,
             "pipeline_ms_median": float(np.median(ms)),
             "pipeline_ms_p95": float(np.percentile(ms, 95)),
-            "tau_rel_error_median": float(np.median(errors)) if errors else math.nan,
+            "tau_rel_error_median": self.tau_rel_error_median(),
         }
 
 
@@ -192,5 +197,4 @@ class Session:
         for label, tau_true in frame.true_tau_s.items():
             if 0.0 < tau_true <= TAU_ERROR_MAX_S and label < output.tau_s.shape[0]:
                 # Every estimate counts, an infinite one and the first-seen placeholder too.
-                estimate = float(output.tau_s[label])
-                m.tau_rel_errors.append(abs(estimate - tau_true) / tau_true)
+                m.tau_pairs.append((tau_true, float(output.tau_s[label])))

@@ -14,12 +14,13 @@ rate of the pixel whose potential was taken. No stage produces NaN.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
 
 from .camera import PinholeCamera
-from .transforms import ShapeParams, soft_constraint
+from .transforms import ShapeParams, _as_float64, _result_dtype
 
 BandReduce = Literal["min", "mean"]
 EdgePolicy = Literal["open", "blocked"]
@@ -101,7 +102,7 @@ def band_rows(height_px: int, *, horizon_frac: float, band_height_frac: float) -
 
 def erosion_width_px(width_px: int, *, erosion_width_frac: float) -> int:
     """The odd erosion window nearest `erosion_width_frac`·W (at least 1)."""
-    k = int(round(erosion_width_frac * width_px / 2))
+    k = round(erosion_width_frac * width_px / 2)
     return 2 * max(k, 0) + 1
 
 
@@ -132,8 +133,14 @@ def reduce_band(
             f"and {band_rate.shape}"
         )
     if how == "min":
-        rows = np.argmin(band_potential, axis=0)
         cols = np.arange(band_potential.shape[1])
+        lowest = band_potential.min(axis=0)
+        if np.isnan(lowest).any():  # argmin's rule: the first NaN of the column
+            rows = np.argmin(band_potential, axis=0)
+        else:
+            # The first row holding the column's minimum, which is what argmin returns; a
+            # reduction plus a comparison is faster than argmin along the strided axis 0.
+            rows = np.argmax(band_potential == lowest, axis=0)
         return band_potential[rows, cols], band_rate[rows, cols]
     if how == "mean":
         potential = band_potential.mean(axis=0)
@@ -162,16 +169,44 @@ def erode_profile(
     if k == 0:
         return potential.copy(), rate.copy()
     pad_value = np.inf if edge == "open" else -np.inf
-    padded = np.pad(potential, k, constant_values=pad_value)
-    padded_rate = np.pad(rate, k, constant_values=0.0)
-    windows = np.lib.stride_tricks.sliding_window_view(padded, width_px)
+    if potential.ndim != 1 or rate.shape != potential.shape:
+        padded = np.pad(potential, k, constant_values=pad_value)
+        padded_rate = np.pad(rate, k, constant_values=0.0)
+        windows = np.lib.stride_tricks.sliding_window_view(padded, width_px)
+        nearest_first = windows[:, _nearest_first_offsets(k) + k]
+    else:
+        # The same windows, gathered with a cached index instead of rebuilt each call: the
+        # bookkeeping cost more than the argmin itself on a W-long profile.
+        n = potential.shape[0]
+        padded = np.empty(n + 2 * k, dtype=potential.dtype)
+        padded[:k] = pad_value
+        padded[k : n + k] = potential
+        padded[n + k :] = pad_value
+        padded_rate = np.zeros(n + 2 * k, dtype=rate.dtype)
+        padded_rate[k : n + k] = rate
+        nearest_first = padded[_window_index(n, k)]
     # Visit the window from its centre outwards so that argmin's "first minimum" is the nearest
     # one: the rate then comes from the hazard closest to the column.
-    offsets = np.array(sorted(range(-k, k + 1), key=lambda o: (abs(o), o)))
-    nearest_first = windows[:, offsets + k]
+    offsets = _nearest_first_offsets(k)
     pick = offsets[np.argmin(nearest_first, axis=1)]
     source = np.arange(potential.shape[0]) + k + pick
     return padded[source], padded_rate[source]
+
+
+@lru_cache(maxsize=8)
+def _nearest_first_offsets(k: int) -> np.ndarray:
+    """Window offsets -k..k ordered by distance from the centre, the left one first on ties."""
+    offsets = np.array(sorted(range(-k, k + 1), key=lambda o: (abs(o), o)), dtype=np.intp)
+    offsets.flags.writeable = False
+    return offsets
+
+
+@lru_cache(maxsize=8)
+def _window_index(n: int, k: int) -> np.ndarray:
+    """(n, 2k+1) indices into the k-padded profile: row i is column i's window, nearest first."""
+    index = np.arange(n, dtype=np.intp)[:, np.newaxis] + (k + _nearest_first_offsets(k))
+    index.flags.writeable = False
+    return index
 
 
 def control_set(
@@ -185,12 +220,18 @@ def control_set(
     erosion_width_px: int = 1,
     erosion_edge: EdgePolicy = "open",
     column_weights: np.ndarray | None = None,
+    brake_width_px: int | None = None,
 ) -> ControlSet:
     """Algorithm 1: the allowed accelerations per column from the horizon band of F.
 
     The band (h, W) is weighted per column (Lemma 2; weights finite and > 0), reduced per
     column, eroded with w_θ, and each column's u = k_p·p + k_d·ṗ is mapped to
     a_max = C_s(u; Γ_u). A `-inf` column allows only `accel_shape.range_min` (full brake).
+
+    `brake_width_px` (odd, >= erosion_width_px) computes a_max on a wider erosion than the
+    steering profile: an object crossing on a collision course keeps a constant bearing off
+    the path until contact, so the acceleration must see hazards wider than the steering
+    margin. None uses the steering erosion, as the report does.
 
     Reference: report Algorithm 1.
     """
@@ -204,11 +245,17 @@ def control_set(
     eroded_potential, eroded_rate = erode_profile(
         potential, rate, width_px=erosion_width_px, edge=erosion_edge
     )
-    finite = np.isfinite(eroded_potential)
-    u = np.zeros_like(eroded_potential)
+    if brake_width_px is None or brake_width_px == erosion_width_px:
+        brake_potential, brake_rate = eroded_potential, eroded_rate
+    else:
+        brake_potential, brake_rate = erode_profile(
+            potential, rate, width_px=brake_width_px, edge=erosion_edge
+        )
+    finite = np.isfinite(brake_potential)
+    u = np.zeros_like(brake_potential)
     # Only finite columns get a u: k_p·(-inf) would be NaN for k_p = 0.
-    u[finite] = k_p * eroded_potential[finite] + k_d * eroded_rate[finite]
-    a_max, _ = soft_constraint(u, accel_shape)
+    u[finite] = k_p * brake_potential[finite] + k_d * brake_rate[finite]
+    a_max = _soft_potential(u, accel_shape)
     a_max = np.where(finite, a_max, accel_shape.range_min)
     return ControlSet(
         band_potential=potential,
@@ -250,14 +297,19 @@ def sd_control(
     width = cset.eroded_potential.shape[0]
     if width != camera.width_px:
         raise ValueError(f"profile has {width} columns, camera has {camera.width_px}")
-    bearings = camera.bearings()
+    bearings = _bearings(camera)
     half_fov = float(bearings[0]) + float(np.arctan(0.5 / camera.fx_px))
     in_view = abs(desired_bearing_rad) <= half_fov
     desired_column = int(camera.column_of_bearing(desired_bearing_rad))
 
     offset_deg = np.degrees(np.abs(bearings - desired_bearing_rad))
-    guidance_bias, _ = soft_constraint(-guidance_gain * offset_deg, soft_shape)
-    control_set_bias, _ = soft_constraint(control_set_gain * cset.a_max, soft_shape)
+    guidance_bias = _soft_potential(-guidance_gain * offset_deg, soft_shape)
+    if control_set_gain == 0.0 and np.isfinite(cset.a_max).all():
+        # 0·a_max is ±0 in every column, and C_s(+0) = C_s(-0) (a zero's sign cannot survive
+        # the translation and the scaling by -α): the bias is one constant (the default case).
+        control_set_bias = np.full(width, _soft_potential(np.zeros(1), soft_shape)[0])
+    else:
+        control_set_bias = _soft_potential(control_set_gain * cset.a_max, soft_shape)
     h_profile = cset.eroded_potential + guidance_bias + control_set_bias
 
     finite = np.isfinite(h_profile)
@@ -291,3 +343,51 @@ def sd_control(
         blocked=False,
     )
     return Decision(command, guidance_bias, control_set_bias, h_profile, tied)
+
+
+@lru_cache(maxsize=8)
+def _bearings(camera: PinholeCamera) -> np.ndarray:
+    """`camera.bearings()`, cached per (frozen) camera; read-only."""
+    bearings = camera.bearings()
+    bearings.flags.writeable = False
+    return bearings
+
+
+def _soft_potential(value: np.ndarray, shape: ShapeParams) -> np.ndarray:
+    """`soft_constraint(value, shape)[0]` for an array: the potential without the rate.
+
+    The controller never reads the rates of its bias profiles and of a_max, and computing them
+    was half of `soft_constraint`'s cost; on a W-long profile the cost is the number of numpy
+    calls, not the arithmetic. This repeats `soft_constraint`'s float64 operations in the same
+    order and rounds like its `_finish`, so the potential is bit-identical
+    (`tests/test_fastpath.py` compares the two on random inputs, NaN and ±inf included).
+    """
+    out_dtype = _result_dtype(value)
+    v = _as_float64(value, "value")
+    lo, hi = shape.range_min, shape.range_max
+    mid = 0.5 * lo + 0.5 * hi
+    unknown = np.isnan(v)
+    any_unknown = bool(unknown.any())
+    with np.errstate(over="ignore", under="ignore"):
+        z = v - shape.translation
+        z -= mid
+        z *= -shape.alpha
+        if any_unknown:
+            z[unknown] = 0.0
+        e = np.exp(-np.abs(z))
+        softplus = np.maximum(z, 0.0)
+        softplus += np.log1p(e)
+        softplus /= -shape.beta
+        g = np.exp(softplus)
+        potential = lo * (1.0 - g)
+        potential += hi * g
+        if any_unknown:
+            potential[unknown] = lo
+        # transforms._finish, potential channel: round to the result dtype, clip into the
+        # range brought into that dtype's finite range.
+        potential = potential.astype(out_dtype, copy=False)
+    big = float(np.finfo(out_dtype).max)
+    floor = min(max(lo, -big), big)
+    ceiling = min(max(hi, -big), big)
+    np.clip(potential, out_dtype.type(floor), out_dtype.type(ceiling), out=potential)
+    return potential

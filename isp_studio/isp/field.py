@@ -70,9 +70,7 @@ class ISPField:
     def __init__(self, potential: ArrayLike, rate: ArrayLike | None = None) -> None:
         potential_arr = _as_field_array(potential, "potential", None)
         if potential_arr.ndim == 0:
-            raise ISPFieldError(
-                "ISP fields are image-shaped arrays (H, W); got a 0-d potential"
-            )
+            raise ISPFieldError("ISP fields are image-shaped arrays (H, W); got a 0-d potential")
         if rate is None:
             rate_arr = np.zeros_like(potential_arr)
         else:
@@ -250,8 +248,7 @@ class ISPField:
         if not ((weights > 0).all() and np.isfinite(weights).all()):
             raise ISPFieldError(
                 "ISP fields may only be multiplied elementwise by weights that are finite and "
-                "> 0 everywhere (Lemma 2, requirement 3): w holds "
-                + _describe_bad_weights(weights)
+                "> 0 everywhere (Lemma 2, requirement 3): w holds " + _describe_bad_weights(weights)
             )
         # The product is formed in the promoted dtype (a float64 weight may be tiny or huge for
         # float32) and rounded back to the field's dtype by `_finish`.
@@ -345,6 +342,23 @@ def _finish(potential: NDArray[Any], rate: NDArray[Any], dtype: np.dtype) -> ISP
     np.minimum(potential, big, out=potential)
     np.clip(rate, -big, big, out=rate)
     rate[np.isneginf(potential)] = 0.0
+    field = object.__new__(ISPField)
+    _init(field, potential, rate)
+    return field
+
+
+def _trusted(potential: NDArray[Any], rate: NDArray[Any]) -> ISPField:
+    """Wrap two arrays that satisfy the field invariants by construction, without checking.
+
+    For producers that can prove validity more cheaply than the O(H*W) checks of the public
+    constructor (several full-frame passes and two copies): the pipeline gathers both channels
+    from per-label tables that `hard_constraint` guarantees to be NaN- and `+inf`-free with a
+    finite rate that is 0 wherever the potential is `-inf`, so every gathered pixel is valid.
+
+    The caller guarantees: both arrays are fresh (owned by nobody else), of the same shape and
+    float dtype, the potential finite or `-inf`, the rate finite and 0 where the potential is
+    `-inf`. Both are frozen in place.
+    """
     field = object.__new__(ISPField)
     _init(field, potential, rate)
     return field

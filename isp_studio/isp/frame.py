@@ -19,6 +19,8 @@ class Frame:
         desired_bearing_rad: θ_d, bearing of the goal, positive to the left.
         desired_accel: a_d, normalised acceleration the guidance asks for.
         speed_mps: the ego's forward speed (for display and metrics only).
+        heading_rad: the ego's heading from odometry; the pipeline uses it only to take the
+            ego's own rotation out of the image motion of objects.
         true_tau_s: ground-truth τ [s] per label id (depth / closing speed along the optical
             axis), for labels in view; only metrics read it, never the pipeline.
     """
@@ -30,4 +32,5 @@ class Frame:
     desired_bearing_rad: float = 0.0
     desired_accel: float = 0.0
     speed_mps: float = 0.0
+    heading_rad: float = 0.0
     true_tau_s: dict[int, float] = field(default_factory=dict)

@@ -21,7 +21,7 @@ from .transforms import ShapeParams
 BandReduce = Literal["min", "mean"]
 EdgePolicy = Literal["open", "blocked"]
 FirstSeenPolicy = Literal["block", "ignore"]
-TauEstimator = Literal["two_frame", "least_squares"]
+TauEstimator = Literal["two_frame", "least_squares", "least_squares_accel"]
 
 
 @dataclass(frozen=True)
@@ -238,6 +238,16 @@ class ControlParams(_Section):
         0.10, Spec("width of the erosion window w_θ, as a fraction of the image width", lo=0.0,
                    hi=1.0, step=0.01)
     )
+    brake_width_frac: float = param(
+        0.10, Spec("width of the erosion a_max is computed on (at least erosion_width_frac): "
+                   "hazards this wide around a column limit its acceleration", lo=0.0, hi=1.0,
+                   step=0.01)
+    )
+    course_margin: float = param(
+        2.0, Spec("an object whose predicted miss distance at contact is below this many of its "
+                  "half-widths is on a collision course and limits the acceleration in every "
+                  "column (0 = off)", lo=0.0, hi=20.0, step=0.1)
+    )
     erosion_edge: str = param(
         "open", Spec("columns beyond the image edge: ignored (open) or -inf (blocked)",
                      choices=("open", "blocked"))
@@ -270,12 +280,13 @@ class PerceptionParams(_Section):
     """τ from the change of scale of segmented objects."""
 
     estimator: str = param(
-        "least_squares",
-        Spec("τ estimator: two-frame s/ṡ − Δt, or a least-squares fit of 1/s over a window",
-             choices=("two_frame", "least_squares")),
+        "least_squares_accel",
+        Spec("τ estimator: two-frame s/ṡ − Δt; a least-squares line through 1/s (constant "
+             "closing speed); or a parabola (constant closing acceleration) over the window",
+             choices=("two_frame", "least_squares", "least_squares_accel")),
     )
     window_frames: int = param(
-        12, Spec("frames in the least-squares window", lo=2, hi=60, step=1)
+        45, Spec("frames in the least-squares window", lo=2, hi=120, step=1)
     )
     first_seen: str = param(
         "block", Spec("τ of a label seen for the first time: block it (τ = 0, fail safe) or "

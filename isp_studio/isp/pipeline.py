@@ -8,12 +8,21 @@ it never mutates its inputs.
 Cost: everything before the gather works per label, not per pixel: C_h is evaluated once per
 label and the images are built by indexing those per-label values with the label image. With
 `full=False` only the band rows are gathered (the path used when nothing is displayed).
+
+The full-frame work is one comparison pass that encodes the label image as horizontal runs of
+equal labels (`tau._label_runs`), one scan of its result, and, with `full=True`, one run-wise
+fill per channel (`np.repeat`) that writes each output pixel once. Everything else is O(runs),
+O(labels) or O(width). The fields are wrapped without the public constructor's O(H*W)
+validation: they are gathered from C_h's per-label tables, which are valid by C_h's contract.
+`tests/test_fastpath.py` checks the result against the straightforward per-pixel computation.
+Measured costs: `benchmarks/RESULTS.md`.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -27,17 +36,19 @@ from .control import (
     sd_control,
     yaw_decay_weights,
 )
-from .field import ISPField
+from .course import COURSE_WINDOW_FRAMES, band_centroids, bearing_rate, miss_ratio
+from .field import ISPField, _trusted
+from .field import _finish as _round_field
 from .frame import Frame
-from .params import Params
+from .params import Params, ShapeSection
 from .tau import (
     LabelScales,
+    _measure_label_runs,
     braking_adequate,
-    measure_label_scales,
     tau_from_scale_history,
     tau_rate,
 )
-from .transforms import hard_constraint
+from .transforms import ShapeParams, hard_constraint, soft_constraint
 
 #: Labels a state has room for before it grows (it grows by doubling, never shrinks).
 _INITIAL_LABELS = 64
@@ -51,11 +62,14 @@ class PipelineState:
         scale_history: (K, L) scale per frame, oldest first, NaN where not measured.
         tau_s: (L,) the previous frame's τ per label (NaN where none).
         frames: number of frames run so far.
+        bearing_history: (COURSE_WINDOW_FRAMES, L) heading-stabilised bearing of each label's
+            centre in the band, oldest first, NaN where absent (see `course`).
     """
 
     scale_history: np.ndarray
     tau_s: np.ndarray
     frames: int = 0
+    bearing_history: np.ndarray | None = None
 
 
 def initial_state(window_frames: int = 12, labels: int = _INITIAL_LABELS) -> PipelineState:
@@ -81,6 +95,8 @@ class PipelineOutput:
         control_set: Algorithm 1's result.
         decision: Algorithm 2's result, with the command.
         timings_ms: wall time of each stage, in milliseconds.
+        on_course: (L,) bool, labels on a collision course; their hazard caps the
+            acceleration of every column (`course`).
     """
 
     state: PipelineState
@@ -94,6 +110,7 @@ class PipelineOutput:
     control_set: ControlSet
     decision: Decision
     timings_ms: dict[str, float]
+    on_course: np.ndarray | None = None
 
     @property
     def command(self):  # -> Command
@@ -118,7 +135,14 @@ def _grown(state: PipelineState, labels: int, window: int) -> PipelineState:
         history = grown
     if tau.shape[0] != size:
         tau = np.concatenate([tau, np.full(size - tau.shape[0], np.nan)])
-    return PipelineState(history, tau, state.frames)
+    bearings = state.bearing_history
+    if bearings is None:
+        bearings = np.full((COURSE_WINDOW_FRAMES, size), np.nan)
+    elif bearings.shape[1] != size:
+        bearings = np.concatenate(
+            [bearings, np.full((bearings.shape[0], size - bearings.shape[1]), np.nan)], axis=1
+        )
+    return PipelineState(history, tau, state.frames, bearings)
 
 
 def estimate_tau(
@@ -133,11 +157,14 @@ def estimate_tau(
     A label is measured when it is at least `min_scale_px` tall and its vertical extent is not
     cut by the top or bottom image edge (the height is the scale; see `tau.LabelScales`).
     A label with a measurement but no history is handled by `perception.first_seen`: "block"
-    sets τ = 0 (inside any hard range that starts at 0: fail safe), "ignore" sets +inf. A cut
-    label keeps counting down from its last τ (τ - Δt), or is blocked if it never had one.
+    sets τ = 0 (inside any hard range that starts at 0: fail safe), "ignore" sets +inf.
+    A label cut by the top or bottom edge is blocked (τ = 0): with a level camera that only
+    happens when it is nearer than fx·mount_height/(H/2) (1.3 m for the default camera), and
+    its scale then says nothing about its motion.
     """
     perception = params.perception
-    window = perception.window_frames if perception.estimator == "least_squares" else 2
+    window = 2 if perception.estimator == "two_frame" else perception.window_frames
+    degree = 2 if perception.estimator == "least_squares_accel" else 1
     count = scales.area_px.shape[0]
     state = _grown(state, count, window)
     size = state.tau_s.shape[0]
@@ -154,22 +181,19 @@ def estimate_tau(
 
     history = np.concatenate([state.scale_history[1:], scale[None, :]], axis=0)
     tau = np.full(size, np.inf)
-    fitted = tau_from_scale_history(history[:, measured], dt_s)
+    fitted = tau_from_scale_history(history[:, measured], dt_s, degree=degree)
     tau[measured] = fitted
 
     first_seen = measured & np.isnan(tau)
     tau[first_seen] = 0.0 if perception.first_seen == "block" else np.inf
-    prev = state.tau_s
-    countdown = visible & cut
-    with_prev = countdown & np.isfinite(prev)
-    tau[with_prev] = np.maximum(prev[with_prev] - dt_s, 0.0)
-    tau[countdown & ~with_prev] = 0.0
+    tau[visible & cut] = 0.0
     tau[0] = np.inf
+    prev = state.tau_s
 
     rate = tau_rate(tau, prev, dt_s)
     rate[first_seen] = 0.0
     remembered = np.where(visible, tau, np.nan)
-    return tau, rate, PipelineState(history, remembered, state.frames + 1)
+    return tau, rate, PipelineState(history, remembered, state.frames + 1, state.bearing_history)
 
 
 def run_pipeline(
@@ -190,62 +214,81 @@ def run_pipeline(
     start = time.perf_counter()
     labels = frame.labels
     height, width = labels.shape
-    camera = PinholeCamera.from_hfov(width, height, params.camera.hfov_deg)
+    control = params.control
+    camera, weights = _camera_and_weights(
+        width, height, params.camera.hfov_deg, control.yaw_decay_left, control.yaw_decay_right
+    )
 
-    scales = measure_label_scales(labels)
+    scales, runs = _measure_label_runs(labels)
     tau, rate, next_state = estimate_tau(scales, state, params, dt_s=frame.dt_s)
     lap = time.perf_counter()
     timings["perception"] = (lap - start) * 1e3
 
     # C_h once per label; the images are lookups of these tables.
-    hard_potential, hard_rate = hard_constraint(tau, params.hard.shape(), rate)
-    table_potential = hard_potential.astype(np.float32)
-    table_rate = hard_rate.astype(np.float32)
-    band = band_rows(
-        height,
-        horizon_frac=params.control.horizon_frac,
-        band_height_frac=params.control.band_height_frac,
-    )
+    hard_potential, hard_rate = hard_constraint(tau, _shape(params.hard), rate)
+    # Rounded to float32 by the field's own overflow rule (a potential below float32's range is
+    # -inf with rate 0, a rate beyond it saturates), so that every table entry, and hence every
+    # gathered pixel, is a valid field value. A bare astype would turn such a rate into inf.
+    tables = _round_field(hard_potential, hard_rate, np.dtype(np.float32))
+    table_potential, table_rate = tables.potential, tables.rate
+    band = _band_rows(height, control.horizon_frac, control.band_height_frac)
     hard_field = None
-    if full:
-        hard_field = ISPField(np.take(table_potential, labels), np.take(table_rate, labels))
-        band_potential = hard_field.potential[band]
-        band_rate = hard_field.rate[band]
-    else:
+    if runs is None:  # An image without pixels: nothing to speed up, take the plain path.
         band_labels = labels[band]
+        if full:
+            hard_field = ISPField(np.take(table_potential, labels), np.take(table_rate, labels))
         band_potential = np.take(table_potential, band_labels)
         band_rate = np.take(table_rate, band_labels)
+    else:
+        band_runs = runs.band(band)
+        band_labels = band_runs.labels
+        if full:
+            # Valid by construction, so the O(H*W) checks of ISPField() are skipped: every
+            # pixel is a copy of an entry of `tables`, a valid field. Both channels live in one
+            # block: two separate 1.2 MB arrays per frame made glibc return and re-fault their
+            # pages every other frame (333 minor faults per frame, +0.35 ms at 640x480); one
+            # 2.4 MB block is reused in place (9 faults per frame).
+            channels = runs.gather(np.stack([table_potential, table_rate]))
+            hard_field = _trusted(channels[0], channels[1])
+            band_potential = hard_field.potential[band]
+            band_rate = hard_field.rate[band]
+        else:
+            band_potential, band_rate = band_runs.gather(np.stack([table_potential, table_rate]))
     lap2 = time.perf_counter()
     timings["fields"] = (lap2 - lap) * 1e3
 
-    control = params.control
-    weights = yaw_decay_weights(
-        camera.bearings(),
-        decay_left=control.yaw_decay_left,
-        decay_right=control.yaw_decay_right,
+    on_course, next_state = _collision_course(
+        labels[band], tau, next_state, params, camera=camera, frame=frame
     )
     cset = control_set(
         band_potential,
         band_rate,
         k_p=control.k_p,
         k_d=control.k_d,
-        accel_shape=control.accel_shape.shape(),
+        accel_shape=_shape(control.accel_shape),
         band_reduce=control.band_reduce,  # type: ignore[arg-type]
         erosion_width_px=erosion_width_px(width, erosion_width_frac=control.erosion_width_frac),
+        brake_width_px=erosion_width_px(
+            width, erosion_width_frac=max(control.brake_width_frac, control.erosion_width_frac)
+        ),
         erosion_edge=control.erosion_edge,  # type: ignore[arg-type]
         column_weights=weights,
     )
+    if on_course.any():
+        cset = replace(cset, a_max=np.minimum(cset.a_max, _course_accel_cap(
+            hard_potential[on_course], hard_rate[on_course], params
+        )))
     decision = sd_control(
         cset,
         camera=camera,
         desired_bearing_rad=frame.desired_bearing_rad,
         desired_accel=frame.desired_accel,
-        soft_shape=params.soft.shape(),
+        soft_shape=_shape(params.soft),
         guidance_gain=control.guidance_gain,
         control_set_gain=control.control_set_gain,
         inertia=control.inertia,
     )
-    adequate = _braking_adequate_in_band(labels[band], tau, rate)
+    adequate = _braking_adequate_in_band(band_labels, tau, rate)
     decision = replace(decision, command=replace(decision.command, braking_adequate=adequate))
     timings["control"] = (time.perf_counter() - lap2) * 1e3
     timings["total"] = (time.perf_counter() - start) * 1e3
@@ -261,15 +304,77 @@ def run_pipeline(
         control_set=cset,
         decision=decision,
         timings_ms=timings,
+        on_course=on_course,
     )
 
 
+def _collision_course(
+    band_labels: np.ndarray,
+    tau: np.ndarray,
+    state: PipelineState,
+    params: Params,
+    *,
+    camera: PinholeCamera,
+    frame: Frame,
+) -> tuple[np.ndarray, PipelineState]:
+    """(L,) bool, the labels on a collision course (`course.miss_ratio`), and the next state."""
+    size = tau.shape[0]
+    u, half_width = band_centroids(band_labels, labels=size, camera=camera)
+    bearing = np.arctan(u) + frame.heading_rad
+    history = np.concatenate([state.bearing_history[1:], bearing[None, :]], axis=0)
+    rate = bearing_rate(history, frame.dt_s)
+    miss = miss_ratio(tau, u, half_width, rate)
+    on_course = np.abs(np.nan_to_num(miss, nan=np.inf)) < params.control.course_margin
+    return on_course, replace(state, bearing_history=history)
+
+
+def _course_accel_cap(potential: np.ndarray, rate: np.ndarray, params: Params) -> float:
+    """The largest acceleration the hazards on a collision course allow, in any column."""
+    control = params.control
+    shape = _shape(control.accel_shape)
+    if np.isneginf(potential).any():
+        return shape.range_min
+    u = control.k_p * potential + control.k_d * rate
+    return float(np.min(soft_constraint(u, shape)[0]))
+
+
 def _braking_adequate_in_band(band_labels: np.ndarray, tau: np.ndarray, rate: np.ndarray) -> bool:
-    """Eq. (9) on the approaching label with the smallest τ in the band (True if there is none)."""
+    """Eq. (9) on the approaching label with the smallest τ in the band (True if there is none).
+
+    `band_labels` holds every label of the band at least once (the band's pixels or runs).
+    """
     present = np.zeros(tau.shape[0], dtype=bool)
-    present[np.unique(band_labels)] = True
+    present[band_labels] = True  # a presence mask: no sort, unlike np.unique
     approaching = present & np.isfinite(tau) & (tau > 0)
     if not approaching.any():
         return True
     urgent = np.flatnonzero(approaching)[np.argmin(tau[approaching])]
     return bool(braking_adequate(rate[urgent]))
+
+
+# Per-parameter constants, cached: a run uses one camera and a few parameter snapshots, and
+# rebuilding them every frame (dataclass validation, W transcendental calls) cost more than the
+# per-label work. The sections are frozen and hashable; the cached arrays are read-only.
+
+
+@lru_cache(maxsize=16)
+def _band_rows(height_px: int, horizon_frac: float, band_height_frac: float) -> slice:
+    """`band_rows`, cached per image height and band parameters."""
+    return band_rows(height_px, horizon_frac=horizon_frac, band_height_frac=band_height_frac)
+
+
+@lru_cache(maxsize=16)
+def _shape(section: ShapeSection) -> ShapeParams:
+    """`section.shape()`, cached per (immutable) section."""
+    return section.shape()
+
+
+@lru_cache(maxsize=16)
+def _camera_and_weights(
+    width_px: int, height_px: int, hfov_deg: float, decay_left: float, decay_right: float
+) -> tuple[PinholeCamera, np.ndarray]:
+    """The camera for this image size and its per-column yaw-decay weights (read-only)."""
+    camera = PinholeCamera.from_hfov(width_px, height_px, hfov_deg)
+    weights = yaw_decay_weights(camera.bearings(), decay_left=decay_left, decay_right=decay_right)
+    weights.flags.writeable = False
+    return camera, weights

@@ -21,9 +21,9 @@ Contracts:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from functools import lru_cache
+from dataclasses import dataclass, fields, replace
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -107,7 +107,12 @@ def tau_from_scale(scale: ArrayLike, prev_scale: ArrayLike, dt_s: float) -> np.n
     return tau[()]
 
 
-def tau_from_scale_history(scales: ArrayLike, dt_s: float) -> np.ndarray:
+def tau_from_scale_history(
+    scales: ArrayLike,
+    dt_s: float,
+    *,
+    degree: int = 1,
+) -> np.ndarray:
     """Least-squares τ [s] per label from a window of (noisy, e.g. pixel-quantised) scales.
 
     Under a constant closing speed the inverse scale q = 1/s is linear in time (q ∝ Z, see the
@@ -128,6 +133,10 @@ def tau_from_scale_history(scales: ArrayLike, dt_s: float) -> np.ndarray:
             column per label; NaN where the label was not measured in that frame; every other
             value finite and > 0. The frames are Δt apart.
         dt_s: Δt, the time between consecutive frames [s], finite and > 0.
+        degree: 1 fits a line (constant closing speed); 2 fits a parabola, exact for a
+            constant closing *acceleration* (Z, hence q, is then quadratic in t), so braking or
+            accelerating does not bias τ; labels with fewer than 3 samples fall back to the
+            line. τ = -q̂(0)/q̂'(0) either way.
 
     Returns:
         (L,) float64 τ [s]:
@@ -155,6 +164,8 @@ def tau_from_scale_history(scales: ArrayLike, dt_s: float) -> np.ndarray:
     if n_frames < 2:
         return tau
 
+    if degree not in (1, 2):
+        raise ValueError(f"degree must be 1 or 2, got {degree}")
     valid = ~np.isnan(s)
     n_valid = valid.sum(axis=0)
     fit = valid[-1] & (n_valid >= 2)
@@ -175,6 +186,12 @@ def tau_from_scale_history(scales: ArrayLike, dt_s: float) -> np.ndarray:
     s_tq = (t_dev * dq).sum(axis=0)
     slope = s_tq / s_tt  # b, inverse scale per frame
     intercept = q_now + (dq.sum(axis=0) / n - slope * t_mean)  # q̂(0)
+    if degree == 2:
+        quadratic = n >= 3
+        if quadratic.any():
+            b2, a2 = _parabola_at_now(t, dq[:, quadratic], valid[:, quadratic])
+            slope[quadratic] = b2
+            intercept[quadratic] = q_now[quadratic] + a2
 
     tau_fit = np.full(slope.shape, np.inf)
     moving = slope != 0.0
@@ -183,6 +200,26 @@ def tau_from_scale_history(scales: ArrayLike, dt_s: float) -> np.ndarray:
     tau_fit[(slope < 0.0) & (intercept <= 0.0)] = 0.0
     tau[fit] = tau_fit
     return tau
+
+
+def _parabola_at_now(
+    t: np.ndarray, dq: np.ndarray, valid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per column, the least-squares parabola dq = a + b·t + c·t² over the valid rows.
+
+    Returns (b, a): the slope and the value at t = 0 (now). Solved from the 3×3 normal
+    equations of every label at once; t is in frames, 0 at the current frame.
+    """
+    w = valid.astype(np.float64)
+    powers = [np.where(valid, t**k, 0.0).sum(axis=0) for k in range(5)]  # Σ t^k, k = 0..4
+    normal = np.empty((dq.shape[1], 3, 3))
+    for i in range(3):
+        for j in range(3):
+            normal[:, i, j] = powers[i + j]
+    rhs = np.stack([(w * t**k * dq).sum(axis=0) for k in range(3)], axis=1)
+    # Frames are distinct, so three valid samples make the system regular.
+    coeffs = np.linalg.solve(normal, rhs[..., np.newaxis])[..., 0]
+    return coeffs[:, 1], coeffs[:, 0]
 
 
 def tau_rate(tau: ArrayLike, prev_tau: ArrayLike, dt_s: float) -> np.ndarray | np.float64:
@@ -310,24 +347,6 @@ class LabelScales:
         return self.height_px
 
 
-@lru_cache(maxsize=4)
-def _coordinate_weights(height_px: int, width_px: int) -> tuple[np.ndarray, ...]:
-    """Flat (H*W,) row and column offsets and their squares, as float64 bincount weights.
-
-    The offsets are taken from the integer image centre to limit cancellation in
-    E[r²] - E[r]²; being integers, every bincount partial sum is exact below 2**53. Cached per
-    image size (read-only arrays) because every frame of a run has the same size.
-    """
-    rows = np.arange(height_px, dtype=np.float64) - height_px // 2
-    cols = np.arange(width_px, dtype=np.float64) - width_px // 2
-    row_w = np.repeat(rows, width_px)
-    col_w = np.tile(cols, height_px)
-    weights = (row_w, row_w * row_w, col_w, col_w * col_w)
-    for w in weights:
-        w.flags.writeable = False
-    return weights
-
-
 def _extent_px(area: np.ndarray, total: np.ndarray, total_sq: np.ndarray) -> np.ndarray:
     """sqrt(12*var + 1) per label from counts, sums and sums of squares; NaN where area is 0."""
     extent = np.full(area.shape, np.nan)
@@ -347,11 +366,127 @@ def _edge_flags(edge_labels: np.ndarray, n_labels: int) -> np.ndarray:
     return flags
 
 
+@dataclass(frozen=True)
+class _LabelRuns:
+    """A label image as horizontal runs of equal labels, in row-major order.
+
+    Every pixel belongs to exactly one run and every run lies in one row, so a per-label table
+    `t` becomes the image `np.repeat(t[labels], lengths).reshape(shape)`: the runs are a
+    lossless encoding of the image. Rendered scenes have a few runs per object per row (about
+    600 to 2 200 at 640x480 for 1 to 1000 crowd agents), against 307 200 pixels.
+
+    Attributes:
+        shape: (H, W) of the image.
+        rows: (R,) int64 row of each run.
+        cols: (R,) int64 first column of each run.
+        lengths: (R,) int64 pixel count of each run (>= 1; they sum to H*W).
+        labels: (R,) label of each run (intp once checked, see `_measure_label_runs`).
+    """
+
+    shape: tuple[int, int]
+    rows: np.ndarray
+    cols: np.ndarray
+    lengths: np.ndarray
+    labels: np.ndarray
+
+    def band(self, rows: slice) -> _LabelRuns:
+        """The runs of the image rows `rows` (a slice with step 1 inside the image)."""
+        start, stop = np.searchsorted(self.rows, [rows.start, rows.stop])
+        part = slice(int(start), int(stop))
+        return _LabelRuns(
+            (rows.stop - rows.start, self.shape[1]),
+            self.rows[part] - rows.start,
+            self.cols[part],
+            self.lengths[part],
+            self.labels[part],
+        )
+
+    def gather(self, table: np.ndarray) -> np.ndarray:
+        """The image `table[..., label image]`, built run by run (a fresh array).
+
+        `table` is (L,) or (C, L); the result is (H, W) or (C, H, W), one contiguous block.
+        """
+        values = table[..., self.labels]
+        return np.repeat(values, self.lengths, axis=-1).reshape(*table.shape[:-1], *self.shape)
+
+
+#: Label dtypes that `cv2.compare` takes (OpenCV depths 8U, 8S, 16U, 16S, 32S).
+_CV_COMPARABLE = frozenset(np.dtype(t) for t in (np.uint8, np.int8, np.uint16, np.int16, np.int32))
+
+
+def _label_runs(image: np.ndarray) -> _LabelRuns:
+    """The horizontal runs of a non-empty 2-D integer image (values are not checked).
+
+    `labels` of the result has the image's dtype; callers cast it to intp once the values are
+    known to be small and non-negative.
+    """
+    height_px, width_px = image.shape
+    flat = np.ascontiguousarray(image).ravel()
+    # One comparison of every pixel with its left neighbour, over the flattened image so that
+    # the pass is contiguous; the comparisons across a row boundary are then overwritten with
+    # the row starts. This and the scan for the marks are the only full-frame work.
+    marks = np.empty(flat.size, dtype=np.uint8)
+    grid = marks.reshape(height_px, width_px)
+    if flat.dtype in _CV_COMPARABLE and flat.size > 1:
+        # OpenCV's compare and findNonZero take 50 µs at 640x480 where numpy's not_equal and
+        # flatnonzero take 95 µs (benchmarks/RESULTS.md); findNonZero also yields rows and
+        # columns directly, in row-major order.
+        changed = cv2.compare(flat[1:], flat[:-1], cv2.CMP_NE, dst=marks[1:])
+        if changed is not marks[1:] and not np.shares_memory(changed, marks):
+            marks[1:] = changed.ravel()  # the binding did not write in place
+        grid[:, 0] = 1
+        points = cv2.findNonZero(grid).reshape(-1, 2)  # (x, y) pairs; OpenCV 4 adds an axis
+        cols = points[:, 0].astype(np.int64)
+        rows = points[:, 1].astype(np.int64)
+        first = rows * width_px + cols
+    else:
+        np.not_equal(flat[1:], flat[:-1], out=marks[1:].view(bool))
+        grid[:, 0] = 1
+        first = np.flatnonzero(marks)
+        rows = first // width_px
+        cols = first - rows * width_px
+    lengths = np.diff(first, append=height_px * width_px)
+    return _LabelRuns((height_px, width_px), rows, cols, lengths, flat[first])
+
+
+def _run_extents(runs: _LabelRuns, n_labels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Area, height and width per label (see `LabelScales`) from the runs.
+
+    The per-run counts, sums and sums of squares of the pixel coordinates are exact integers
+    (closed forms of arithmetic series, in int64), taken from the integer image centre like the
+    per-pixel definition. Every partial sum of the float64 bincounts below is then an integer
+    below 2**53, so the totals are exactly the per-pixel sums, in any order of summation, and
+    the extents are bit-identical to summing pixel by pixel.
+    """
+    height_px, width_px = runs.shape
+    n = runs.lengths
+    row = runs.rows - height_px // 2
+    col = runs.cols - width_px // 2
+    # Σ over the run's columns a..a+n-1 of c and c², with a = col: n·a + n(n-1)/2 and
+    # n·a² + a·n(n-1) + (n-1)n(2n-1)/6.
+    tri = n * (n - 1)
+    col_sum = n * col + tri // 2
+    col_sq_sum = n * col * col + col * tri + tri * (2 * n - 1) // 6
+    row_sum = n * row
+    row_sq_sum = row_sum * row
+
+    def per_label(weights: np.ndarray) -> np.ndarray:
+        return np.bincount(runs.labels, weights=weights.astype(np.float64), minlength=n_labels)
+
+    area = per_label(n).astype(np.int64)
+    area[0] = 0
+    height = _extent_px(area, per_label(row_sum), per_label(row_sq_sum))
+    width = _extent_px(area, per_label(col_sum), per_label(col_sq_sum))
+    return area, height, width
+
+
 def measure_label_scales(labels: ArrayLike, *, max_label: int | None = None) -> LabelScales:
     """Measure area, extents and edge contact of every label in one pass over a label image.
 
-    Costs five `np.bincount` passes over the H*W pixels plus O(L) work, independent of how
-    many labels are present: no loop over labels, nothing of size L*H or L*W.
+    Costs one comparison pass over the H*W pixels (the image as horizontal runs of equal
+    labels) plus O(runs + L) work, independent of how many labels are present: no loop over
+    labels, nothing of size L*H or L*W. The sums are exact, so the result is identical to
+    accumulating every pixel's coordinates.
 
     Args:
         labels: (H, W) integer label image (uint16 in the pipeline), 0 = nothing, values >= 0.
@@ -365,15 +500,24 @@ def measure_label_scales(labels: ArrayLike, *, max_label: int | None = None) -> 
         ValueError: if `labels` is not a 2-D integer array, holds a negative value or one above
             `max_label`, or `max_label` is negative.
     """
+    return _measure_label_runs(labels, max_label=max_label)[0]
+
+
+def _measure_label_runs(
+    labels: ArrayLike, *, max_label: int | None = None
+) -> tuple[LabelScales, _LabelRuns | None]:
+    """`measure_label_scales` and the runs it was computed from (None for an empty image)."""
     image = np.asarray(labels)
     if image.ndim != 2:
         raise ValueError(f"labels must be a 2-D (H, W) array, got shape {image.shape}")
     if not np.issubdtype(image.dtype, np.integer):
         raise ValueError(f"labels must have an integer dtype, got {image.dtype}")
-    height_px, width_px = image.shape
-    image_max = int(image.max()) if image.size else 0
-    if image.size and int(image.min()) < 0:
-        raise ValueError(f"labels must be >= 0, got {int(image.min())}")
+    runs = _label_runs(image) if image.size else None
+    # Every value of the image is the label of some run, so the runs give its min and max.
+    values = image.ravel()[:0] if runs is None else runs.labels
+    image_max = int(values.max()) if values.size else 0
+    if values.size and int(values.min()) < 0:
+        raise ValueError(f"labels must be >= 0, got {int(values.min())}")
     if max_label is None:
         n_labels = image_max + 1
     else:
@@ -383,25 +527,12 @@ def measure_label_scales(labels: ArrayLike, *, max_label: int | None = None) -> 
             raise ValueError(f"labels holds label {image_max} > max_label={max_label}")
         n_labels = int(max_label) + 1
 
-    flat = image.ravel()
-    if not np.can_cast(flat.dtype, np.intp):
-        # bincount only takes indices that cast safely to intp (uint64 does not); the values
-        # were checked to be small and non-negative above.
-        flat = flat.astype(np.intp)
-    area = np.bincount(flat, minlength=n_labels)
-    area[0] = 0
-    if image.size:
-        row_w, row_sq_w, col_w, col_sq_w = _coordinate_weights(height_px, width_px)
-        height = _extent_px(
-            area,
-            np.bincount(flat, weights=row_w, minlength=n_labels),
-            np.bincount(flat, weights=row_sq_w, minlength=n_labels),
-        )
-        width = _extent_px(
-            area,
-            np.bincount(flat, weights=col_w, minlength=n_labels),
-            np.bincount(flat, weights=col_sq_w, minlength=n_labels),
-        )
+    if runs is not None:
+        if not np.can_cast(runs.labels.dtype, np.intp):
+            # bincount and indexing take intp (uint64 does not cast safely); the values were
+            # checked to be small and non-negative above.
+            runs = replace(runs, labels=runs.labels.astype(np.intp))
+        area, height, width = _run_extents(runs, n_labels)
         touches = [
             _edge_flags(image[:, 0], n_labels),
             _edge_flags(image[:, -1], n_labels),
@@ -409,11 +540,12 @@ def measure_label_scales(labels: ArrayLike, *, max_label: int | None = None) -> 
             _edge_flags(image[-1, :], n_labels),
         ]
     else:
+        area = np.zeros(n_labels, dtype=np.int64)
         height = np.full(n_labels, np.nan)
         width = np.full(n_labels, np.nan)
         touches = [np.zeros(n_labels, dtype=bool) for _ in range(4)]
 
-    arrays = [area.astype(np.int64), height, width, *touches]
+    arrays = [area, height, width, *touches]
     for array in arrays:
         array.flags.writeable = False
-    return LabelScales(*arrays)
+    return LabelScales(*arrays), runs

@@ -88,9 +88,7 @@ class ShapeParams:
             )
 
 
-def hard_constraint(
-    value: ArrayLike, shape: ShapeParams, rate: ArrayLike = 0.0
-) -> tuple[Any, Any]:
+def hard_constraint(value: ArrayLike, shape: ShapeParams, rate: ArrayLike = 0.0) -> tuple[Any, Any]:
     """Hard constraint transform C_h and its time derivative.
 
     With t = `translation`, [c_lo, c_hi] = [`range_min`, `range_max`], v = `value`,
@@ -135,39 +133,51 @@ def hard_constraint(
     t, alpha, beta = shape.translation, shape.alpha, shape.beta
 
     below = v < lo
-    outside = below | (v > hi)  # NaN compares false both ways, so NaN is "not outside".
-    # The distance from v to the range; it overflows to +inf only when it truly exceeds the
-    # float64 range, and d**-β = 0 is then its exact floating-point value.
+    # NaN compares false both ways, so NaN is blocked together with the closed range.
+    blocked = v > hi
+    blocked |= below
+    np.logical_not(blocked, out=blocked)
+    # The distance from v to the range: outside it exactly one of the two differences is
+    # positive (lo <= hi). It overflows to +inf only when it truly exceeds the float64 range,
+    # and d**-β = 0 is then its exact floating-point value. (In-place steps here and below
+    # save full-size temporaries.)
     with np.errstate(over="ignore"):
-        distance = np.where(below, lo - v, v - hi)
-    # Inside the range and at NaN the distance is <= 0 or NaN; a harmless 1 keeps the powers
-    # below from warning, and those pixels are overwritten with -inf afterwards.
-    distance[~outside] = 1.0
+        distance = lo - v
+        np.maximum(distance, v - hi, out=distance)
+    # On blocked pixels the distance is <= 0 or NaN; a harmless 1 keeps the powers below from
+    # warning, and those pixels are overwritten with -inf afterwards.
+    distance[blocked] = 1.0
 
     # d**-β (and α·d**-β) overflows to +inf right next to the range: the true potential is then
     # below -max and rounds to -inf. No NaN is possible: d > 0, α and β are finite and > 0.
     with np.errstate(over="ignore", under="ignore"):
-        potential = t - alpha * np.power(distance, -beta)
-        # α first, then β: α·0 and α·inf are never NaN, whereas α·β itself could overflow and
-        # then meet a 0 (v = ±inf) as inf·0.
-        slope = alpha * np.power(distance, -beta - 1.0)
-        slope *= beta
-    potential[~outside] = -np.inf
+        falloff = np.power(distance, -beta)
+        potential = falloff * -alpha
+        potential += t
+    potential[blocked] = -np.inf
 
-    # d/dt of t - α·d^-β is αβ·d^(-β-1)·ḋ, with ḋ = -v̇ below the range and +v̇ above it.
-    signed_rate = np.where(below, -v_rate, v_rate)
     potential_rate = np.zeros_like(potential)
-    # Multiply only where the result is needed: elsewhere slope may be inf and v̇ may be 0,
-    # and inf·0 would be NaN.
-    moving = np.isfinite(potential) & (signed_rate != 0.0)
-    with np.errstate(over="ignore"):
-        np.multiply(slope, signed_rate, out=potential_rate, where=moving)
+    if v_rate.any():  # The default rate 0 needs no derivative.
+        # slope = αβ·d^(-β-1) = α·d^-β/d·β, saving a second power. Never NaN: d^-β = inf only
+        # for tiny d and d = inf only with d^-β = 0, so no inf/inf; α then β one at a time,
+        # because α·β itself could overflow and then meet a 0 (v = ±inf) as inf·0.
+        with np.errstate(over="ignore", under="ignore"):
+            slope = falloff  # reused in place: the potential no longer needs it
+            slope *= alpha
+            slope /= distance
+            slope *= beta
+        # d/dt of t - α·d^-β is αβ·d^(-β-1)·ḋ, with ḋ = -v̇ below the range and +v̇ above it.
+        np.negative(slope, out=slope, where=below)
+        # Multiply only where the result is needed: elsewhere slope may be inf and v̇ may be
+        # 0, and inf·0 would be NaN.
+        moving = np.isfinite(potential)
+        moving &= v_rate != 0.0
+        with np.errstate(over="ignore"):
+            np.multiply(slope, v_rate, out=potential_rate, where=moving)
     return _finish(potential, potential_rate, out_dtype, lo=-np.inf, hi=np.inf, scalar=scalar)
 
 
-def soft_constraint(
-    value: ArrayLike, shape: ShapeParams, rate: ArrayLike = 0.0
-) -> tuple[Any, Any]:
+def soft_constraint(value: ArrayLike, shape: ShapeParams, rate: ArrayLike = 0.0) -> tuple[Any, Any]:
     """Soft constraint transform C_s, a logistic into [c_lo, c_hi], and its time derivative.
 
     With z = -α(v - t_x - c_mid) and c_mid = (c_lo + c_hi)/2:
@@ -176,9 +186,9 @@ def soft_constraint(
         dC_s/dt = (c_hi - c_lo)·(α/β)·σ(z)·(1 + e^z)^(-1/β)·v̇,   σ(z) = e^z/(1 + e^z)
 
     Evaluated in a stable form: (1 + e^z)^(-1/β) = exp(-softplus(z)/β) with
-    softplus(z) = max(z, 0) + log1p(e^-|z|), and σ from e^-|z| as well. So C_s reaches exactly
-    `range_min` at v = -inf and exactly `range_max` at v = +inf for any β (1e-3 and 1000
-    included), where its rate is 0, and nothing overflows into NaN.
+    softplus(z) = max(z, 0) + log1p(e^-|z|), and σ(z) = exp(min(z, 0) - log1p(e^-|z|)). So C_s
+    reaches exactly `range_min` at v = -inf and exactly `range_max` at v = +inf for any β (1e-3
+    and 1000 included), where its rate is 0, and nothing overflows into NaN.
 
     Edge cases:
 
@@ -214,7 +224,7 @@ def soft_constraint(
     unknown = np.isnan(v)
     # (v - t) - c_mid, never v - (t + c_mid): t + c_mid could overflow to inf and give inf - inf
     # at v = inf. When the exponent overflows to ±inf the logistic has saturated and ±inf is its
-    # exact limit.
+    # exact limit. (In-place steps here and below save full-size temporaries.)
     with np.errstate(over="ignore"):
         z = v - shape.translation
         z -= mid
@@ -222,23 +232,37 @@ def soft_constraint(
     z[unknown] = 0.0  # A harmless substitute; these pixels are overwritten below.
 
     with np.errstate(over="ignore", under="ignore"):
-        e = np.exp(-np.abs(z))  # in [0, 1]: never overflows.
-        softplus = np.maximum(z, 0.0) + np.log1p(e)  # log(1 + e^z) >= 0, +inf at z = +inf
+        # softplus(z) = log(1 + e^z) = max(z, 0) + L with L = log1p(e^-|z|) in [0, log 2];
+        # e^-|z| never overflows.
+        log_term = np.abs(z)
+        np.negative(log_term, out=log_term)
+        np.exp(log_term, out=log_term)
+        np.log1p(log_term, out=log_term)
+        g = np.maximum(z, 0.0)
+        g += log_term
         # softplus/β overflows to +inf for tiny β: exp(-inf) = 0 is the exact limit.
-        g = np.exp(softplus / -beta)  # (1 + e^z)^(-1/β), in [0, 1]
+        g /= -beta
+        np.exp(g, out=g)  # g = (1 + e^z)^(-1/β) in [0, 1]
         # The convex combination is exact at g = 0 and g = 1, unlike c_lo + (c_hi - c_lo)·g,
         # and has no (c_hi - c_lo) that could overflow.
-        potential = lo * (1.0 - g)
-        potential += hi * g
+        potential = 1.0 - g
+        potential *= lo
+        potential += g * hi
     potential[unknown] = lo
 
     potential_rate = np.zeros_like(potential)
-    if half_span > 0.0:  # A degenerate range is a constant: its rate is exactly 0.
-        sigma = np.where(z >= 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
+    # A degenerate range is a constant, and the default rate 0 needs no derivative.
+    if half_span > 0.0 and v_rate.any():
+        # σ(z) = e^z/(1 + e^z) = exp(z - softplus(z)) = exp(min(z, 0) - L): no overflow, and
+        # no inf - inf at z = ±inf (L = 0 there).
+        sigma = np.minimum(z, 0.0)
+        sigma -= log_term
+        np.exp(sigma, out=sigma)
         # Each factor keeps the product finite-or-±inf and never meets inf·0: σ·g·v̇ is finite,
         # and α, 1/β, half_span and 2 are finite and > 0.
         with np.errstate(over="ignore", under="ignore"):
-            np.multiply(sigma * g, v_rate, out=potential_rate)
+            np.multiply(sigma, g, out=potential_rate)
+            potential_rate *= v_rate
             potential_rate *= alpha
             potential_rate /= beta
             potential_rate *= half_span
@@ -309,8 +333,11 @@ def _finish(
         # clips below then put each channel back where the contract wants it.
         potential = potential.astype(dtype, copy=False)
         potential_rate = potential_rate.astype(dtype, copy=False)
-    floor = max(lo, -big) if math.isfinite(lo) else -np.inf
-    np.clip(potential, dtype.type(floor), dtype.type(min(hi, big)), out=potential)
+    # The bounds themselves are first brought into the dtype's finite range (so that, e.g., a
+    # range beyond float32 cannot make the clip produce ±inf); lo = -inf stays -inf.
+    floor = min(max(lo, -big), big) if math.isfinite(lo) else -math.inf
+    ceiling = min(max(hi, -big), big)
+    np.clip(potential, dtype.type(floor), dtype.type(ceiling), out=potential)
     np.clip(potential_rate, -big, big, out=potential_rate)
     potential_rate[np.isneginf(potential)] = 0.0
     if scalar:

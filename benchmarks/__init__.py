@@ -1,0 +1,1 @@
+"""Performance benchmarks of isp-studio (not timed tests): `python -m benchmarks [--quick]`."""

@@ -1,0 +1,99 @@
+"""Which objects are on a collision course, from the image alone.
+
+Algorithm 2 limits the acceleration by the hazards around the *chosen* column. An object that
+crosses the path on a collision course keeps a constant bearing off the path until contact
+("constant bearing, decreasing range"), so it never darkens the chosen column and the report's
+controller drives on into it. This module finds such objects with image quantities only.
+
+For an object at normalised image coordinate u = tan θ with angular half-width a (both in
+units of the focal length) and time to contact τ, its lateral offset L = u·Z and its half
+width r = a·Z give, at contact (Z → 0 after τ), the miss distance L_c = L + L̇·τ. Dividing by
+r and using Ż/Z = −1/τ:
+
+    m = L_c / r = τ · u̇ / a
+
+where u̇ is the image motion of the object's centre with the ego's own rotation taken out
+(u̇ = (1 + u²)·φ̇, φ the bearing in a heading-stabilised frame). |m| below
+`1 + r_ego/r_obj` means contact; `control.course_margin` is that threshold. A static object
+beside the path has u̇ = u/τ, so m = u/a, its offset in its own half-widths: it passes when
+that exceeds the margin. No depth is needed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import PinholeCamera
+
+#: Frames over which the bearing rate is fitted (0.5 s at 30 Hz): long enough to average
+#: pixel quantisation of the centroid, short enough to follow a turning object.
+COURSE_WINDOW_FRAMES = 15
+
+
+def band_centroids(
+    band_labels: np.ndarray, *, labels: int, camera: PinholeCamera
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per label, u = tan(bearing) of its centre column and its half-width a, in the band.
+
+    Both are in units of the focal length; NaN for labels absent from the band. The width is
+    the second-moment extent of the label's columns in the band (exact for a solid run).
+    """
+    flat = band_labels.ravel()
+    cols = np.broadcast_to(np.arange(band_labels.shape[1], dtype=np.float64),
+                           band_labels.shape).ravel()
+    count = np.bincount(flat, minlength=labels)[:labels].astype(np.float64)
+    total = np.bincount(flat, weights=cols, minlength=labels)[:labels]
+    centre = cols - camera.cx_px
+    total_sq = np.bincount(flat, weights=centre * centre, minlength=labels)[:labels]
+    present = count > 0
+    mean = np.full(labels, np.nan)
+    mean[present] = total[present] / count[present]
+    var = np.zeros(labels)
+    offset = mean[present] - camera.cx_px
+    var[present] = np.maximum(total_sq[present] / count[present] - offset * offset, 0.0)
+    width_px = np.where(present, np.sqrt(12.0 * var + 1.0), np.nan)
+    u = (camera.cx_px - (mean + 0.5)) / camera.fx_px
+    half_width = width_px / (2.0 * camera.fx_px)
+    u[0] = half_width[0] = np.nan  # label 0 is "nothing"
+    return u, half_width
+
+
+def bearing_rate(history: np.ndarray, dt_s: float) -> np.ndarray:
+    """Least-squares slope [rad/s] of each column of a (K, L) bearing history (NaN gaps).
+
+    Bearings are taken relative to the newest sample and wrapped into (−π, π], so a history
+    across the ±π seam is continuous. NaN where the newest sample or two samples are missing.
+    """
+    n_frames, n_labels = history.shape
+    valid = ~np.isnan(history)
+    n = valid.sum(axis=0)
+    fit = valid[-1] & (n >= 2)
+    rate = np.full(n_labels, np.nan)
+    if not fit.any():
+        return rate
+    h = history[:, fit]
+    v = valid[:, fit]
+    rel = np.where(v, np.angle(np.exp(1j * (h - h[-1]))), 0.0)
+    t = (np.arange(n_frames, dtype=np.float64) - (n_frames - 1))[:, np.newaxis]
+    nf = n[fit].astype(np.float64)
+    t_mean = np.where(v, t, 0.0).sum(axis=0) / nf
+    t_dev = np.where(v, t - t_mean, 0.0)
+    rate[fit] = (t_dev * rel).sum(axis=0) / (t_dev * t_dev).sum(axis=0) / dt_s
+    return rate
+
+
+def miss_ratio(
+    tau_s: np.ndarray, u: np.ndarray, half_width: np.ndarray, stabilised_rate: np.ndarray
+) -> np.ndarray:
+    """m = τ·u̇/a per label (see the module docstring); NaN where any input is missing.
+
+    Only approaching objects (0 < τ < inf) get a value.
+    """
+    m = np.full(tau_s.shape, np.nan)
+    ok = (
+        np.isfinite(tau_s) & (tau_s > 0) & np.isfinite(u) & np.isfinite(half_width)
+        & (half_width > 0) & np.isfinite(stabilised_rate)
+    )
+    u_dot = (1.0 + u[ok] ** 2) * stabilised_rate[ok]
+    m[ok] = tau_s[ok] * u_dot / half_width[ok]
+    return m

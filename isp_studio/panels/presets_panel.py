@@ -1,0 +1,252 @@
+"""Presets: load from presets/, save under a name, download, upload, and the diff to the preset.
+
+Files are read and written only through `isp_studio.presets` (validation, atomic save). Every
+refusal (an invalid upload, an existing name without "overwrite", a bad name) is shown in the
+panel and the current state is kept.
+
+Overwriting needs a confirmation: saving onto an existing preset is refused unless the
+"overwrite" checkbox is ticked, and the checkbox clears itself after each save, so each
+overwrite is confirmed once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import viser
+
+from ..isp.params import Params
+from ..presets import (
+    MAX_PRESET_BYTES,
+    Preset,
+    PresetError,
+    diff_params,
+    dump_preset,
+    list_presets,
+    load_preset,
+    preset_from_text,
+    save_preset,
+)
+from .commands import ParamsSlot
+
+logger = logging.getLogger(__name__)
+
+#: Diff lines shown before "… and N more".
+DIFF_MAX_LINES = 40
+
+_NO_PRESETS = "(no presets)"
+
+
+def format_value(value: object) -> str:
+    """A parameter value as the diff shows it (`4.5`, `min`, `True`)."""
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
+
+
+def diff_lines(baseline: Params, current: Params) -> list[str]:
+    """`key: old → new` for every parameter that differs, in declaration order."""
+    return [
+        f"{c.path}: {format_value(c.old)} → {format_value(c.new)}"
+        for c in diff_params(baseline, current)
+    ]
+
+
+class PresetsPanel:
+    """Load, save, download and upload presets; show the diff of the current values.
+
+    Args:
+        gui: where to add the controls.
+        slot: the current parameter snapshot (what is saved and diffed).
+        loaded: the preset the studio started with.
+        presets_dir: the folder presets are listed from, loaded from and saved into.
+        on_loaded: called with a preset that was loaded, uploaded or saved: the composition
+            root makes its parameters current and the baseline of the change marks.
+    """
+
+    def __init__(
+        self,
+        gui: viser.GuiApi,
+        *,
+        slot: ParamsSlot,
+        loaded: Preset,
+        presets_dir: Path,
+        on_loaded: Callable[[Preset], None],
+    ) -> None:
+        self._slot = slot
+        self._presets_dir = Path(presets_dir)
+        self._on_loaded = on_loaded
+        self._lock = threading.Lock()  # load/save/upload callbacks may run concurrently
+        self._loaded = loaded
+        self._shown_diff: tuple[Params, Params] | None = None
+
+        names = list_presets(self._presets_dir)
+        self._gui_choice = gui.add_dropdown(
+            "preset", names or [_NO_PRESETS],
+            initial_value=loaded.name if loaded.name in names else (names or [_NO_PRESETS])[0],
+            hint=f"presets in {self._presets_dir}",
+        )
+        self._gui_load = gui.add_button("Load", icon=viser.Icon.FOLDER)
+        self._gui_name = gui.add_text("save as", loaded.name, hint="letters, digits, _ and -")
+        self._gui_description = gui.add_text("description", loaded.description)
+        self._gui_overwrite = gui.add_checkbox(
+            "overwrite", False, hint="confirm replacing an existing preset (clears after saving)"
+        )
+        self._gui_save = gui.add_button("Save", icon=viser.Icon.DEVICE_FLOPPY)
+        self._gui_download = gui.add_button("Download YAML", icon=viser.Icon.DOWNLOAD,
+                                            color="gray")
+        self._gui_upload = gui.add_upload_button(
+            "Upload YAML", icon=viser.Icon.UPLOAD, color="gray", mime_type=".yaml,.yml"
+        )
+        self._gui_status = gui.add_markdown(f"loaded **{loaded.name}**")
+        self._gui_diff = gui.add_markdown("")
+
+        self._gui_load.on_click(lambda event: self.load(self._gui_choice.value, event.client))
+        self._gui_save.on_click(lambda event: self.save(event.client))
+        self._gui_download.on_click(lambda event: self._download(event.client))
+        self._gui_upload.on_upload(lambda event: self._upload(event.client))
+
+    # -- public API (callbacks run these on viser's thread pool) ------------------------------
+
+    @property
+    def loaded(self) -> Preset:
+        """The preset the diff is taken against."""
+        with self._lock:
+            return self._loaded
+
+    @property
+    def controls(self) -> dict[str, object]:
+        """The handles by name (choice, load, name, description, overwrite, save, ...)."""
+        return {
+            "choice": self._gui_choice, "load": self._gui_load, "name": self._gui_name,
+            "description": self._gui_description, "overwrite": self._gui_overwrite,
+            "save": self._gui_save, "download": self._gui_download, "upload": self._gui_upload,
+        }
+
+    @property
+    def status_text(self) -> str:
+        """The status line (the last action's result or error)."""
+        return self._gui_status.content
+
+    @property
+    def diff_text(self) -> str:
+        """The diff markdown."""
+        return self._gui_diff.content
+
+    def load(self, name: str, client: viser.ClientHandle | None = None) -> Preset | None:
+        """Load preset `name` from the presets folder; on error keep everything and say why."""
+        try:
+            preset = load_preset(name, self._presets_dir)
+        except PresetError as err:
+            self._error(str(err), client)
+            return None
+        self._set_loaded(preset)
+        self._ok(f"loaded **{preset.name}**")
+        return preset
+
+    def save(self, client: viser.ClientHandle | None = None) -> Path | None:
+        """Save the current parameters under the "save as" name (overwrite needs the box)."""
+        with self._lock:
+            loaded = self._loaded
+        # The regression block travels with the parameters it was written for; a new preset
+        # keeps the loaded one's expectations, and `isp-studio check` says if they still hold.
+        preset = Preset(
+            name=str(self._gui_name.value).strip(),
+            description=str(self._gui_description.value),
+            params=self._slot.get(),
+            regression=loaded.regression,
+        )
+        overwrite = bool(self._gui_overwrite.value)
+        try:
+            path = save_preset(preset, self._presets_dir, overwrite=overwrite)
+        except PresetError as err:
+            hint = " — tick **overwrite** and save again to replace it" if "exists" in str(
+                err) else ""
+            self._error(f"{err}{hint}", client)
+            return None
+        if overwrite:
+            self._gui_overwrite.value = False
+        self._refresh_choices(preset.name)
+        self._set_loaded(dataclasses.replace(preset, source=str(path)))
+        self._ok(f"saved **{preset.name}** to `{path}`")
+        return path
+
+    def upload(self, filename: str, content: bytes) -> Preset | None:
+        """Apply an uploaded preset file (validated; an error keeps the current state)."""
+        if len(content) > MAX_PRESET_BYTES:
+            self._error(f"{filename}: {len(content)} bytes is over the {MAX_PRESET_BYTES} byte "
+                        "limit of a preset", None)
+            return None
+        try:
+            preset = preset_from_text(content, source=filename or "<upload>")
+        except PresetError as err:
+            self._error(str(err), None)
+            return None
+        self._set_loaded(preset)
+        self._gui_name.value = preset.name
+        self._ok(f"uploaded **{preset.name}** (not saved yet)")
+        return preset
+
+    def current_yaml(self) -> str:
+        """The current parameters as a preset file (what Download sends)."""
+        with self._lock:
+            loaded = self._loaded
+        name = str(self._gui_name.value).strip() or loaded.name
+        preset = Preset(name=name, description=str(self._gui_description.value),
+                        params=self._slot.get(), regression=loaded.regression)
+        return dump_preset(preset)
+
+    # -- display thread ----------------------------------------------------------------------
+
+    def on_params(self, params: Params) -> None:
+        """Show the diff of `params` against the loaded preset."""
+        baseline = self.loaded.params
+        if self._shown_diff == (baseline, params):
+            return
+        self._shown_diff = (baseline, params)
+        lines = diff_lines(baseline, params)
+        if not lines:
+            self._gui_diff.content = f"**diff** to {self.loaded.name}: none"
+            return
+        shown = "\n".join(f"- `{line}`" for line in lines[:DIFF_MAX_LINES])
+        more = f"\n- … and {len(lines) - DIFF_MAX_LINES} more" if len(lines) > DIFF_MAX_LINES \
+            else ""
+        self._gui_diff.content = f"**diff** to {self.loaded.name} ({len(lines)}):\n{shown}{more}"
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def _set_loaded(self, preset: Preset) -> None:
+        with self._lock:
+            self._loaded = preset
+        self._on_loaded(preset)
+        self.on_params(self._slot.get())
+
+    def _refresh_choices(self, selected: str) -> None:
+        names = list_presets(self._presets_dir) or [_NO_PRESETS]
+        self._gui_choice.options = tuple(names)
+        if selected in names:
+            self._gui_choice.value = selected
+
+    def _download(self, client: viser.ClientHandle | None) -> None:
+        if client is None:
+            return
+        name = str(self._gui_name.value).strip() or "preset"
+        client.send_file_download(f"{name}.yaml", self.current_yaml().encode("utf-8"))
+
+    def _upload(self, client: viser.ClientHandle | None) -> None:
+        uploaded = self._gui_upload.value
+        preset = self.upload(uploaded.name, uploaded.content)
+        if preset is None and client is not None:
+            client.add_notification("Upload refused", self.status_text.strip("*⚠ "),
+                                    color="red", auto_close_seconds=6.0)
+
+    def _ok(self, text: str) -> None:
+        self._gui_status.content = text
+
+    def _error(self, text: str, client: viser.ClientHandle | None) -> None:
+        logger.info("preset: %s", text)
+        self._gui_status.content = f"**⚠ {text}**"
+        if client is not None:
+            client.add_notification("Preset", text, color="red", auto_close_seconds=6.0)

@@ -1,0 +1,207 @@
+"""The image views of one tick: labels, τ, the hard field, the bias fields and F*.
+
+Each view is a JPEG image (RGB uint8, quality `JPEG_QUALITY`): measured here, a 640×480 JPEG
+costs about 1 ms to encode and reaches Chromium ~30 times a second, where PNG costs 7–13 ms and
+reaches ~23 (NOTES-stack.md). All colouring is in `render.py`; this panel only picks what to
+draw and keeps the handles.
+
+Colour keys (also shown under the images):
+
+- labels: one colour per label id (the 3-D world uses the same palette); the band's edges are
+  white lines, the chosen column green, the desired column dashed cyan.
+- τ: turbo on a fixed [0, 10] s scale, red = imminent; grey = +inf (nothing approaching),
+  blue = receding.
+- F (hard field) and F*: viridis on symlog(potential) over the finite values only; magenta =
+  -inf (a hard constraint), never an end of the colormap.
+- rate: blue–white–red on symlog(rate), symmetric about 0; magenta where F is -inf.
+- biases: viridis over the soft range [C_s.range_min, C_s.range_max], the same every frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import viser
+
+from . import render
+from .commands import Published
+
+#: What `prepare` returns: assigns the prepared values to the handles (inside atomic()).
+Apply = Callable[[], None]
+
+JPEG_QUALITY = 80
+
+
+def _range_text(value_range: tuple[float, float] | None, how: str) -> str:
+    if value_range is None:
+        return "no finite value"
+    lo, hi = value_range
+    return f"{how} [{lo:.3g}, {hi:.3g}]"
+
+
+class ViewsPanel:
+    """The camera-space views, one tab each, in a viser panel (`gui.add_panel()`).
+
+    Args:
+        gui: the GUI API that owns `panel`.
+        panel: the tabbed panel to add the tabs to.
+        width_px, height_px: the size of the placeholder images.
+    """
+
+    def __init__(
+        self, gui: viser.GuiApi, panel: viser.PanelHandle, *, width_px: int = 640,
+        height_px: int = 480,
+    ) -> None:
+        blank = render.blank(height_px, width_px)
+        self._palette = render.label_palette(256)
+        self._blank_run: int | None = None
+        self._drawn_tick: object = None
+        self._drawn_biases: tuple[np.ndarray, np.ndarray, tuple[float, float]] | None = None
+
+        def image(label: str) -> viser.GuiImageHandle:
+            return gui.add_image(blank, label=label, format="jpeg", jpeg_quality=JPEG_QUALITY)
+
+        with panel.add_tab("Camera", viser.Icon.CAMERA):
+            self._gui_labels = image("labels · band (white) · chosen (green) · desired (cyan)")
+            gui.add_markdown(
+                "One colour per object label (same colours as the 3-D world). White lines: "
+                "the horizon band; green: chosen column; dashed cyan: desired column."
+            )
+        with panel.add_tab("τ", viser.Icon.CLOCK):
+            self._gui_tau = image("τ [s]")
+            gui.add_markdown(
+                f"τ per object: turbo on [0, {render.TAU_DISPLAY_MAX_S:g}] s, red = imminent; "
+                "grey = +∞ (nothing approaching); blue = receding."
+            )
+        with panel.add_tab("Hard F", viser.Icon.BARRIER_BLOCK):
+            self._gui_hard = image("F = C_h(τ)")
+            self._gui_hard_rate = image("Ḟ")
+            gui.add_markdown(
+                "Viridis on symlog(F) = sign·log10(1+|F|), normalised over finite values "
+                "only; **magenta = −∞** (hard constraint). Rate: blue < 0 < red."
+            )
+        with panel.add_tab("Bias", viser.Icon.ARROWS_HORIZONTAL):
+            self._gui_guidance = image("guidance bias F_B^d")
+            self._gui_control_bias = image("control-set bias F_B^u")
+            gui.add_markdown(
+                "Bias profiles broadcast down the rows (bias fields are constant per column), "
+                "viridis over the C_s range — always finite."
+            )
+        with panel.add_tab("F*", viser.Icon.STACK_2):
+            self._gui_combined = image("F* = F + F_B^d + F_B^u")
+            gui.add_markdown(
+                "The combined field (subsumption by addition): −∞ survives the sum (magenta)."
+            )
+        self._images = (
+            self._gui_labels, self._gui_tau, self._gui_hard, self._gui_hard_rate,
+            self._gui_guidance, self._gui_control_bias, self._gui_combined,
+        )
+
+    def _blank_all(self, run_id: int, height_px: int, width_px: int) -> Apply | None:
+        if self._blank_run == run_id:
+            return None
+        self._blank_run = run_id
+        self._drawn_tick = None
+        self._drawn_biases = None
+        blank = render.blank(height_px, width_px)
+        return _assign([(handle, "image", blank) for handle in self._images])
+
+    def draw(self, view: Published) -> None:
+        """Draw every view of `view.tick` now (`prepare` and apply in one go)."""
+        apply = self.prepare(view)
+        if apply is not None:
+            apply()
+
+    def prepare(self, view: Published) -> Apply | None:
+        """Colour every view of `view.tick`; return what assigns them to the handles.
+
+        The colouring (all the numpy/OpenCV work) happens here, outside `server.atomic()`;
+        the returned function only assigns (and viser JPEG-encodes) inside it, so the atomic
+        window that holds back viser's outgoing messages stays short. None: nothing to draw.
+        """
+        tick = view.tick
+        camera = view.params.camera
+        if tick is None:
+            return self._blank_all(view.status.run_id, camera.height_px, camera.width_px)
+        self._blank_run = None
+        if tick is self._drawn_tick:
+            return None  # the same tick republished with a new status: nothing to redraw
+        self._drawn_tick = tick
+        updates: list[tuple[object, str, object]] = []
+        labels = tick.frame.labels
+        out = tick.output
+        command = tick.command
+        height = labels.shape[0]
+        count = out.tau_s.shape[0]
+        if count > self._palette.shape[0]:
+            self._palette = render.label_palette(max(count, 2 * self._palette.shape[0]))
+        overlay = {
+            "band": out.band,
+            "chosen_column": command.column,
+            "desired_column": command.desired_column,
+        }
+
+        labels_rgb = render.gather(self._palette[:count], labels)
+        updates.append((self._gui_labels, "image", render.draw_overlay(labels_rgb, **overlay)))
+        updates.append((self._gui_tau, "image",
+                        render.gather(render.tau_colors(out.tau_s), labels)))
+
+        # The hard field is a lookup of per-label tables: colour the tables, then gather.
+        potential = render.symlog(out.hard_potential)
+        hard_colors, hard_range = render.table_colors(potential, render.POTENTIAL_LUT)
+        updates.append((self._gui_hard, "image", render.gather(hard_colors, labels)))
+        updates.append((self._gui_hard, "label",
+                        f"F = C_h(τ) · symlog, {_range_text(hard_range, 'finite')} · "
+                        "magenta = −∞"))
+        rate = render.symlog(out.hard_rate)
+        rate_range = render.finite_range(rate)
+        extent = max(abs(rate_range[0]), abs(rate_range[1]), 1e-6) if rate_range else 1.0
+        rate_colors, _ = render.table_colors(rate, render.RATE_LUT, value_range=(-extent, extent))
+        rate_colors[np.isneginf(out.hard_potential)] = render.NEG_INF_RGB
+        updates.append((self._gui_hard_rate, "image", render.gather(rate_colors, labels)))
+        updates.append((self._gui_hard_rate, "label",
+                        f"Ḟ · symlog, ±{extent:.3g} · magenta where F = −∞"))
+
+        soft = view.params.soft
+        soft_range = (soft.range_min, soft.range_max)
+        decision = out.decision
+        biases = (decision.guidance_bias, decision.control_set_bias, soft_range)
+        previous = self._drawn_biases
+        # The bias profiles often stay put (steady bearing, free field): skip two JPEG encodes
+        # (~1 ms each) when nothing changed.
+        if previous is None or previous[2] != soft_range or not (
+            np.array_equal(previous[0], biases[0]) and np.array_equal(previous[1], biases[1])
+            and previous[0].shape[0] == labels.shape[1]
+        ):
+            self._drawn_biases = biases
+            for handle, profile in ((self._gui_guidance, decision.guidance_bias),
+                                    (self._gui_control_bias, decision.control_set_bias)):
+                rgb, _ = render.rows_image(profile, height, render.POTENTIAL_LUT,
+                                           value_range=soft_range)
+                updates.append((handle, "image", rgb))
+
+        field = (
+            out.hard_field.potential
+            if out.hard_field is not None
+            else np.take(out.hard_potential.astype(np.float32), labels)
+        )
+        bias = (decision.guidance_bias + decision.control_set_bias).astype(np.float32)
+        combined = render.symlog(field + bias[None, :])  # -inf + finite stays -inf
+        combined_rgb, combined_range = render.scalar_image(combined, render.POTENTIAL_LUT)
+        updates.append((self._gui_combined, "image",
+                        render.draw_overlay(combined_rgb, **overlay)))
+        updates.append((self._gui_combined, "label",
+                        f"F* = F + F_B^d + F_B^u · symlog, "
+                        f"{_range_text(combined_range, 'finite')} · magenta = −∞"))
+        return _assign(updates)
+
+
+def _assign(updates: list[tuple[object, str, object]]) -> Apply:
+    """A function that sets each (handle, attribute, value), in order."""
+
+    def apply() -> None:
+        for handle, name, value in updates:
+            setattr(handle, name, value)
+
+    return apply

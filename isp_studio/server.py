@@ -1,0 +1,556 @@
+"""The composition root of the studio: the viser server, the panels, the sim and display threads.
+
+Threads (DESIGN.md, "Rules"):
+
+- **sim thread** (`SimLoop`) — the only owner of the `Session` and so of the pymunk Space. Between
+  ticks it applies the queued commands (play/pause, step, reset, switch, speed), reads the one
+  current `Params` snapshot for the whole tick, ticks at real time × speed (period
+  `sim2d.DT_S / speed`) and publishes an immutable `Published` into a latest-wins slot. An
+  exception inside a tick is caught, logged and shown; the sim pauses and can be reset.
+- **display thread** (`DisplayLoop`) — takes the newest `Published` at most `DISPLAY_MAX_HZ`
+  times a second and has every panel draw it inside `server.atomic()`. If drawing is slower than
+  the sim, ticks are skipped (the slot holds one value), never queued.
+- **viser's callback pool** (32 threads) — panel callbacks only post commands or swap the params
+  snapshot; they never block on the sim.
+
+`serve()` is what `isp-studio serve` calls; `Studio` is the same studio without the process
+concerns (signals, printing), for tests that bring their own `viser.ViserServer(port=0)`.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from . import sim2d
+from .isp.params import Params
+from .panels import (
+    CommandQueue,
+    CurvesPanel,
+    LatestSlot,
+    MetricsPanel,
+    ParamsPanel,
+    ParamsSlot,
+    Play,
+    PresetsPanel,
+    ProfilesPanel,
+    Published,
+    Reset,
+    SetSpeed,
+    SimCommand,
+    SimPanel,
+    SimStatus,
+    Step,
+    Switch,
+    ViewsPanel,
+    WorldPanel,
+)
+from .panels.commands import SPEED_MAX, SPEED_MIN
+from .presets import PRESETS_DIR, Preset
+from .runtime import Session, Tick
+
+logger = logging.getLogger(__name__)
+
+#: The display draws at most this often. 30 Hz matches the sim's DT_S and the ~30 JPEG frames a
+#: second Chromium was measured to take at 640×480 (NOTES-stack.md).
+DISPLAY_MAX_HZ = 30.0
+#: A sim that falls further behind its schedule than this drops the debt instead of racing to
+#: catch up (it then runs slower than real time, and the achieved factor says so).
+MAX_LAG_S = 0.25
+#: A paused sim wakes this often to notice a stop request.
+IDLE_WAIT_S = 0.1
+#: Window over which the achieved real-time factor is measured.
+REALTIME_WINDOW_TICKS = 30
+#: Threads are given this long to finish on stop.
+JOIN_TIMEOUT_S = 5.0
+
+_LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+class SimLoop:
+    """The sim thread: owns a `Session`, applies commands, ticks on time, publishes results.
+
+    Args:
+        params: the parameter snapshot slot (read once per tick).
+        commands: the command queue the panels post to.
+        out: where each tick's `Published` goes (latest wins).
+        scenario, seed, agents: the first run.
+        preset_name: for the metrics.
+        playing: start running (True) or paused.
+        speed: multiple of real time, clipped into [SPEED_MIN, SPEED_MAX].
+
+    Raises:
+        sim2d.UnknownScenarioError, ValueError: from building the first Session.
+    """
+
+    def __init__(
+        self,
+        *,
+        params: ParamsSlot,
+        commands: CommandQueue,
+        out: LatestSlot[Published],
+        scenario: str,
+        seed: int = 0,
+        agents: int | None = None,
+        preset_name: str = "default",
+        playing: bool = True,
+        speed: float = 1.0,
+    ) -> None:
+        self._params = params
+        self._commands = commands
+        self._out = out
+        self._preset_name = preset_name
+        self._playing = playing
+        self._speed = float(min(max(speed, SPEED_MIN), SPEED_MAX))
+        self._steps_pending = 0
+        self._error: str | None = None
+        self._run_id = 0
+        self._last: Tick | None = None
+        self._tick_times: collections.deque[tuple[float, float]] = collections.deque(
+            maxlen=REALTIME_WINDOW_TICKS
+        )
+        # Built here so that a bad first scenario fails the caller; the thread takes it over
+        # when started and nobody else touches it afterwards.
+        self._session = Session(
+            params.get(), scenario, seed, agents=agents, preset=preset_name, full=True
+        )
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="isp-sim", daemon=True)
+        self._status = self._make_status()
+        self._publish()
+
+    # -- control from other threads ----------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the sim thread."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Ask the sim thread to finish and join it."""
+        self._stop.set()
+        self._commands.posted.set()
+        if self._thread.is_alive():
+            self._thread.join(JOIN_TIMEOUT_S)
+
+    @property
+    def alive(self) -> bool:
+        """Whether the sim thread is running."""
+        return self._thread.is_alive()
+
+    @property
+    def status(self) -> SimStatus:
+        """The last published status."""
+        return self._status
+
+    @property
+    def session(self) -> Session:
+        """The current Session, for tests and diagnostics: read it, never step it."""
+        return self._session
+
+    # -- the thread ---------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        due = time.monotonic()
+        while not self._stop.is_set():
+            commands = self._commands.drain()
+            for command in commands:
+                if self._apply(command):
+                    due = time.monotonic()
+            if commands:
+                self._publish()
+            now = time.monotonic()
+            stepping = self._steps_pending > 0 and not self._playing
+            if stepping or (self._playing and now >= due):
+                if stepping:
+                    self._steps_pending -= 1
+                else:
+                    due = max(due + self._period_s(), now - MAX_LAG_S)
+                self._tick()
+                continue
+            timeout = due - now if self._playing else IDLE_WAIT_S
+            self._commands.posted.wait(max(0.0, timeout))
+
+    def _period_s(self) -> float:
+        return sim2d.DT_S / self._speed
+
+    def _apply(self, command: SimCommand) -> bool:
+        """Apply one command; True if the tick schedule should restart from now."""
+        if isinstance(command, Play):
+            if command.playing and self._session.done:
+                self._new_session(self._session.scenario, self._session.seed,
+                                  self._session.agents)
+            self._playing = command.playing
+            self._steps_pending = 0
+            return True
+        if isinstance(command, Step):
+            if not self._playing:
+                self._steps_pending += 1
+            return False
+        if isinstance(command, SetSpeed):
+            self._speed = float(min(max(command.factor, SPEED_MIN), SPEED_MAX))
+            return True
+        if isinstance(command, Reset):
+            s = self._session
+            self._new_session(s.scenario, s.seed, s.agents)
+            return True
+        if isinstance(command, Switch):
+            self._new_session(command.scenario, command.seed, command.agents)
+            return True
+        logger.warning("unknown sim command %r", command)
+        return False
+
+    def _new_session(self, scenario: str, seed: int, agents: int | None) -> None:
+        try:
+            session = Session(self._params.get(), scenario, seed, agents=agents,
+                              preset=self._preset_name, full=True)
+        except (ValueError, sim2d.UnknownScenarioError) as err:
+            self._error = _one_line(err)
+            logger.warning("cannot start %s seed %s: %s", scenario, seed, err)
+            return
+        self._session = session
+        self._error = None
+        self._last = None
+        self._run_id += 1
+        self._tick_times.clear()
+
+    def _tick(self) -> None:
+        session = self._session
+        try:
+            params = self._params.get()
+            if params is not session.params:
+                session.set_params(params)
+            tick = session.tick()
+        except Exception as err:  # Any failure of a tick must pause the sim, not kill it.
+            logger.exception("tick failed in %s at t=%.3f s", session.scenario,
+                             session.world.t_s)
+            self._error = _one_line(err)
+            self._playing = False
+            self._publish()
+            return
+        self._error = None
+        self._last = tick
+        self._tick_times.append((time.monotonic(), session.world.t_s))
+        if session.done:
+            self._playing = False
+        self._publish()
+
+    def _make_status(self) -> SimStatus:
+        s = self._session
+        times = self._tick_times
+        factor = math.nan
+        if len(times) >= 2 and times[-1][0] > times[0][0]:
+            factor = (times[-1][1] - times[0][1]) / (times[-1][0] - times[0][0])
+        return SimStatus(
+            scenario=s.scenario, seed=s.seed, agents=s.agents, preset=self._preset_name,
+            playing=self._playing, speed=self._speed, realtime_factor=factor,
+            done=s.done, error=self._error, run_id=self._run_id,
+        )
+
+    def _publish(self) -> None:
+        self._status = self._make_status()
+        tick = self._last
+        snapshot = tick.snapshot if tick is not None else self._session.world.snapshot()
+        self._out.put(Published(tick=tick, snapshot=snapshot, params=self._session.params,
+                                status=self._status))
+
+
+#: Prepares one panel's frame outside `server.atomic()` (the numpy/OpenCV work) and returns
+#: what assigns the results to its handles inside it (None: nothing to draw).
+Preparer = Callable[[Published], Callable[[], None] | None]
+ParamsWatcher = Callable[[Params], None]
+
+
+def deferred(draw: Callable[[Published], None]) -> Preparer:
+    """A Preparer for a panel whose drawing is all assignments: it runs inside atomic()."""
+
+    def prepare(view: Published) -> Callable[[], None]:
+        return lambda: draw(view)
+
+    return prepare
+
+
+class DisplayLoop:
+    """The display thread: draws the newest `Published` at most `max_hz` times a second.
+
+    A frame has two phases. First every panel prepares its images and arrays (outside any
+    lock); then, inside one `server.atomic()`, the parameter watchers run (if the parameters
+    changed) and every panel assigns its handles. viser sends nothing while an atomic block is
+    open, so the heavy work stays outside it: when the whole frame was drawn inside atomic(),
+    the blocks covered most of the time on this loaded 2-core box and the browser received
+    about one frame a second.
+
+    Args:
+        server: whose `atomic()` groups one frame's updates.
+        source: the sim's latest-wins slot.
+        params: the parameter slot; watchers run when its version changes (also while paused).
+        preparers: one per panel, called with each drawn `Published`, in order.
+        params_watchers: called with the new parameters after every change.
+        max_hz: the frame-rate cap.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        source: LatestSlot[Published],
+        params: ParamsSlot,
+        *,
+        preparers: Sequence[Preparer],
+        params_watchers: Sequence[ParamsWatcher],
+        max_hz: float = DISPLAY_MAX_HZ,
+    ) -> None:
+        self._server = server
+        self._source = source
+        self._params = params
+        self._preparers = tuple(preparers)
+        self._watchers = tuple(params_watchers)
+        self._period_s = 1.0 / max_hz
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="isp-display", daemon=True)
+        self._params_version: int | None = None
+        self._reported: set[str] = set()
+        self._reported_lock = threading.Lock()
+        #: Frames drawn so far, the last frame's cost and how long it held atomic(), in ms.
+        self.frames = 0
+        self.last_draw_ms = math.nan
+        self.last_atomic_ms = math.nan
+
+    def start(self) -> None:
+        """Start the display thread."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Ask the display thread to finish and join it."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(JOIN_TIMEOUT_S)
+
+    @property
+    def alive(self) -> bool:
+        """Whether the display thread is running."""
+        return self._thread.is_alive()
+
+    @property
+    def errors(self) -> tuple[str, ...]:
+        """The distinct drawing errors so far (each was logged once)."""
+        with self._reported_lock:
+            return tuple(sorted(self._reported))
+
+    def draw(self, view: Published | None) -> None:
+        """Draw one frame now: parameter watchers if the parameters changed, then `view`."""
+        start = time.perf_counter()
+        applies = (
+            [self._guarded(prepare, view) for prepare in self._preparers]
+            if view is not None else []
+        )
+        params, version = self._params.snapshot()
+        locked = time.perf_counter()
+        with self._server.atomic():
+            if version != self._params_version:
+                self._params_version = version
+                for watcher in self._watchers:
+                    self._guarded(watcher, params)
+            for apply in applies:
+                if apply is not None:
+                    self._guarded(apply)
+        end = time.perf_counter()
+        self.last_draw_ms = (end - start) * 1e3
+        self.last_atomic_ms = (end - locked) * 1e3
+        self.frames += view is not None
+
+    def _guarded(self, function: Callable[..., Any], *args: Any) -> Any:
+        # A drawing bug must not stop the display (or the studio); it is logged once.
+        try:
+            return function(*args)
+        except Exception as err:
+            key = f"{getattr(function, '__qualname__', function)}: {_one_line(err)}"
+            with self._reported_lock:
+                new = key not in self._reported
+                self._reported.add(key)
+            if new:
+                logger.exception("display: %s", key)
+            return None
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            view = self._source.take(timeout_s=self._period_s)
+            if view is None and self._params.version == self._params_version:
+                continue
+            start = time.monotonic()
+            self.draw(view)
+            rest = self._period_s - (time.monotonic() - start)
+            if rest > 0:
+                self._stop.wait(rest)
+
+
+class Studio:
+    """The studio on a given viser server: panels wired to a sim thread and a display thread.
+
+    Args:
+        server: a running `viser.ViserServer` (tests use `port=0` and `get_port()`).
+        preset: the preset to start with (its parameters are the baseline of the change marks).
+        scenario, seed, agents: the first run.
+        presets_dir: where presets are listed, loaded and saved.
+        playing: start the sim running.
+        speed: multiple of real time.
+
+    Call `start()` to run the threads and `stop()` to end them (the server is the caller's).
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        *,
+        preset: Preset,
+        scenario: str = "head_on",
+        seed: int = 0,
+        agents: int | None = None,
+        presets_dir: Path = PRESETS_DIR,
+        playing: bool = True,
+        speed: float = 1.0,
+    ) -> None:
+        self.server = server
+        self.params = ParamsSlot(preset.params)
+        self.commands = CommandQueue()
+        self._published: LatestSlot[Published] = LatestSlot()
+        self.sim = SimLoop(
+            params=self.params, commands=self.commands, out=self._published,
+            scenario=scenario, seed=seed, agents=agents, preset_name=preset.name,
+            playing=playing, speed=speed,
+        )
+
+        gui = server.gui
+        gui.configure_theme(titlebar_content=None, control_width="large", dark_mode=False,
+                            show_logo=False)
+        gui.set_panel_label("isp-studio")
+        gui.main_panel.dock_left()
+        gui.main_panel.set_width(380)
+        views = gui.add_panel()
+        views.dock_right()
+        views.set_width(700)
+
+        camera = preset.params.camera
+        with gui.add_folder("Simulation"):
+            self.sim_panel = SimPanel(
+                gui, self.commands, scenario=scenario, seed=seed, agents=agents,
+                playing=playing, speed=speed, notify=self._notify_all,
+            )
+            self.metrics_panel = MetricsPanel(gui)
+        with gui.add_folder("Parameters"):
+            self.params_panel = ParamsPanel(gui, self.params, preset.params)
+        with gui.add_folder("Presets", expand_by_default=False):
+            self.presets_panel = PresetsPanel(
+                gui, slot=self.params, loaded=preset, presets_dir=presets_dir,
+                on_loaded=self._on_preset_loaded,
+            )
+        self.views_panel = ViewsPanel(gui, views, width_px=camera.width_px,
+                                      height_px=camera.height_px)
+        self.profiles_panel = ProfilesPanel(gui, views, width_px=camera.width_px)
+        self.curves_panel = CurvesPanel(gui, views, preset.params)
+        self.world_panel = WorldPanel(server, preset.params)
+        server.on_client_connect(self.world_panel.on_connect)
+
+        self.display = DisplayLoop(
+            server, self._published, self.params,
+            preparers=(deferred(self.sim_panel.draw), deferred(self.metrics_panel.draw),
+                       self.views_panel.prepare, deferred(self.profiles_panel.draw),
+                       deferred(self.world_panel.draw)),
+            params_watchers=(self.params_panel.refresh, self.presets_panel.on_params,
+                             self.curves_panel.on_params, self.world_panel.on_params),
+        )
+
+    def _on_preset_loaded(self, preset: Preset) -> None:
+        # A loaded preset is the new baseline: its values become current and unchanged.
+        self.params_panel.set_baseline(preset.params)
+        self.params_panel.apply(preset.params)
+
+    def _notify_all(self, title: str, body: str) -> None:
+        for client in self.server.get_clients().values():
+            client.add_notification(title, body, color="red", auto_close_seconds=8.0)
+
+    def latest(self) -> Published | None:
+        """The newest published tick (whether drawn or not)."""
+        return self._published.peek()
+
+    def post(self, command: SimCommand) -> None:
+        """Post a command to the sim thread (what the panels do)."""
+        self.commands.post(command)
+
+    def start(self) -> None:
+        """Start the sim and display threads."""
+        self.sim.start()
+        self.display.start()
+
+    def stop(self) -> None:
+        """Stop and join the sim and display threads (the viser server keeps running)."""
+        self.sim.stop()
+        self.display.stop()
+
+
+def _quiet_websockets() -> None:
+    # Chromium's speculative connections make the websockets server log harmless handshake
+    # tracebacks (NOTES-stack.md).
+    for name in ("websockets.server", "websockets"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
+def serve(
+    *,
+    preset: Preset,
+    scenario: str = "head_on",
+    seed: int = 0,
+    agents: int | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    presets_dir: Path = PRESETS_DIR,
+) -> int:
+    """Run the studio until Ctrl-C or SIGTERM; returns the exit code (0).
+
+    Binds `host` (127.0.0.1 unless asked otherwise; any other address is reachable from the
+    network and gets a warning on stderr). A busy port silently becomes the next free one in
+    viser, so the printed URL uses the port actually bound.
+    """
+    _quiet_websockets()
+    if host not in _LOCAL_HOSTS:
+        print(
+            f"isp-studio: warning: binding {host}: the studio (which can write presets) is "
+            "reachable from other machines",
+            file=sys.stderr,
+        )
+    server = viser.ViserServer(host=host, port=port, verbose=False)
+    stop = threading.Event()
+    restore: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            restore[sig] = signal.signal(sig, lambda *_: stop.set())
+    studio: Studio | None = None
+    try:
+        studio = Studio(server, preset=preset, scenario=scenario, seed=seed, agents=agents,
+                        presets_dir=presets_dir)
+        studio.start()
+        shown_host = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+        print(f"isp-studio: serving on http://{shown_host}:{server.get_port()} "
+              f"(preset {preset.name}, scenario {scenario}); Ctrl-C to stop", flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        if studio is not None:
+            studio.stop()
+        server.stop()
+        for sig, handler in restore.items():
+            signal.signal(sig, handler)
+    return 0

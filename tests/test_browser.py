@@ -1,0 +1,231 @@
+"""The studio in a real headless Chromium (Playwright), against an in-process server.
+
+One module-scoped studio and browser serve every test (Chromium takes seconds to start). The
+browser is closed before the server stops: viser's `stop()` takes ~6 s while a client is still
+connected (NOTES-stack.md). Never `playwright install`: Debian's /usr/bin/chromium is used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import viser
+
+from isp_studio.isp.params import Params
+from isp_studio.panels import Play, Step
+from isp_studio.presets import Preset, load_preset, save_preset
+from isp_studio.server import Studio, _quiet_websockets
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]
+#: The page must receive at least this many camera frames a second. Loose on purpose: the
+#: measured rate (printed) is ~25-30/s, but this 2-core box is shared with other jobs.
+MIN_FRAMES_PER_S = 10.0
+
+# Counts `src` changes of every <img> (viser swaps in a new blob URL per frame).
+_COUNT_FRAMES_JS = """
+() => {
+  window.__frames = 0;
+  const observer = new MutationObserver((mutations) => {
+    for (const m of mutations) if (m.target.tagName === "IMG") window.__frames++;
+  });
+  observer.observe(document.body, {attributes: true, attributeFilter: ["src"], subtree: true});
+  window.__observer = observer;
+}
+"""
+
+# The control id of a labelled parameter inside the folder whose title starts with `folder`.
+_CONTROL_ID_JS = """
+([text, folder]) => {
+  for (const label of document.querySelectorAll("label")) {
+    if (label.textContent.trim().replace(" •", "") !== text) continue;
+    const paper = label.closest(".mantine-Paper-root");
+    const title = paper && paper.firstElementChild ? paper.firstElementChild.textContent : "";
+    if (title.startsWith(folder)) return label.htmlFor;
+  }
+  return null;
+}
+"""
+
+# Bytes of the <img> shown under the image label starting with `prefix`, as hex SHA-1.
+_IMAGE_HASH_JS = """
+async (prefix) => {
+  for (const img of document.querySelectorAll("img")) {
+    let box = img.parentElement;
+    for (let i = 0; i < 4 && box && !box.textContent.trim().startsWith(prefix); i++) {
+      box = box.parentElement;
+    }
+    if (!box || !box.textContent.trim().startsWith(prefix)) continue;
+    const data = await (await fetch(img.src)).arrayBuffer();
+    const digest = await crypto.subtle.digest("SHA-1", data);
+    return [...new Uint8Array(digest)].map((b) => b.toString(16).padStart(2, "0")).join("");
+  }
+  return null;
+}
+"""
+
+_COMMAND_TEXT_JS = """
+() => {
+  for (const p of document.querySelectorAll("p")) {
+    if (p.textContent.startsWith("command")) return p.textContent;
+  }
+  return null;
+}
+"""
+
+
+def wait_until(predicate: Callable[[], Any], timeout_s: float = 10.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not reached in time")
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    _quiet_websockets()
+    presets_dir = tmp_path_factory.mktemp("presets")
+    save_preset(Preset(name="default", description="defaults"), presets_dir)
+    save_preset(Preset(name="sharp", params=Params().replace("hard.alpha", 40.0)), presets_dir)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    studio = Studio(server, preset=load_preset("default", presets_dir), scenario="head_on",
+                    presets_dir=presets_dir, playing=True)
+    studio.start()
+    with playwright_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(
+            executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS
+        )
+        try:
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            page.wait_for_selector("label", timeout=30_000)
+            yield {"page": page, "studio": studio, "presets_dir": presets_dir}
+        finally:
+            browser.close()  # before server.stop(): see the module docstring
+            studio.stop()
+            server.stop()
+
+
+def _control_id(page: Any, text: str, folder: str) -> str:
+    control_id = page.evaluate(_CONTROL_ID_JS, [text, folder])
+    assert control_id, f"no control labelled {text!r} in folder {folder!r}"
+    return control_id
+
+
+def _tab(page: Any, name: str) -> None:
+    page.get_by_role("tab", name=name).click()
+
+
+def _select(page: Any, text: str, folder: str, option: str) -> None:
+    page.locator(f"[id='{_control_id(page, text, folder)}']").click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def test_views_render_and_update_at_a_usable_rate(live: dict[str, Any]) -> None:
+    page = live["page"]
+    _tab(page, "Camera")
+    first = wait_until(lambda: page.evaluate(
+        "() => [...document.querySelectorAll('img')].map(i => i.src)"
+        ".find(s => s.startsWith('blob:'))"))
+    wait_until(lambda: page.evaluate(
+        "(first) => ![...document.querySelectorAll('img')].some(i => i.src === first)", first))
+    page.evaluate(_COUNT_FRAMES_JS)
+    start = time.monotonic()
+    time.sleep(5.0)
+    frames = page.evaluate("() => window.__frames")
+    rate = frames / (time.monotonic() - start)
+    print(f"\nbrowser received {rate:.1f} camera frames/s "
+          f"(server drew {live['studio'].display.frames} frames so far)")
+    assert rate >= MIN_FRAMES_PER_S
+
+
+def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any]) -> None:
+    page, studio = live["page"], live["studio"]
+    _tab(page, "Hard F")
+    page.get_by_role("button", name="Pause").click()
+    wait_until(lambda: not studio.sim.status.playing)
+
+    def replay(steps: int = 45) -> tuple[str, str]:
+        # Same seed, same steps: only the parameters differ between two replays.
+        page.get_by_role("button", name="Reset", exact=True).click()
+        run = studio.sim.status.run_id
+        wait_until(lambda: studio.sim.status.run_id > run)
+        for _ in range(steps):
+            studio.post(Step())
+        wait_until(lambda: studio.sim.session.metrics.frames == steps)
+        wait_until(lambda: f"({steps} ticks)" in page.inner_text("body"))
+        time.sleep(0.3)  # the last frame's images follow the text in the same batch
+        return page.evaluate(_IMAGE_HASH_JS, "F = C_h"), page.evaluate(_COMMAND_TEXT_JS)
+
+    before_image, before_command = replay()
+    assert before_image and before_command
+    slider = page.locator(f"[id='{_control_id(page, 'alpha', 'Hard constraint')}'] "
+                          "[role=slider]")
+    slider.focus()
+    started = time.monotonic()
+    page.keyboard.press("End")  # α: 25 → 500, the slider's end
+    wait_until(lambda: studio.params.get().hard.alpha == 500.0)
+    print(f"\nslider → params snapshot: {1e3 * (time.monotonic() - started):.0f} ms")
+    for _ in range(3):
+        page.keyboard.press("ArrowLeft")
+    wait_until(lambda: studio.params.get().hard.alpha == 498.5)
+    assert slider.get_attribute("aria-valuenow") == "498.5"
+    after_image, after_command = replay()
+    assert after_image != before_image
+    assert after_command != before_command
+    # Back to the preset: the replay is deterministic, so the first picture comes back.
+    page.get_by_role("button", name="Reset section").first.click()
+    wait_until(lambda: studio.params.get().hard.alpha == 25.0)
+    assert replay() == (before_image, before_command)
+    studio.post(Play(True))
+
+
+def test_switch_scenario_and_reset(live: dict[str, Any]) -> None:
+    page, studio = live["page"], live["studio"]
+    _select(page, "scenario", "Simulation", "slalom")
+    wait_until(lambda: studio.sim.session.scenario == "slalom")
+    wait_until(lambda: "slalom" in page.inner_text("body"))
+    run = studio.sim.status.run_id
+    page.get_by_role("button", name="Reset", exact=True).click()
+    wait_until(lambda: studio.sim.status.run_id == run + 1)
+    assert studio.sim.session.scenario == "slalom"
+
+
+def test_load_and_save_presets(live: dict[str, Any]) -> None:
+    page, studio, presets_dir = live["page"], live["studio"], live["presets_dir"]
+    page.get_by_text("Presets", exact=True).click()  # the folder starts collapsed
+    _select(page, "preset", "Presets", "sharp")
+    page.get_by_role("button", name="Load").click()
+    wait_until(lambda: studio.params.get().hard.alpha == 40.0)
+    slider = page.locator(f"[id='{_control_id(page, 'alpha', 'Hard constraint')}'] "
+                          "[role=slider]")
+    wait_until(lambda: slider.get_attribute("aria-valuenow") == "40")
+    name = page.locator(f"[id='{_control_id(page, 'save as', 'Presets')}']")
+    name.fill("from_browser")
+    name.press("Enter")
+    wait_until(lambda: studio.presets_panel.controls["name"].value == "from_browser")
+    page.get_by_role("button", name="Save").click()
+    saved = presets_dir / "from_browser.yaml"
+    wait_until(saved.exists)
+    assert load_preset(str(saved)).params.hard.alpha == 40.0
+    wait_until(lambda: "saved" in page.inner_text("body"))
+    digest = hashlib.sha1(Path(saved).read_bytes()).hexdigest()
+    page.get_by_role("button", name="Save").click()  # again, without "overwrite": refused
+    wait_until(lambda: "exists" in page.inner_text("body"))
+    assert hashlib.sha1(Path(saved).read_bytes()).hexdigest() == digest

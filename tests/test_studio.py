@@ -1,0 +1,341 @@
+"""Smoke tests of the studio's panels and threads with a real viser server (no browser).
+
+Each test builds the studio on `ViserServer(host="127.0.0.1", port=0)` with a temporary presets
+folder, drives it through the same paths the browser uses (handle values, which run the
+callbacks synchronously; posted commands), and stops it, checking that no thread is left.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+
+from isp_studio.isp.params import Params, declarations
+from isp_studio.panels import Play, Reset, SetSpeed, Step, Switch, control_kind, render
+from isp_studio.panels.params_panel import CHANGED_MARK, SLIDER_MAX_STEPS
+from isp_studio.presets import Preset, load_preset, save_preset
+from isp_studio.server import Studio, _quiet_websockets
+
+_quiet_websockets()
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float = 10.0) -> None:
+    """Poll `predicate` until it holds; fail the test after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not reached in time")
+        time.sleep(0.01)
+
+
+@pytest.fixture
+def presets_dir(tmp_path: Path) -> Path:
+    folder = tmp_path / "presets"
+    folder.mkdir()
+    save_preset(Preset(name="default", description="defaults"), folder)
+    return folder
+
+
+@pytest.fixture
+def studio(presets_dir: Path) -> Iterator[Studio]:
+    before = set(threading.enumerate())
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    preset = load_preset("default", presets_dir)
+    built = Studio(server, preset=preset, scenario="head_on", presets_dir=presets_dir,
+                   playing=False)
+    try:
+        yield built
+    finally:
+        built.stop()
+        server.stop()
+    assert not built.sim.alive and not built.display.alive
+    # viser's own threads wind down asynchronously after stop(); give them a moment.
+    wait_until(lambda: set(threading.enumerate()) <= before, timeout_s=5.0)
+
+
+def _ticks(studio: Studio) -> int:
+    return studio.sim.session.metrics.frames
+
+
+# -- parameters ------------------------------------------------------------------------------
+
+
+def test_every_declaration_has_a_control_of_the_right_kind(studio: Studio) -> None:
+    controls = studio.params_panel.controls
+    leaves = declarations()
+    assert set(controls) == {leaf.path for leaf in leaves}
+    kinds = {
+        "slider": viser.GuiSliderHandle,
+        "number": viser.GuiNumberHandle,
+        "dropdown": viser.GuiDropdownHandle,
+        "checkbox": viser.GuiCheckboxHandle,
+    }
+    for leaf in leaves:
+        handle, spec, kind = controls[leaf.path], leaf.spec, control_kind(leaf)
+        assert isinstance(handle, kinds[kind]), leaf.path
+        assert spec.help in handle.hint, leaf.path
+        if spec.unit:
+            assert f"[{spec.unit}]" in handle.label, leaf.path
+        if kind == "dropdown":
+            assert tuple(handle.options) == spec.choices
+            continue
+        assert handle.min == spec.lo and handle.max == spec.hi, leaf.path
+        assert handle.step == pytest.approx(spec.step), leaf.path
+        assert type(handle.value) is leaf.kind, leaf.path
+        steps = (spec.hi - spec.lo) / spec.step
+        assert (kind == "slider") == (steps <= SLIDER_MAX_STEPS), leaf.path
+    # The rule in practice: C_h's α is a slider; the generic ±1000 ranges are number inputs.
+    assert control_kind(next(x for x in leaves if x.path == "hard.alpha")) == "slider"
+    assert control_kind(next(x for x in leaves if x.path == "soft.range_min")) == "number"
+
+
+def test_a_change_swaps_the_snapshot_and_the_next_tick_uses_it(studio: Studio) -> None:
+    studio.sim.start()
+    alpha = studio.params_panel.controls["hard.alpha"]
+    alpha.value = 30.5
+    assert studio.params.get().hard.alpha == 30.5
+    assert studio.sim.session.params.hard.alpha == 25.0  # nothing ticked yet
+    studio.post(Step())
+    wait_until(lambda: _ticks(studio) == 1)
+    assert studio.sim.session.params.hard.alpha == 30.5
+    wait_until(lambda: studio.latest().tick is not None)
+    assert studio.latest().params.hard.alpha == 30.5
+    studio.display.draw(None)  # parameter watchers run even without a tick
+    assert CHANGED_MARK in alpha.label
+    assert "1 changed" in studio.params_panel.summary_text
+    studio.params_panel.reset("hard")
+    assert studio.params.get().hard.alpha == 25.0
+    assert alpha.value == 25.0
+
+
+def test_an_invalid_value_is_refused_and_the_last_good_value_kept(studio: Studio) -> None:
+    before = studio.params.get()
+    range_min = studio.params_panel.controls["hard.range_min"]
+    range_min.value = 5.0  # above range_max = 1.5: breaks a cross-field rule
+    assert studio.params.get() is before
+    assert range_min.value == 0.0
+    assert "range_min" in (studio.params_panel.error_text or "")
+    alpha = studio.params_panel.controls["hard.alpha"]
+    alpha.value = 0.0  # the slider's end, but the declaration says alpha > 0
+    assert studio.params.get() is before
+    assert alpha.value == 25.0
+    assert "alpha" in (studio.params_panel.error_text or "")
+    alpha.value = 26.0
+    assert studio.params_panel.error_text is None
+    assert studio.params.get().hard.alpha == 26.0
+
+
+def test_concurrent_changes_are_not_lost(studio: Studio) -> None:
+    controls = studio.params_panel.controls
+    values = {"hard.alpha": 31.0, "hard.beta": 1.5, "control.k_p": 2.0, "vehicle.radius_m": 0.6}
+    threads = [threading.Thread(target=setattr, args=(controls[p], "value", v))
+               for p, v in values.items()]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    flat = studio.params.get().flat()
+    assert {p: flat[p] for p in values} == values
+
+
+# -- sim commands ----------------------------------------------------------------------------
+
+
+def test_step_reset_and_switch_go_through_the_command_queue(studio: Studio) -> None:
+    studio.sim.start()
+    studio.post(Step())
+    studio.post(Step())
+    wait_until(lambda: _ticks(studio) == 2)
+    first = studio.sim.session
+    studio.post(Reset())
+    wait_until(lambda: studio.sim.session is not first)
+    assert _ticks(studio) == 0 and studio.sim.session.scenario == "head_on"
+    studio.post(Switch("slalom", 3, None))
+    wait_until(lambda: studio.sim.session.scenario == "slalom")
+    assert studio.sim.session.seed == 3
+    # The scenario dropdown posts a switch (and picks the scenario's default agent count).
+    studio.sim_panel.controls["scenario"].value = "crowd"
+    wait_until(lambda: studio.sim.session.scenario == "crowd")
+    assert studio.sim.session.agents == 50
+    assert studio.sim.status.run_id == 3
+    # A bad switch keeps the running session and reports the error.
+    crowd = studio.sim.session
+    studio.post(Switch("crowd", 0, 100_000))
+    wait_until(lambda: studio.sim.status.error is not None)
+    assert studio.sim.session is crowd
+
+
+def test_play_pause_and_speed(studio: Studio) -> None:
+    studio.sim.start()
+    studio.post(SetSpeed(2.0))
+    studio.post(Play(True))
+    wait_until(lambda: _ticks(studio) >= 10)
+    assert studio.sim.status.playing and studio.sim.status.speed == 2.0
+    studio.post(Play(False))
+    wait_until(lambda: not studio.sim.status.playing)
+    paused_at = _ticks(studio)
+    time.sleep(0.2)
+    assert _ticks(studio) == paused_at
+    studio.post(SetSpeed(100.0))
+    wait_until(lambda: studio.sim.status.speed == 4.0)
+
+
+def test_a_failing_tick_pauses_the_sim_and_is_shown(studio: Studio) -> None:
+    session = studio.sim.session
+
+    def broken_tick() -> None:
+        raise RuntimeError("boom in the pipeline")
+
+    session.tick = broken_tick  # type: ignore[method-assign]
+    studio.sim.start()
+    studio.post(Play(True))
+    wait_until(lambda: studio.sim.status.error is not None)
+    assert "boom in the pipeline" in studio.sim.status.error
+    assert not studio.sim.status.playing
+    studio.display.draw(studio.latest())
+    assert "boom in the pipeline" in studio.sim_panel.status_text
+    studio.post(Reset())
+    studio.post(Step())
+    wait_until(lambda: _ticks(studio) == 1)
+    assert studio.sim.status.error is None
+
+
+# -- display ---------------------------------------------------------------------------------
+
+
+def test_the_display_draws_ticks_without_error(studio: Studio) -> None:
+    studio.sim.start()
+    studio.display.draw(studio.latest())  # no tick yet: placeholders
+    for scenario in ("head_on", "crowd", "cul_de_sac"):
+        studio.post(Switch(scenario, 0, None))
+        for _ in range(3):
+            studio.post(Step())
+        wait_until(lambda s=scenario: studio.sim.session.scenario == s and _ticks(studio) == 3)
+        wait_until(lambda: studio.latest().tick is not None)
+        studio.display.draw(studio.latest())
+    assert studio.display.errors == ()
+    assert studio.display.frames == 4
+    assert "command" in studio.metrics_panel.command_text
+
+
+def test_the_display_thread_runs_and_stops(studio: Studio) -> None:
+    studio.start()
+    studio.post(Play(True))
+    wait_until(lambda: studio.display.frames >= 5)
+    assert studio.display.errors == ()
+
+
+def test_neg_inf_gets_its_own_colour_and_never_the_colormap_end() -> None:
+    values = np.array([[-np.inf, -5.0, 0.0, 5.0]], dtype=np.float32)
+    rgb, value_range = render.scalar_image(values, render.POTENTIAL_LUT)
+    assert value_range == (-5.0, 5.0)
+    assert tuple(rgb[0, 0]) == render.NEG_INF_RGB
+    assert tuple(rgb[0, 1]) == tuple(render.POTENTIAL_LUT[1, 0])  # finite min: first colour
+    assert tuple(rgb[0, 3]) == tuple(render.POTENTIAL_LUT[255, 0])
+    assert all(tuple(c) != render.NEG_INF_RGB for c in rgb[0, 1:])
+    assert tuple(render.symlog(np.array([-np.inf, -9.0, 0.0, 99.0]))) == pytest.approx(
+        (-math.inf, -1.0, 0.0, 2.0))
+    labels = np.array([[0, 1], [2, 1]], dtype=np.uint16)
+    table = np.array([[1, 2, 3], [4, 5, 6], [7, 8, 9]], dtype=np.uint8)
+    assert np.array_equal(render.gather(table, labels), table[labels])
+
+
+# -- presets ---------------------------------------------------------------------------------
+
+
+def test_save_refuses_overwrite_without_confirmation(studio: Studio, presets_dir: Path) -> None:
+    panel = studio.presets_panel
+    target = presets_dir / "default.yaml"
+    original = target.read_text()
+    studio.params_panel.controls["hard.alpha"].value = 40.0
+    panel.controls["name"].value = "default"
+    assert panel.save() is None
+    assert "exists" in panel.status_text
+    assert target.read_text() == original
+    panel.controls["overwrite"].value = True
+    assert panel.save() == target
+    assert load_preset("default", presets_dir).params.hard.alpha == 40.0
+    assert panel.controls["overwrite"].value is False  # the confirmation is for one save
+    panel.controls["name"].value = "tuned"
+    assert panel.save() == presets_dir / "tuned.yaml"
+    assert sorted(p.name for p in presets_dir.iterdir()) == ["default.yaml", "tuned.yaml"]
+    panel.controls["name"].value = "../escape"
+    assert panel.save() is None
+    assert "name" in panel.status_text
+
+
+def test_load_applies_values_and_the_diff_shows_old_to_new(
+    studio: Studio, presets_dir: Path
+) -> None:
+    save_preset(Preset(name="sharp", params=Params().replace("hard.alpha", 40.0)), presets_dir)
+    panel = studio.presets_panel
+    assert panel.load("sharp") is not None
+    assert studio.params.get().hard.alpha == 40.0
+    assert studio.params_panel.controls["hard.alpha"].value == 40.0
+    studio.params_panel.controls["hard.alpha"].value = 45.0
+    studio.params_panel.controls["control.band_reduce"].value = "mean"
+    studio.display.draw(None)
+    assert "hard.alpha: 40 → 45" in panel.diff_text
+    assert "control.band_reduce: min → mean" in panel.diff_text
+    assert panel.load("missing") is None
+    assert "missing" in panel.status_text
+    assert studio.params.get().hard.alpha == 45.0  # a failed load keeps the current state
+
+
+def test_upload_is_validated_and_a_bad_file_keeps_the_state(studio: Studio) -> None:
+    panel = studio.presets_panel
+    before = studio.params.get()
+    assert panel.upload("bad.yaml", b"schema_version: 1\nhard: {alpha: -1}\n") is None
+    assert "hard.alpha" in panel.status_text
+    assert panel.upload("huge.yaml", b"#" * (300 * 1024)) is None
+    assert "limit" in panel.status_text
+    assert studio.params.get() is before
+    good = b"schema_version: 1\nhard: {alpha: 12.5}\n"
+    preset = panel.upload("mine.yaml", good)
+    assert preset is not None and preset.name == "mine"
+    assert studio.params.get().hard.alpha == 12.5
+    assert "hard:" in panel.current_yaml()
+
+
+# -- the process -----------------------------------------------------------------------------
+
+
+def test_serve_prints_the_url_warns_off_localhost_and_stops_on_sigterm(tmp_path: Path) -> None:
+    preset_file = tmp_path / "p.yaml"
+    preset_file.write_text("schema_version: 1\n")
+    process = subprocess.Popen(
+        [sys.executable, "-m", "isp_studio.cli", "serve", "--preset", str(preset_file),
+         "--host", "0.0.0.0", "--port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        assert process.stdout is not None
+        line = ""
+        deadline = time.monotonic() + 30.0
+        while "serving on" not in line and time.monotonic() < deadline:
+            line = process.stdout.readline()
+            if not line and process.poll() is not None:
+                break
+        assert "serving on http://127.0.0.1:" in line
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=15.0) == 0
+        assert "warning: binding 0.0.0.0" in (process.stderr.read() if process.stderr else "")
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+        for stream in (process.stdout, process.stderr):
+            if stream is not None:
+                stream.close()

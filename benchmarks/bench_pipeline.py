@@ -34,8 +34,9 @@ def params_for(width_px: int, height_px: int) -> Params:
     return Params().replace("camera.width_px", width_px).replace("camera.height_px", height_px)
 
 
-def collect_frames(params: Params, count: int, *, scenario: str = "crowd", agents: int | None = None,
-                   seed: int = 0) -> list:
+def collect_frames(
+    params: Params, count: int, *, scenario: str = "crowd", agents: int | None = None, seed: int = 0
+) -> list:
     """`count` consecutive frames of a closed-loop run (restarted if the run ends)."""
     frames = []
     session = Session(params, scenario, seed, agents=agents)
@@ -46,16 +47,18 @@ def collect_frames(params: Params, count: int, *, scenario: str = "crowd", agent
     return frames
 
 
-def per_pixel_field(labels: np.ndarray, tau_s: np.ndarray, tau_rate: np.ndarray,
-                    params: Params) -> ISPField:
+def per_pixel_field(
+    labels: np.ndarray, tau_s: np.ndarray, tau_rate: np.ndarray, params: Params
+) -> ISPField:
     """The straightforward computation: C_h on every pixel of the τ image, a validated field."""
     potential, rate = hard_constraint(tau_s[labels], params.hard.shape(), tau_rate[labels])
     with np.errstate(over="ignore"):
         return ISPField(potential.astype(np.float32), rate.astype(np.float32))
 
 
-def bench_size(width_px: int, height_px: int, *, frames_n: int, reps: int,
-               per_pixel_reps: int) -> dict[str, Any]:
+def bench_size(
+    width_px: int, height_px: int, *, frames_n: int, reps: int, per_pixel_reps: int
+) -> dict[str, Any]:
     params = params_for(width_px, height_px)
     frames = collect_frames(params, frames_n)
     full_state = initial_state(params.perception.window_frames)
@@ -116,23 +119,36 @@ def run(quick: bool = False) -> dict[str, Any]:
 
 
 def report(result: dict[str, Any]) -> str:
-    header = ["size", "perception", "fields", "control", "total", "floor (np.add)",
-              "total/floor", "band-only control", "band-only total", "τ image (display)",
-              "per-pixel fields"]
+    header = [
+        "size",
+        "perception",
+        "fields",
+        "control",
+        "total",
+        "floor (np.add)",
+        "total/floor",
+        "band-only control",
+        "band-only total",
+        "τ image (display)",
+        "per-pixel fields",
+    ]
     rows = []
     for size, r in result["sizes"].items():
-        rows.append([
-            size,
-            r["full_perception"]["median"],
-            r["full_fields"]["median"],
-            r["full_control"]["median"],
-            r["full_total"]["median"],
-            r["floor"]["median"],
-            r["ratio_total_to_floor"],
-            r["band_control"]["median"],
-            r["band_total"]["median"],
-            r["tau_image"]["median"],
-            r["per_pixel"]["median"],
-        ])
-    return (f"Per frame (median ms over {result['reps']} frames, crowd scenario):\n"
-            + table(header, rows))
+        rows.append(
+            [
+                size,
+                r["full_perception"]["median"],
+                r["full_fields"]["median"],
+                r["full_control"]["median"],
+                r["full_total"]["median"],
+                r["floor"]["median"],
+                r["ratio_total_to_floor"],
+                r["band_control"]["median"],
+                r["band_total"]["median"],
+                r["tau_image"]["median"],
+                r["per_pixel"]["median"],
+            ]
+        )
+    return f"Per frame (median ms over {result['reps']} frames, crowd scenario):\n" + table(
+        header, rows
+    )

@@ -17,7 +17,7 @@ import pytest
 import viser
 
 from isp_studio.isp.params import Params
-from isp_studio.panels import Play, Step
+from isp_studio.panels import Step
 from isp_studio.presets import Preset, load_preset, save_preset
 from isp_studio.server import Studio, _quiet_websockets
 
@@ -86,7 +86,11 @@ _COMMAND_TEXT_JS = """
 """
 
 
-def wait_until(predicate: Callable[[], Any], timeout_s: float = 10.0) -> Any:
+_PAGE: list[Any] = []  # the live page, so that waiting keeps Playwright's connection pumped
+
+
+def wait_until(predicate: Callable[[], Any], timeout_s: float = 15.0) -> Any:
+    """Poll `predicate` until it is truthy and return its value; fail after `timeout_s`."""
     deadline = time.monotonic() + timeout_s
     while True:
         value = predicate()
@@ -94,7 +98,10 @@ def wait_until(predicate: Callable[[], Any], timeout_s: float = 10.0) -> Any:
             return value
         if time.monotonic() > deadline:
             raise AssertionError("condition not reached in time")
-        time.sleep(0.05)
+        if _PAGE:
+            _PAGE[0].wait_for_timeout(50)
+        else:
+            time.sleep(0.05)
 
 
 @pytest.fixture(scope="module")
@@ -115,8 +122,10 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             page.wait_for_selector("label", timeout=30_000)
+            _PAGE.append(page)
             yield {"page": page, "studio": studio, "presets_dir": presets_dir}
         finally:
+            _PAGE.clear()
             browser.close()  # before server.stop(): see the module docstring
             studio.stop()
             server.stop()
@@ -132,14 +141,26 @@ def _tab(page: Any, name: str) -> None:
     page.get_by_role("tab", name=name).click()
 
 
+def _set_playing(page: Any, studio: Studio, playing: bool) -> None:
+    """Press Play or Pause (the button shows the other one) unless already there."""
+    if studio.sim.status.playing != playing:
+        page.get_by_role("button", name="Pause" if not playing else "Play", exact=True).click()
+    wait_until(lambda: studio.sim.status.playing == playing)
+
+
 def _select(page: Any, text: str, folder: str, option: str) -> None:
     page.locator(f"[id='{_control_id(page, text, folder)}']").click()
     page.get_by_role("option", name=option, exact=True).click()
 
 
 def test_views_render_and_update_at_a_usable_rate(live: dict[str, Any]) -> None:
-    page = live["page"]
+    page, studio = live["page"], live["studio"]
     _tab(page, "Camera")
+    # A fresh run, so that it does not reach its goal while frames are counted.
+    run = studio.sim.status.run_id
+    page.get_by_role("button", name="Reset", exact=True).click()
+    wait_until(lambda: studio.sim.status.run_id > run)
+    _set_playing(page, studio, True)
     first = wait_until(lambda: page.evaluate(
         "() => [...document.querySelectorAll('img')].map(i => i.src)"
         ".find(s => s.startsWith('blob:'))"))
@@ -147,30 +168,32 @@ def test_views_render_and_update_at_a_usable_rate(live: dict[str, Any]) -> None:
         "(first) => ![...document.querySelectorAll('img')].some(i => i.src === first)", first))
     page.evaluate(_COUNT_FRAMES_JS)
     start = time.monotonic()
-    time.sleep(5.0)
+    # Not time.sleep(): Playwright's sync API only pumps the browser connection while it is
+    # called, and a sleeping driver was seen to starve the page (0.2 frames/s instead of 25).
+    page.wait_for_timeout(5000)
     frames = page.evaluate("() => window.__frames")
     rate = frames / (time.monotonic() - start)
     print(f"\nbrowser received {rate:.1f} camera frames/s "
-          f"(server drew {live['studio'].display.frames} frames so far)")
+          f"(server drew {studio.display.frames} frames so far, last one in "
+          f"{studio.display.last_draw_ms:.1f} ms)")
     assert rate >= MIN_FRAMES_PER_S
 
 
 def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any]) -> None:
     page, studio = live["page"], live["studio"]
     _tab(page, "Hard F")
-    page.get_by_role("button", name="Pause").click()
-    wait_until(lambda: not studio.sim.status.playing)
+    _set_playing(page, studio, False)
 
     def replay(steps: int = 45) -> tuple[str, str]:
         # Same seed, same steps: only the parameters differ between two replays.
-        page.get_by_role("button", name="Reset", exact=True).click()
         run = studio.sim.status.run_id
+        page.get_by_role("button", name="Reset", exact=True).click()
         wait_until(lambda: studio.sim.status.run_id > run)
         for _ in range(steps):
             studio.post(Step())
         wait_until(lambda: studio.sim.session.metrics.frames == steps)
         wait_until(lambda: f"({steps} ticks)" in page.inner_text("body"))
-        time.sleep(0.3)  # the last frame's images follow the text in the same batch
+        page.wait_for_timeout(300)  # the images come in the same frame as the text
         return page.evaluate(_IMAGE_HASH_JS, "F = C_h"), page.evaluate(_COMMAND_TEXT_JS)
 
     before_image, before_command = replay()
@@ -193,7 +216,7 @@ def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any
     page.get_by_role("button", name="Reset section").first.click()
     wait_until(lambda: studio.params.get().hard.alpha == 25.0)
     assert replay() == (before_image, before_command)
-    studio.post(Play(True))
+    _set_playing(page, studio, True)
 
 
 def test_switch_scenario_and_reset(live: dict[str, Any]) -> None:
@@ -211,21 +234,26 @@ def test_load_and_save_presets(live: dict[str, Any]) -> None:
     page, studio, presets_dir = live["page"], live["studio"], live["presets_dir"]
     page.get_by_text("Presets", exact=True).click()  # the folder starts collapsed
     _select(page, "preset", "Presets", "sharp")
-    page.get_by_role("button", name="Load").click()
+    page.get_by_role("button", name="Load", exact=True).click()
     wait_until(lambda: studio.params.get().hard.alpha == 40.0)
     slider = page.locator(f"[id='{_control_id(page, 'alpha', 'Hard constraint')}'] "
                           "[role=slider]")
     wait_until(lambda: slider.get_attribute("aria-valuenow") == "40")
-    name = page.locator(f"[id='{_control_id(page, 'save as', 'Presets')}']")
+    # viser 1.1.1's text input does not carry the id its <label for> names (Mantine gives it
+    # its own): take the input in the label's row instead.
+    row = f"//label[@for='{_control_id(page, 'save as', 'Presets')}']"
+    name = page.locator(f"xpath={row}/ancestor::div[contains(@class, 'mantine-Flex-root')][1]"
+                        "//input")
     name.fill("from_browser")
     name.press("Enter")
     wait_until(lambda: studio.presets_panel.controls["name"].value == "from_browser")
-    page.get_by_role("button", name="Save").click()
+    page.get_by_role("button", name="Save", exact=True).click()
     saved = presets_dir / "from_browser.yaml"
     wait_until(saved.exists)
     assert load_preset(str(saved)).params.hard.alpha == 40.0
     wait_until(lambda: "saved" in page.inner_text("body"))
     digest = hashlib.sha1(Path(saved).read_bytes()).hexdigest()
-    page.get_by_role("button", name="Save").click()  # again, without "overwrite": refused
+    # Again, without ticking "overwrite": refused, the file unchanged.
+    page.get_by_role("button", name="Save", exact=True).click()
     wait_until(lambda: "exists" in page.inner_text("body"))
     assert hashlib.sha1(Path(saved).read_bytes()).hexdigest() == digest

@@ -32,10 +32,11 @@ from isp_studio.isp.control import (
     reduce_band,
     yaw_decay_weights,
 )
+from isp_studio.isp.course import band_centroids
 from isp_studio.isp.field import ISPField
 from isp_studio.isp.frame import Frame
-from isp_studio.isp.params import Params, from_flat
-from isp_studio.isp.pipeline import estimate_tau, initial_state, run_pipeline
+from isp_studio.isp.params import ControlParams, Params, PerceptionParams, from_flat, spec_of
+from isp_studio.isp.pipeline import _band_centroids, estimate_tau, initial_state, run_pipeline
 from isp_studio.isp.tau import _label_runs, braking_adequate, measure_label_scales
 from isp_studio.isp.transforms import ShapeParams, hard_constraint, soft_constraint
 
@@ -91,7 +92,16 @@ def random_labels(rng: np.random.Generator, height: int, width: int, n_labels: i
 
 
 def random_params(rng: np.random.Generator) -> Params:
-    """Parameters drawn inside their declared bounds, every closed choice included."""
+    """Parameters drawn inside their declared bounds, every closed choice included.
+
+    The collision-course cap (`isp.course`) is switched off: it is no part of the fast path
+    (it reads the band's label image directly) and has tests of its own.
+    """
+    sections = {"control": ControlParams, "perception": PerceptionParams}
+
+    def choice(section: str, name: str) -> str:
+        return str(rng.choice(spec_of(sections[section], name).choices))
+
     range_min = float(rng.uniform(-2.0, 3.0))
     flat = {
         **Params().flat(),
@@ -107,10 +117,11 @@ def random_params(rng: np.random.Generator) -> Params:
         "control.k_d": float(rng.choice([0.0, rng.uniform(-2.0, 2.0)])),
         "control.horizon_frac": float(rng.uniform(0.0, 1.0)),
         "control.band_height_frac": float(rng.uniform(0.0, 0.5)),
-        "control.band_reduce": str(rng.choice(["min", "mean"])),
+        "control.band_reduce": choice("control", "band_reduce"),
         "control.erosion_width_frac": float(rng.choice([0.0, rng.uniform(0.0, 1.0)])),
         "control.brake_width_frac": float(rng.choice([0.0, rng.uniform(0.0, 1.0)])),
-        "control.erosion_edge": str(rng.choice(["open", "blocked"])),
+        "control.course_margin": 0.0,
+        "control.erosion_edge": choice("control", "erosion_edge"),
         "control.inertia": float(rng.choice([0.0, rng.uniform(0.0, 5.0)])),
         "control.yaw_decay_left": float(rng.uniform(0.9, 1.0)),
         "control.yaw_decay_right": float(rng.uniform(0.9, 1.0)),
@@ -118,8 +129,8 @@ def random_params(rng: np.random.Generator) -> Params:
         "control.control_set_gain": float(rng.choice([0.0, rng.uniform(0.0, 20.0)])),
         "control.accel_shape.translation": float(rng.uniform(-10.0, 2.0)),
         "control.accel_shape.alpha": float(rng.uniform(0.05, 3.0)),
-        "perception.estimator": str(rng.choice(["two_frame", "least_squares"])),
-        "perception.first_seen": str(rng.choice(["block", "ignore"])),
+        "perception.estimator": choice("perception", "estimator"),
+        "perception.first_seen": choice("perception", "first_seen"),
         "perception.min_scale_px": float(rng.uniform(1.0, 4.0)),
         "camera.hfov_deg": float(rng.uniform(30.0, 150.0)),
     }
@@ -399,14 +410,20 @@ def test_fields_and_control_equal_the_per_pixel_computation(seed, full, monkeypa
     rng = np.random.default_rng(seed)
     params = random_params(rng)
     height, width = int(rng.integers(1, 40)), int(rng.integers(1, 64))
-    n_labels = int(rng.choice([3, 20, 300]))
-    labels = random_labels(rng, height, width, n_labels)
-    size = max(n_labels, int(labels.max()) + 1)
-    tau = random_tau(rng, size, params.hard.shape())
-    rate = random_rate(rng, size)
-    # Inject the per-label τ and τ̇ in place of the estimator: what follows is the fast path.
-    state = initial_state()
-    monkeypatch.setattr(pipeline_module, "estimate_tau", lambda *a, **k: (tau, rate, state))
+    labels = random_labels(rng, height, width, int(rng.choice([3, 20, 300])))
+    # Replace the estimator's τ and τ̇ by random ones (its next state is kept): what follows
+    # is the fast path from the per-label τ on.
+    estimate = pipeline_module.estimate_tau
+    injected: dict[str, np.ndarray] = {}
+
+    def random_estimate(scales, state, params, *, dt_s):
+        _, _, next_state = estimate(scales, state, params, dt_s=dt_s)
+        size = next_state.tau_s.shape[0]
+        injected["tau"] = random_tau(rng, size, params.hard.shape())
+        injected["rate"] = random_rate(rng, size)
+        return injected["tau"], injected["rate"], next_state
+
+    monkeypatch.setattr(pipeline_module, "estimate_tau", random_estimate)
     frame = Frame(
         labels=labels,
         depth_m=np.ones(labels.shape, np.float32),
@@ -416,7 +433,9 @@ def test_fields_and_control_equal_the_per_pixel_computation(seed, full, monkeypa
         desired_accel=float(rng.uniform(-1.5, 1.5)),
     )
     out = run_pipeline(frame, params, initial_state(), full=full)
-    assert_matches_reference(out, labels, tau, rate, params, frame, full=full)
+    assert_matches_reference(
+        out, labels, injected["tau"], injected["rate"], params, frame, full=full
+    )
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -504,3 +523,20 @@ def test_reduce_and_erode_equal_their_per_column_definitions(seed):
         expected = reference_erode(potential, rate, window, edge)
         assert_identical(eroded[0], expected[0], f"{edge} eroded")
         assert_identical(eroded[1], expected[1], f"{edge} eroded rate")
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_band_centroids_from_runs_equal_the_per_pixel_moments(seed):
+    rng = np.random.default_rng(seed)
+    height, width = int(rng.integers(1, 30)), int(rng.integers(1, 90))
+    labels = random_labels(rng, height, width, int(rng.choice([3, 20, 300])))
+    start = int(rng.integers(0, height))
+    rows = slice(start, int(rng.integers(start + 1, height + 1)))
+    size = int(labels.max()) + 1 + int(rng.integers(0, 5))
+    camera = PinholeCamera.from_hfov(width, height, float(rng.uniform(20.0, 160.0)))
+    if seed % 4 == 3:  # an off-centre principal point: the per-pixel path is taken
+        camera = PinholeCamera(width, height, camera.fx_px, camera.cx_px + 0.3, camera.cy_px)
+    fast = _band_centroids(_label_runs(labels).band(rows), labels=size, camera=camera)
+    expected = band_centroids(labels[rows], labels=size, camera=camera)
+    assert_identical(fast[0], expected[0], "u")
+    assert_identical(fast[1], expected[1], "half_width")

@@ -209,6 +209,55 @@ def _window_index(n: int, k: int) -> np.ndarray:
     return index
 
 
+@dataclass(frozen=True)
+class Hazards:
+    """Objects in the band with the columns their hazard must cover, margin included.
+
+    Attributes:
+        potential, rate: (N,) the field value (p, ṗ) of each object (its C_h).
+        first_col, last_col: (N,) float, the first and last column the hazard covers.
+    """
+
+    potential: np.ndarray
+    rate: np.ndarray
+    first_col: np.ndarray
+    last_col: np.ndarray
+
+
+def widen_hazards(
+    potential: np.ndarray,
+    rate: np.ndarray,
+    hazards: Hazards,
+    *,
+    column_weights: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The profile with every hazard painted over its columns, where it is lower (min).
+
+    out[i] = min(potential[i], min over hazards h covering i of w_i·p_h), with the rate of
+    the value taken, so (p, ṗ) stay paired. Cost O(N·W) for N hazards, at most the number
+    of labels in the band.
+    """
+    if hazards.potential.size == 0:
+        return potential, rate
+    cols = np.arange(potential.shape[0], dtype=np.float64)
+    covers = (cols >= hazards.first_col[:, None]) & (cols <= hazards.last_col[:, None])
+    painted = np.where(covers, hazards.potential[:, None], np.inf)
+    if column_weights is not None:
+        painted = painted * column_weights  # inf·w and -inf·w keep their sign: w > 0
+    source = np.argmin(painted, axis=0)
+    lowest = painted[source, np.arange(potential.shape[0])]
+    lower = lowest < potential
+    rates = hazards.rate[source]
+    if column_weights is not None:
+        rates = rates * column_weights
+    return (
+        np.where(lower, lowest, potential).astype(potential.dtype, copy=False),
+        np.where(lower, np.where(np.isneginf(lowest), 0.0, rates), rate).astype(
+            rate.dtype, copy=False
+        ),
+    )
+
+
 def control_set(
     band_potential: np.ndarray,
     band_rate: np.ndarray,
@@ -220,7 +269,7 @@ def control_set(
     erosion_width_px: int = 1,
     erosion_edge: EdgePolicy = "open",
     column_weights: np.ndarray | None = None,
-    brake_width_px: int | None = None,
+    hazards: Hazards | None = None,
 ) -> ControlSet:
     """Algorithm 1: the allowed accelerations per column from the horizon band of F.
 
@@ -228,33 +277,37 @@ def control_set(
     column, eroded with w_θ, and each column's u = k_p·p + k_d·ṗ is mapped to
     a_max = C_s(u; Γ_u). A `-inf` column allows only `accel_shape.range_min` (full brake).
 
-    `brake_width_px` (odd, >= erosion_width_px) computes a_max on a wider erosion than the
-    steering profile: an object crossing on a collision course keeps a constant bearing off
-    the path until contact, so the acceleration must see hazards wider than the steering
-    margin. None uses the steering erosion, as the report does.
+    `hazards` widens each object's hazard by its own margin before the erosion (see
+    `widen_hazards`): a fixed angular erosion is too narrow for near objects and too wide for
+    far ones.
 
     Reference: report Algorithm 1.
     """
     if column_weights is not None:
         if not (np.all(np.isfinite(column_weights)) and np.all(column_weights > 0)):
             raise ValueError("column weights must be finite and > 0 (Lemma 2)")
-        # -inf · w stays -inf for w > 0, so this never produces NaN.
-        band_potential = band_potential * column_weights
-        band_rate = band_rate * column_weights
-    potential, rate = reduce_band(band_potential, band_rate, how=band_reduce)
+    if column_weights is not None and _weights_keep_order(
+        band_potential, column_weights, band_reduce
+    ):
+        # Reduce first, weight the W-long profile after: the same pixels and the same values.
+        potential, rate = reduce_band(band_potential, band_rate, how=band_reduce)
+        potential = potential * column_weights
+        rate = rate * column_weights
+    else:
+        if column_weights is not None:
+            # -inf · w stays -inf for w > 0, so this never produces NaN.
+            band_potential = band_potential * column_weights
+            band_rate = band_rate * column_weights
+        potential, rate = reduce_band(band_potential, band_rate, how=band_reduce)
+    if hazards is not None:
+        potential, rate = widen_hazards(potential, rate, hazards, column_weights=column_weights)
     eroded_potential, eroded_rate = erode_profile(
         potential, rate, width_px=erosion_width_px, edge=erosion_edge
     )
-    if brake_width_px is None or brake_width_px == erosion_width_px:
-        brake_potential, brake_rate = eroded_potential, eroded_rate
-    else:
-        brake_potential, brake_rate = erode_profile(
-            potential, rate, width_px=brake_width_px, edge=erosion_edge
-        )
-    finite = np.isfinite(brake_potential)
-    u = np.zeros_like(brake_potential)
+    finite = np.isfinite(eroded_potential)
+    u = np.zeros_like(eroded_potential)
     # Only finite columns get a u: k_p·(-inf) would be NaN for k_p = 0.
-    u[finite] = k_p * brake_potential[finite] + k_d * brake_rate[finite]
+    u[finite] = k_p * eroded_potential[finite] + k_d * eroded_rate[finite]
     a_max = _soft_potential(u, accel_shape)
     a_max = np.where(finite, a_max, accel_shape.range_min)
     return ControlSet(
@@ -307,7 +360,7 @@ def sd_control(
     if control_set_gain == 0.0 and np.isfinite(cset.a_max).all():
         # 0·a_max is ±0 in every column, and C_s(+0) = C_s(-0) (a zero's sign cannot survive
         # the translation and the scaling by -α): the bias is one constant (the default case).
-        control_set_bias = np.full(width, _soft_potential(np.zeros(1), soft_shape)[0])
+        control_set_bias = np.full(width, _soft_at_zero(soft_shape))
     else:
         control_set_bias = _soft_potential(control_set_gain * cset.a_max, soft_shape)
     h_profile = cset.eroded_potential + guidance_bias + control_set_bias
@@ -345,12 +398,42 @@ def sd_control(
     return Decision(command, guidance_bias, control_set_bias, h_profile, tied)
 
 
+#: Weights in [2**-873, 2**896) keep every product of a float32 potential normal and finite
+#: in float64 (float32 magnitudes lie in [2**-149, 2**128)).
+_ORDER_SAFE_WEIGHTS = (2.0**-873, 2.0**896)
+
+
+def _weights_keep_order(band: np.ndarray, weights: np.ndarray, how: str) -> bool:
+    """Whether min-reducing `band` before weighting it equals weighting it first, exactly.
+
+    True for a float32 band, float64 per-column weights in `_ORDER_SAFE_WEIGHTS` and "min". Two
+    distinct float32 values differ by at least 2**-24 relative, and rounding their products
+    with one weight w > 0 to float64 moves each by at most 2**-53 relative (when the product
+    is normal and finite), so weighting keeps every order and every tie down a column: the
+    first lowest row is the same pixel, and its value and rate are the same products.
+    `-inf`, zeros of either sign and NaN keep their places too. The (h, W) products are then
+    two W-long ones (the pipeline's band is float32, its yaw-decay weights float64 in (0, 1]).
+    """
+    if how != "min" or band.dtype != np.float32 or weights.dtype != np.float64:
+        return False
+    if weights.ndim != 1 or weights.shape[0] != band.shape[-1] or band.ndim != 2:
+        return False
+    lo, hi = _ORDER_SAFE_WEIGHTS
+    return bool(weights.min() >= lo and weights.max() < hi)
+
+
 @lru_cache(maxsize=8)
 def _bearings(camera: PinholeCamera) -> np.ndarray:
     """`camera.bearings()`, cached per (frozen) camera; read-only."""
     bearings = camera.bearings()
     bearings.flags.writeable = False
     return bearings
+
+
+@lru_cache(maxsize=16)
+def _soft_at_zero(shape: ShapeParams) -> np.float64:
+    """C_s(0) as float64, cached per (frozen) shape: the control-set bias at zero gain."""
+    return _soft_potential(np.zeros(1), shape)[0]
 
 
 def _soft_potential(value: np.ndarray, shape: ShapeParams) -> np.ndarray:

@@ -30,6 +30,7 @@ from .camera import PinholeCamera
 COURSE_WINDOW_FRAMES = 15
 
 
+
 def band_centroids(
     band_labels: np.ndarray, *, labels: int, camera: PinholeCamera
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -97,3 +98,23 @@ def miss_ratio(
     u_dot = (1.0 + u[ok] ** 2) * stabilised_rate[ok]
     m[ok] = tau_s[ok] * u_dot / half_width[ok]
     return m
+
+
+def on_collision_course(
+    tau_s: np.ndarray,
+    u: np.ndarray,
+    half_width: np.ndarray,
+    stabilised_rate: np.ndarray,
+    *,
+    margin: float,
+) -> np.ndarray:
+    """(L,) bool: approaching, outside the path now, and inside it at contact.
+
+    Outside the path now means |u/a| >= margin, the miss ratio a *static* object at the same
+    place would have: objects already in the path (straight ahead) are left to the steering
+    field, which steers around them and limits the acceleration of their columns; this test
+    adds what the field cannot see, objects that move into the path (|m| < margin).
+    """
+    miss = np.abs(np.nan_to_num(miss_ratio(tau_s, u, half_width, stabilised_rate), nan=np.inf))
+    offset = np.abs(np.nan_to_num(u / half_width, nan=0.0))
+    return (miss < margin) & (offset >= margin)

@@ -182,7 +182,10 @@ class SoftParams(ShapeSection):
     )
     range_max: float = param(50.0, Spec("highest bias potential", lo=-1000.0, hi=1000.0, step=1.0))
     alpha: float = param(
-        0.2, Spec("α: steepness of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.01)
+        # Gentle: 10° away from the goal costs about 5 units of potential, so a hazard of τ ≲ 6 s
+        # (C_h ≈ -5 with the default hard shape) is worth steering around. 0.2 let the guidance
+        # outweigh every finite hazard and the vehicle only braked (slalom: 6 collisions).
+        0.02, Spec("α: steepness of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.005)
     )
     beta: float = param(
         1.0, Spec("β: asymmetry of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.05)
@@ -238,15 +241,20 @@ class ControlParams(_Section):
         0.10, Spec("width of the erosion window w_θ, as a fraction of the image width", lo=0.0,
                    hi=1.0, step=0.01)
     )
-    brake_width_frac: float = param(
-        0.10, Spec("width of the erosion a_max is computed on (at least erosion_width_frac): "
-                   "hazards this wide around a column limit its acceleration", lo=0.0, hi=1.0,
-                   step=0.01)
+    margin_height_frac: float = param(
+        0.35, Spec("each object's hazard is widened on both sides by this fraction of its image "
+                   "height: about the ego's half-width over a typical object height, so the "
+                   "margin grows as the object nears (0 = off)", lo=0.0, hi=5.0, step=0.05)
     )
     course_margin: float = param(
         2.0, Spec("an object whose predicted miss distance at contact is below this many of its "
                   "half-widths is on a collision course and limits the acceleration in every "
                   "column (0 = off)", lo=0.0, hi=20.0, step=0.1)
+    )
+    course_cap: str = param(
+        "hard", Spec("what an object on a collision course does to every column: brake fully "
+                     "once it is a hard constraint (hard), or also cap a_max by its finite "
+                     "potential (all)", choices=("hard", "all"))
     )
     erosion_edge: str = param(
         "open", Spec("columns beyond the image edge: ignored (open) or -inf (blocked)",
@@ -282,8 +290,13 @@ class PerceptionParams(_Section):
     estimator: str = param(
         "least_squares_accel",
         Spec("τ estimator: two-frame s/ṡ − Δt; a least-squares line through 1/s (constant "
-             "closing speed); or a parabola (constant closing acceleration) over the window",
-             choices=("two_frame", "least_squares", "least_squares_accel")),
+             "closing speed); a parabola (constant closing acceleration) over the window; or "
+             "the smaller of that parabola and a line over the short window",
+             choices=("two_frame", "least_squares", "least_squares_accel", "conservative")),
+    )
+    short_window_frames: int = param(
+        10, Spec("frames of the short line fit of the conservative estimator", lo=2, hi=60,
+                 step=1)
     )
     window_frames: int = param(
         45, Spec("frames in the least-squares window", lo=2, hi=120, step=1)

@@ -29,26 +29,29 @@ import numpy as np
 from .camera import PinholeCamera
 from .control import (
     ControlSet,
+    Hazards,
     Decision,
+    _soft_potential,
     band_rows,
     control_set,
     erosion_width_px,
     sd_control,
     yaw_decay_weights,
 )
-from .course import COURSE_WINDOW_FRAMES, band_centroids, bearing_rate, miss_ratio
+from .course import COURSE_WINDOW_FRAMES, band_centroids, bearing_rate, on_collision_course
 from .field import ISPField, _trusted
 from .field import _finish as _round_field
 from .frame import Frame
 from .params import Params, ShapeSection
 from .tau import (
     LabelScales,
+    _LabelRuns,
     _measure_label_runs,
     braking_adequate,
     tau_from_scale_history,
     tau_rate,
 )
-from .transforms import ShapeParams, hard_constraint, soft_constraint
+from .transforms import ShapeParams, hard_constraint
 
 #: Labels a state has room for before it grows (it grows by doubling, never shrinks).
 _INITIAL_LABELS = 64
@@ -164,7 +167,7 @@ def estimate_tau(
     """
     perception = params.perception
     window = 2 if perception.estimator == "two_frame" else perception.window_frames
-    degree = 2 if perception.estimator == "least_squares_accel" else 1
+    degree = 2 if perception.estimator in ("least_squares_accel", "conservative") else 1
     count = scales.area_px.shape[0]
     state = _grown(state, count, window)
     size = state.tau_s.shape[0]
@@ -182,6 +185,14 @@ def estimate_tau(
     history = np.concatenate([state.scale_history[1:], scale[None, :]], axis=0)
     tau = np.full(size, np.inf)
     fitted = tau_from_scale_history(history[:, measured], dt_s, degree=degree)
+    if perception.estimator == "conservative":
+        # The smaller positive τ of a parabola over the whole window (accurate while the
+        # closing speed changes smoothly) and a line over the short window (quick to follow a
+        # change of regime, e.g. the ego starting to move): never later than either.
+        short = tau_from_scale_history(
+            history[-perception.short_window_frames :, measured], dt_s, degree=1
+        )
+        fitted = _conservative_tau(fitted, short)
     tau[measured] = fitted
 
     first_seen = measured & np.isnan(tau)
@@ -194,6 +205,17 @@ def estimate_tau(
     rate[first_seen] = 0.0
     remembered = np.where(visible, tau, np.nan)
     return tau, rate, PipelineState(history, remembered, state.frames + 1, state.bearing_history)
+
+
+def _conservative_tau(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Elementwise the smaller of two τ estimates among the approaching (> 0) ones.
+
+    If neither approaches, the first (NaN stays NaN only where both are NaN).
+    """
+    a_pos = np.where(a > 0, a, np.inf)
+    b_pos = np.where(b > 0, b, np.inf)
+    smaller = np.minimum(a_pos, b_pos)
+    return np.where(np.isfinite(smaller), smaller, np.where(np.isnan(a), b, a))
 
 
 def run_pipeline(
@@ -257,8 +279,16 @@ def run_pipeline(
     lap2 = time.perf_counter()
     timings["fields"] = (lap2 - lap) * 1e3
 
-    on_course, next_state = _collision_course(
-        labels[band], tau, next_state, params, camera=camera, frame=frame
+    on_course, hazards, next_state = _collision_course(
+        labels[band] if runs is None else band_runs,
+        tau,
+        next_state,
+        params,
+        camera=camera,
+        frame=frame,
+        scales=scales,
+        potential=hard_potential,
+        rate=hard_rate,
     )
     cset = control_set(
         band_potential,
@@ -268,16 +298,18 @@ def run_pipeline(
         accel_shape=_shape(control.accel_shape),
         band_reduce=control.band_reduce,  # type: ignore[arg-type]
         erosion_width_px=erosion_width_px(width, erosion_width_frac=control.erosion_width_frac),
-        brake_width_px=erosion_width_px(
-            width, erosion_width_frac=max(control.brake_width_frac, control.erosion_width_frac)
-        ),
+        hazards=hazards,
         erosion_edge=control.erosion_edge,  # type: ignore[arg-type]
         column_weights=weights,
     )
     if on_course.any():
-        cset = replace(cset, a_max=np.minimum(cset.a_max, _course_accel_cap(
-            hard_potential[on_course], hard_rate[on_course], params
-        )))
+        cset = replace(
+            cset,
+            a_max=np.minimum(
+                cset.a_max,
+                _course_accel_cap(hard_potential[on_course], hard_rate[on_course], params),
+            ),
+        )
     decision = sd_control(
         cset,
         camera=camera,
@@ -309,23 +341,97 @@ def run_pipeline(
 
 
 def _collision_course(
-    band_labels: np.ndarray,
+    band_labels: np.ndarray | _LabelRuns,
     tau: np.ndarray,
     state: PipelineState,
     params: Params,
     *,
     camera: PinholeCamera,
     frame: Frame,
-) -> tuple[np.ndarray, PipelineState]:
-    """(L,) bool, the labels on a collision course (`course.miss_ratio`), and the next state."""
+    scales: LabelScales,
+    potential: np.ndarray,
+    rate: np.ndarray,
+) -> tuple[np.ndarray, Hazards | None, PipelineState]:
+    """The labels on a collision course (`course`), the band's hazards with their margins,
+    and the next state.
+
+    Each object in the band with a negative potential is a hazard over its columns widened on
+    both sides by `control.margin_height_frac` of its image height (the ego's half-width is
+    about that fraction of a typical object's height, at any range).
+    """
     size = tau.shape[0]
-    u, half_width = band_centroids(band_labels, labels=size, camera=camera)
+    if isinstance(band_labels, _LabelRuns):
+        u, half_width = _band_centroids(band_labels, labels=size, camera=camera)
+    else:
+        u, half_width = band_centroids(band_labels, labels=size, camera=camera)
+    hazards = None
+    margin_frac = params.control.margin_height_frac
+    in_band = np.flatnonzero(np.isfinite(u) & (potential[:size] < 0))
+    if margin_frac > 0 and in_band.size:
+        height = np.zeros(size)
+        height[: scales.height_px.shape[0]] = np.nan_to_num(scales.height_px, nan=0.0)
+        margin = margin_frac * height[in_band]
+        centre = camera.cx_px - u[in_band] * camera.fx_px - 0.5
+        half = half_width[in_band] * camera.fx_px
+        hazards = Hazards(
+            potential=potential[in_band],
+            rate=rate[in_band],
+            first_col=centre - half + 0.5 - margin,
+            last_col=centre + half - 0.5 + margin,
+        )
     bearing = np.arctan(u) + frame.heading_rad
-    history = np.concatenate([state.bearing_history[1:], bearing[None, :]], axis=0)
+    previous = state.bearing_history
+    if previous is None or previous.shape[1] != size:
+        previous = _grown(replace(state, bearing_history=None), size, 1).bearing_history
+        if state.bearing_history is not None:
+            previous[:, : state.bearing_history.shape[1]] = state.bearing_history
+    history = np.concatenate([previous[1:], bearing[None, :]], axis=0)
     rate = bearing_rate(history, frame.dt_s)
-    miss = miss_ratio(tau, u, half_width, rate)
-    on_course = np.abs(np.nan_to_num(miss, nan=np.inf)) < params.control.course_margin
-    return on_course, replace(state, bearing_history=history)
+    on_course = on_collision_course(tau, u, half_width, rate, margin=params.control.course_margin)
+    return on_course, hazards, replace(state, bearing_history=history)
+
+
+def _band_centroids(
+    band_runs: _LabelRuns, *, labels: int, camera: PinholeCamera
+) -> tuple[np.ndarray, np.ndarray]:
+    """`course.band_centroids` of the band's label image, from its runs: the same bits.
+
+    The per-label pixel count, column sum and sum of squared offsets from cx come from closed
+    forms per run instead of three bincounts over every band pixel. With 2·cx an integer (any
+    centred camera) every term is a multiple of 1/4 far below 2**50, so every sum is exact in
+    any order and equals the per-pixel one; the formulas after the sums are the same as
+    there (`tests/test_fastpath.py` compares the two). Other cameras take the per-pixel path.
+    """
+    cx = camera.cx_px
+    if 2.0 * cx != round(2.0 * cx) or band_runs.labels.size == 0:
+        return band_centroids(band_runs.gather(np.arange(labels)), labels=labels, camera=camera)
+    n = band_runs.lengths.astype(np.float64)
+    start = band_runs.cols.astype(np.float64)
+    tri = n * (n - 1.0)
+    offset = start - cx
+    # Σ over the run's columns a..a+n-1 of c, and of (c - cx)² with d = a - cx:
+    # n·a + n(n-1)/2 and n·d² + d·n(n-1) + (n-1)n(2n-1)/6.
+    col_sum = n * start
+    col_sum += 0.5 * tri
+    sq_sum = offset * offset
+    sq_sum *= n
+    sq_sum += offset * tri
+    sq_sum += tri * (2.0 * n - 1.0) / 6.0
+    count = np.bincount(band_runs.labels, weights=n, minlength=labels)[:labels]
+    total = np.bincount(band_runs.labels, weights=col_sum, minlength=labels)[:labels]
+    total_sq = np.bincount(band_runs.labels, weights=sq_sum, minlength=labels)[:labels]
+    # From here on, course.band_centroids verbatim.
+    present = count > 0
+    mean = np.full(labels, np.nan)
+    mean[present] = total[present] / count[present]
+    var = np.zeros(labels)
+    offset = mean[present] - camera.cx_px
+    var[present] = np.maximum(total_sq[present] / count[present] - offset * offset, 0.0)
+    width_px = np.where(present, np.sqrt(12.0 * var + 1.0), np.nan)
+    u = (camera.cx_px - (mean + 0.5)) / camera.fx_px
+    half_width = width_px / (2.0 * camera.fx_px)
+    u[0] = half_width[0] = np.nan  # label 0 is "nothing"
+    return u, half_width
 
 
 def _course_accel_cap(potential: np.ndarray, rate: np.ndarray, params: Params) -> float:
@@ -334,8 +440,10 @@ def _course_accel_cap(potential: np.ndarray, rate: np.ndarray, params: Params) -
     shape = _shape(control.accel_shape)
     if np.isneginf(potential).any():
         return shape.range_min
+    if control.course_cap == "hard":
+        return shape.range_max
     u = control.k_p * potential + control.k_d * rate
-    return float(np.min(soft_constraint(u, shape)[0]))
+    return float(np.min(_soft_potential(u, shape)))  # soft_constraint's potential, bit for bit
 
 
 def _braking_adequate_in_band(band_labels: np.ndarray, tau: np.ndarray, rate: np.ndarray) -> bool:

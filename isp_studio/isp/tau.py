@@ -452,29 +452,35 @@ def _label_runs(image: np.ndarray) -> _LabelRuns:
 def _run_extents(runs: _LabelRuns, n_labels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Area, height and width per label (see `LabelScales`) from the runs.
 
-    The per-run counts, sums and sums of squares of the pixel coordinates are exact integers
-    (closed forms of arithmetic series, in int64), taken from the integer image centre like the
-    per-pixel definition. Every partial sum of the float64 bincounts below is then an integer
-    below 2**53, so the totals are exactly the per-pixel sums, in any order of summation, and
-    the extents are bit-identical to summing pixel by pixel.
+    The per-run counts, sums and sums of squares of the pixel coordinates are integers (closed
+    forms of arithmetic series), taken from the integer image centre like the per-pixel
+    definition, and computed exactly in float64 (every intermediate is an integer below 2**53).
+    Every partial sum of the bincounts is then exact too, so the totals are exactly the
+    per-pixel sums, in any order of summation, and the extents are bit-identical to summing
+    pixel by pixel. Runs of label 0 ("nothing") are skipped.
     """
     height_px, width_px = runs.shape
-    n = runs.lengths
-    row = runs.rows - height_px // 2
-    col = runs.cols - width_px // 2
+    objects = runs.labels != 0
+    labels = runs.labels[objects]
+    n = runs.lengths[objects].astype(np.float64)
+    row = runs.rows[objects] - float(height_px // 2)
+    col = runs.cols[objects] - float(width_px // 2)
     # Σ over the run's columns a..a+n-1 of c and c², with a = col: n·a + n(n-1)/2 and
-    # n·a² + a·n(n-1) + (n-1)n(2n-1)/6.
-    tri = n * (n - 1)
-    col_sum = n * col + tri // 2
-    col_sq_sum = n * col * col + col * tri + tri * (2 * n - 1) // 6
+    # n·a² + a·n(n-1) + (n-1)n(2n-1)/6 (n(n-1)(2n-1) is a multiple of 6: the quotient is exact).
+    tri = n * (n - 1.0)
+    col_sum = n * col
+    col_sum += 0.5 * tri
+    col_sq_sum = col * col
+    col_sq_sum *= n
+    col_sq_sum += col * tri
+    col_sq_sum += tri * (2.0 * n - 1.0) / 6.0
     row_sum = n * row
     row_sq_sum = row_sum * row
 
     def per_label(weights: np.ndarray) -> np.ndarray:
-        return np.bincount(runs.labels, weights=weights.astype(np.float64), minlength=n_labels)
+        return np.bincount(labels, weights=weights, minlength=n_labels)
 
     area = per_label(n).astype(np.int64)
-    area[0] = 0
     height = _extent_px(area, per_label(row_sum), per_label(row_sq_sum))
     width = _extent_px(area, per_label(col_sum), per_label(col_sq_sum))
     return area, height, width

@@ -27,10 +27,13 @@ import numpy as np
 NEG_INF_RGB = (255, 0, 255)
 #: Colour of `+inf` τ (nothing approaching, or no object).
 POS_INF_RGB = (38, 38, 46)
-#: Colour of a negative τ (receding object).
-RECEDING_RGB = (60, 90, 160)
-#: Colour of label 0 (nothing hit: sky and far ground) in the label view.
+#: Colour of a negative τ (receding object): a light grey, apart from every turbo colour.
+RECEDING_RGB = (150, 150, 150)
+#: Colour of label 0 (nothing hit) in placeholders and tables.
 BACKGROUND_RGB = (24, 26, 32)
+#: Label 0 in the label view: sky above the horizon row, ground below (for orientation only).
+SKY_RGB = (30, 34, 48)
+GROUND_RGB = (48, 44, 38)
 #: τ values are drawn on a fixed [0, TAU_DISPLAY_MAX_S] scale so colours mean the same every frame.
 TAU_DISPLAY_MAX_S = 10.0
 
@@ -198,9 +201,21 @@ def gather(table_rgb: np.ndarray, labels: np.ndarray) -> np.ndarray:
     return np.take(table_rgb, np.minimum(labels, count - 1), axis=0)
 
 
-def label_image(labels: np.ndarray, palette: np.ndarray) -> np.ndarray:
-    """The label image in `palette` colours (grown on demand by the caller)."""
-    return gather(palette, labels)
+def sky_and_ground(height_px: int, width_px: int, horizon_row: float) -> np.ndarray:
+    """The backdrop of the label view: SKY_RGB above `horizon_row`, GROUND_RGB below."""
+    image = np.empty((height_px, width_px, 3), dtype=np.uint8)
+    split = int(np.clip(round(horizon_row), 0, height_px))
+    image[:split] = SKY_RGB
+    image[split:] = GROUND_RGB
+    return image
+
+
+def label_image(labels: np.ndarray, palette: np.ndarray, backdrop: np.ndarray) -> np.ndarray:
+    """The label image in `palette` colours, with label 0 showing `backdrop` (same size)."""
+    image = gather(palette, labels)
+    # cv2.copyTo with a mask: ~0.2 ms, where a numpy boolean assignment costs ~1.4 ms.
+    cv2.copyTo(backdrop, (labels == 0).view(np.uint8), image)
+    return image
 
 
 def rows_image(profile: np.ndarray, height_px: int, lut: np.ndarray, *,

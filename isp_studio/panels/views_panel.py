@@ -7,10 +7,11 @@ draw and keeps the handles.
 
 Colour keys (also shown under the images):
 
-- labels: one colour per label id (the 3-D world uses the same palette); the band's edges are
-  white lines, the chosen column green, the desired column dashed cyan.
-- τ: turbo on a fixed [0, 10] s scale, red = imminent; grey = +inf (nothing approaching),
-  blue = receding.
+- labels: one colour per label id (the 3-D world uses the same palette) over a sky/ground
+  backdrop where nothing was hit; the band's edges are white lines, the chosen column green,
+  the desired column dashed cyan.
+- τ: turbo on a fixed [0, 10] s scale, red = imminent; dark = +inf (nothing approaching),
+  light grey = receding.
 - F (hard field) and F*: viridis on symlog(potential) over the finite values only; magenta =
   -inf (a hard constraint), never an end of the colormap.
 - rate: blue–white–red on symlog(rate), symmetric about 0; magenta where F is -inf.
@@ -55,6 +56,7 @@ class ViewsPanel:
     ) -> None:
         blank = render.blank(height_px, width_px)
         self._palette = render.label_palette(256)
+        self._backdrop = render.sky_and_ground(height_px, width_px, height_px / 2)
         self._blank_run: int | None = None
         self._drawn_tick: object = None
         self._drawn_biases: tuple[np.ndarray, np.ndarray, tuple[float, float]] | None = None
@@ -72,7 +74,7 @@ class ViewsPanel:
             self._gui_tau = image("τ [s]")
             gui.add_markdown(
                 f"τ per object: turbo on [0, {render.TAU_DISPLAY_MAX_S:g}] s, red = imminent; "
-                "grey = +∞ (nothing approaching); blue = receding."
+                "dark = +∞ (nothing approaching); light grey = receding."
             )
         with panel.add_tab("Hard F", viser.Icon.BARRIER_BLOCK):
             self._gui_hard = image("F = C_h(τ)")
@@ -142,7 +144,10 @@ class ViewsPanel:
             "desired_column": command.desired_column,
         }
 
-        labels_rgb = render.gather(self._palette[:count], labels)
+        if self._backdrop.shape[:2] != labels.shape:
+            # The camera is centred (cy = H/2): its horizon is the middle row.
+            self._backdrop = render.sky_and_ground(*labels.shape, labels.shape[0] / 2)
+        labels_rgb = render.label_image(labels, self._palette[:count], self._backdrop)
         updates.append((self._gui_labels, "image", render.draw_overlay(labels_rgb, **overlay)))
         updates.append((self._gui_tau, "image",
                         render.gather(render.tau_colors(out.tau_s), labels)))

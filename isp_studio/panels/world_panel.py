@@ -12,6 +12,12 @@ Scene nodes are created once per run and then only moved:
 Objects take the colour of their label in the camera's label view (`render.label_palette`), so
 the 3-D world and the label image can be matched by eye. The scene is redrawn at most
 `SCENE_MAX_HZ` times a second while the sim runs.
+
+Nothing casts or receives shadows. viser renders on demand, but every scene update keeps the
+canvas rendering for a 250 ms settle window, so a moving scene is rendered continuously; with
+Chromium's software WebGL (no GPU here) the shadow pass roughly doubled that cost, and turning
+shadows off took the camera images reaching the page from ~9 to ~17 frames/s on the loaded
+2-core box.
 """
 
 from __future__ import annotations
@@ -35,6 +41,9 @@ TRAIL_MAX_SEGMENTS = 400
 EGO_BODY_HEIGHT_M = 0.8
 #: Length of the drawn camera frustum [m].
 FRUSTUM_SCALE_M = 1.5
+
+#: Passed to every mesh (see the module docstring).
+_NO_SHADOW = {"cast_shadow": False, "receive_shadow": False}
 
 EGO_RGB = (250, 250, 250)
 GOAL_RGB = (64, 192, 87)
@@ -121,6 +130,7 @@ class WorldPanel:
         self._server = server
         self._scene = server.scene
         self._scene.set_up_direction("+z")
+        self._scene.configure_default_lights(cast_shadow=False)
         self._run_key: tuple[object, ...] | None = None
         self._scenario: str | None = None
         self._last_draw_s = -math.inf
@@ -138,19 +148,19 @@ class WorldPanel:
         )
         self._gui_ego = self._scene.add_frame("/ego", show_axes=False)
         self._gui_ego_body = self._scene.add_cylinder(
-            "/ego/body", radius=0.5, height=EGO_BODY_HEIGHT_M, color=EGO_RGB,
+            "/ego/body", radius=0.5, height=EGO_BODY_HEIGHT_M, color=EGO_RGB, **_NO_SHADOW,
             position=(0.0, 0.0, EGO_BODY_HEIGHT_M / 2),  # viser cylinders stand along +z
         )
         self._gui_ego_nose = self._scene.add_box(
-            "/ego/nose", color=(230, 60, 60), dimensions=(0.5, 0.2, 0.2),
+            "/ego/nose", color=(230, 60, 60), dimensions=(0.5, 0.2, 0.2), **_NO_SHADOW,
             position=(0.45, 0.0, EGO_BODY_HEIGHT_M),
         )
         self._gui_frustum: viser.CameraFrustumHandle | None = None
         self._gui_goal = self._scene.add_cylinder(
-            "/goal", radius=1.0, height=0.05, color=GOAL_RGB, opacity=0.6,
+            "/goal", radius=1.0, height=0.05, color=GOAL_RGB, opacity=0.6, **_NO_SHADOW,
         )
         self._gui_goal_pole = self._scene.add_box(
-            "/goal_pole", color=GOAL_RGB, dimensions=(0.08, 0.08, 2.5),
+            "/goal_pole", color=GOAL_RGB, dimensions=(0.08, 0.08, 2.5), **_NO_SHADOW,
         )
         self._gui_trail = self._scene.add_line_segments(
             "/trail", points=np.zeros((1, 2, 3), dtype=np.float32), colors=TRAIL_RGB,
@@ -181,7 +191,7 @@ class WorldPanel:
             self._gui_frustum.remove()
         self._gui_frustum = self._scene.add_camera_frustum(
             "/ego/camera", fov=vfov, aspect=camera.width_px / camera.height_px,
-            scale=FRUSTUM_SCALE_M, color=(40, 120, 255), thickness=0.03,
+            scale=FRUSTUM_SCALE_M, color=(40, 120, 255), thickness=0.03, **_NO_SHADOW,
             wxyz=_matrix_wxyz(_CAMERA_IN_EGO), position=(0.0, 0.0, camera.mount_height_m),
         )
 
@@ -252,8 +262,10 @@ class WorldPanel:
         extent = float(max(hi[0] - lo[0], hi[1] - lo[1], 20.0))
         self._gui_ground.position = (float(centre[0]), float(centre[1]), 0.0)
         self._gui_ground.width = self._gui_ground.height = float(math.ceil(extent * 1.6 / 10) * 10)
-        look_at = np.array([centre[0], centre[1], 0.0])
-        position = look_at + np.array([-0.55 * extent, -0.6 * extent, 0.5 * extent])
+        # From behind and to the right of the start, looking a third of the way down the
+        # course: the ego, its frustum and what it drives into are all in view.
+        look_at = np.array([lo[0] + 0.35 * (hi[0] - lo[0]), centre[1], 0.0])
+        position = np.array([lo[0] - 0.12 * extent, centre[1] - 0.32 * extent, 0.28 * extent])
         self._view_target = (position, look_at)
         if scenario_changed:
             for client in self._server.get_clients().values():
@@ -269,7 +281,7 @@ class WorldPanel:
         return self._scene.add_batched_meshes_simple(
             name, *_BOX, batched_wxyzs=yaw_wxyz(yaws), batched_positions=positions,
             batched_scales=scales, batched_colors=self._colors(labels), flat_shading=True,
-            lod="off",
+            lod="off", **_NO_SHADOW,
         )
 
     def _cylinders(self, name: str, centres: np.ndarray, radii: np.ndarray,
@@ -282,7 +294,7 @@ class WorldPanel:
         return self._scene.add_batched_meshes_simple(
             name, *_CYLINDER, batched_wxyzs=np.tile((1.0, 0.0, 0.0, 0.0), (count, 1)),
             batched_positions=positions, batched_scales=scales,
-            batched_colors=self._colors(labels), lod="off",
+            batched_colors=self._colors(labels), lod="off", **_NO_SHADOW,
         )
 
     def _update_agents(self, snap: Any) -> None:

@@ -1,0 +1,254 @@
+"""Benchmark 4: the studio in a real headless Chromium at 640×480 with every view.
+
+An in-process `Studio` on a `viser.ViserServer(port=0)` runs a scenario in real time; Debian's
+Chromium, driven by Playwright, shows it. Two numbers:
+
+- frames per second delivered: every `src` change of an `<img>` in the page is counted by a
+  MutationObserver over a fixed wall-clock window; the rate of each image (one per view tab)
+  and their median are reported.
+- slider-to-image latency: the hard-constraint α slider is moved one step with the keyboard
+  (time t0, taken just before the key press); the server's display loop records the end of every
+  frame it draws and which α that frame's tick used; the latency is the time from t0 until the
+  page's first image update after the end of the first frame drawn with the new α. Python's
+  `time.time()` and the page's `Date.now()` read the same system clock.
+
+Never `playwright install`: /usr/bin/chromium is used (NOTES-stack.md). The browser is closed
+before the server stops (viser's stop() waits ~6 s while a client is connected).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import random
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .common import log, table
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+# Records (Date.now(), image index) for every src change of an <img>.
+_RECORD_IMAGES_JS = """
+() => {
+  window.__imageTimes = [];
+  const observer = new MutationObserver((mutations) => {
+    const now = Date.now();
+    for (const m of mutations) {
+      if (m.target.tagName !== "IMG") continue;
+      window.__imageTimes.push([now, Array.prototype.indexOf.call(document.images, m.target)]);
+    }
+  });
+  observer.observe(document.body, {attributes: true, attributeFilter: ["src"], subtree: true});
+}
+"""
+
+# The control id of a labelled parameter inside the folder whose title starts with `folder`.
+_CONTROL_ID_JS = """
+([text, folder]) => {
+  for (const label of document.querySelectorAll("label")) {
+    if (label.textContent.trim().replace(" •", "") !== text) continue;
+    const paper = label.closest(".mantine-Paper-root");
+    const title = paper && paper.firstElementChild ? paper.firstElementChild.textContent : "";
+    if (title.startsWith(folder)) return label.htmlFor;
+  }
+  return null;
+}
+"""
+
+
+def available() -> str | None:
+    """None if the studio can be benchmarked here, else why not."""
+    if not Path(CHROMIUM).exists():
+        return f"{CHROMIUM} not found"
+    try:
+        import playwright.sync_api  # noqa: F401
+
+        from isp_studio import server  # noqa: F401
+    except ImportError as err:
+        return f"cannot import: {err}"
+    return None
+
+
+class _DrawLog:
+    """Wraps `studio.display.draw` to log (end time, α of the drawn tick) of every frame."""
+
+    def __init__(self, display: Any) -> None:
+        self.frames: list[tuple[float, float | None]] = []
+        draw = display.draw
+
+        def logged(view: Any) -> None:
+            draw(view)
+            alpha = None if view is None or view.tick is None else view.params.hard.alpha
+            self.frames.append((time.time(), alpha))
+
+        display.draw = logged  # instance attribute: the display thread looks it up per call
+
+
+def _wait(page: Any, predicate: Any, timeout_s: float = 15.0) -> Any:
+    """Poll `predicate` (pumping Playwright's connection) until truthy; raise after timeout."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise TimeoutError("studio benchmark: condition not reached in time")
+        page.wait_for_timeout(5)
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    import viser
+    from playwright.sync_api import sync_playwright
+
+    from isp_studio.presets import Preset
+    from isp_studio.server import Studio, _quiet_websockets
+
+    window_s = 5.0 if quick else 15.0
+    steps = 10 if quick else 40
+    scenario = "crowd"
+    _quiet_websockets()
+    with contextlib.redirect_stdout(sys.stderr):  # viser prints its start-up box regardless
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    studio = Studio(server, preset=Preset(name="default"), scenario=scenario, playing=True)
+    draws = _DrawLog(studio.display)
+    studio.start()
+    result: dict[str, Any] = {"scenario": scenario, "size": "640x480", "window_s": window_s}
+    try:
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(
+                executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS
+            )
+            try:
+                page = browser.new_page(viewport={"width": 1600, "height": 1000})
+                page.goto(f"http://127.0.0.1:{server.get_port()}")
+                page.wait_for_selector("label", timeout=30_000)
+                page.evaluate(_RECORD_IMAGES_JS)
+                _wait(
+                    page,
+                    lambda: len(page.evaluate("() => window.__imageTimes")) > 20,
+                    timeout_s=30.0,
+                )
+                result |= _frame_rate(page, studio, draws, window_s)
+                result |= _latency(page, studio, draws, steps)
+            finally:
+                browser.close()
+    finally:
+        studio.stop()
+        with contextlib.redirect_stdout(sys.stderr):
+            server.stop()
+    return result
+
+
+def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dict[str, Any]:
+    log(f"studio: counting image updates for {window_s:g} s")
+    page.evaluate("() => { window.__imageTimes = []; }")
+    drawn_before = len(draws.frames)
+    ticks_before = studio.sim.session.metrics.frames
+    start = time.time()
+    # Not time.sleep(): Playwright's sync API only pumps the page connection while called.
+    page.wait_for_timeout(window_s * 1e3)
+    elapsed = time.time() - start
+    times = page.evaluate("() => window.__imageTimes")
+    per_image: dict[int, int] = {}
+    for _, index in times:
+        per_image[index] = per_image.get(index, 0) + 1
+    rates = sorted(count / elapsed for count in per_image.values())
+    return {
+        "images": len(per_image),
+        "image_fps": rates,
+        "image_fps_median": float(np.median(rates)) if rates else 0.0,
+        "image_fps_max": max(rates, default=0.0),
+        "server_frames_per_s": (len(draws.frames) - drawn_before) / elapsed,
+        "sim_ticks_per_s": (studio.sim.session.metrics.frames - ticks_before) / elapsed,
+        "display_last_draw_ms": studio.display.last_draw_ms,
+    }
+
+
+def _latency(page: Any, studio: Any, draws: _DrawLog, steps: int) -> dict[str, Any]:
+    log(f"studio: {steps} slider steps")
+    control_id = page.evaluate(_CONTROL_ID_JS, ["alpha", "Hard constraint"])
+    if not control_id:
+        raise RuntimeError("no 'alpha' slider in the 'Hard constraint' folder")
+    slider = page.locator(f"[id='{control_id}'] [role=slider]")
+    slider.focus()
+    latencies, to_params = [], []
+    rng = random.Random(0)
+    for i in range(steps):
+        page.wait_for_timeout(rng.uniform(100, 300))  # sample every phase of the 30 Hz loops
+        params_s, image_s = _one_step(
+            page, studio, draws, "ArrowRight" if i % 2 == 0 else "ArrowLeft"
+        )
+        to_params.append(params_s)
+        latencies.append(image_s)
+    ms = np.asarray(latencies) * 1e3
+    return {
+        "slider_steps": steps,
+        "slider_to_image_ms_p50": float(np.percentile(ms, 50)),
+        "slider_to_image_ms_p95": float(np.percentile(ms, 95)),
+        "slider_to_image_ms_max": float(ms.max()),
+        "slider_to_params_ms_p50": float(np.percentile(np.asarray(to_params) * 1e3, 50)),
+    }
+
+
+def _one_step(page: Any, studio: Any, draws: _DrawLog, key: str) -> tuple[float, float]:
+    """Press `key` on the focused slider; (seconds to the params snapshot, to the image)."""
+    before = studio.params.get().hard.alpha
+    t0 = time.time()
+    page.keyboard.press(key)
+    _wait(page, lambda: studio.params.get().hard.alpha != before)
+    to_params = time.time() - t0
+    alpha = studio.params.get().hard.alpha
+    drawn = _wait(
+        page, lambda: next((t for t, a in list(draws.frames) if t >= t0 and a == alpha), None)
+    )
+    shown = _wait(
+        page,
+        lambda: next(
+            (t for t, _ in page.evaluate("() => window.__imageTimes") if t / 1e3 >= drawn), None
+        ),
+    )
+    return to_params, shown / 1e3 - t0
+
+
+def report(result: dict[str, Any]) -> str:
+    if "skipped" in result:
+        return f"Studio: skipped ({result['skipped']})"
+    header = [
+        "view images",
+        "frames/s per image (median)",
+        "max",
+        "server frames/s",
+        "sim ticks/s",
+        "slider→image p50 ms",
+        "p95 ms",
+        "slider→params p50 ms",
+    ]
+    rows = [
+        [
+            result["images"],
+            result["image_fps_median"],
+            result["image_fps_max"],
+            result["server_frames_per_s"],
+            result["sim_ticks_per_s"],
+            result["slider_to_image_ms_p50"],
+            result["slider_to_image_ms_p95"],
+            result["slider_to_params_ms_p50"],
+        ]
+    ]
+    return (
+        f"Studio in Chromium ({result['scenario']}, {result['size']}, all views, "
+        f"{result['window_s']:g} s window):\n" + table(header, rows)
+    )

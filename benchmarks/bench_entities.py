@@ -5,7 +5,8 @@ The crowd scenario with 1, 10, 100 and 1000 agents at 640×480. For each case: t
 (`World.frame`: one ray per column and the label/depth images), the world step, and the full
 headless tick (`Session.tick`: render + pipeline + step + metrics). The cases are interleaved,
 one tick of each in turn (A B C D A B C D ...), so that machine drift affects all alike, and
-every ratio is to the 1-agent case of the same run.
+every ratio is to the 1-agent case of the same run. Wall times are reported with the CPU
+time of the same calls beside them (the latter leaves out waiting for a core on a shared box).
 """
 
 from __future__ import annotations
@@ -19,10 +20,18 @@ from isp_studio.isp.pipeline import initial_state, run_pipeline
 from isp_studio.runtime import Session
 
 from .bench_pipeline import params_for
-from .common import log, stats_ms, table
+from .common import log, stats_ms, table, timed
 
 AGENTS = (1, 10, 100, 1000)
-METRICS = ("pipeline_full", "pipeline_band", "render", "step", "tick")
+METRICS = (
+    "pipeline_full",
+    "pipeline_band",
+    "render",
+    "step",
+    "tick",
+    "pipeline_full_cpu",
+    "tick_cpu",
+)
 
 
 class _Case:
@@ -53,20 +62,20 @@ class _Case:
     def tick(self, record: bool) -> None:
         if self.session.done:
             self._start()
-        start = time.perf_counter()
-        tick = self.session.tick()
-        t_tick = time.perf_counter() - start
+        tick, t_tick, c_tick = timed(self.session.tick)
         # The same frame through the full-field pipeline, on a state of its own.
-        out = run_pipeline(tick.frame, self.params, self.shadow_state, full=True)
+        out, _, c_full = timed(run_pipeline, tick.frame, self.params, self.shadow_state, full=True)
         self.shadow_state = out.state
         if record:
             self.samples["tick"].append(t_tick)
+            self.samples["tick_cpu"].append(c_tick)
             self.samples["render"].append(self._last["render"])
             self.samples["step"].append(self._last["step"])
             self.samples["pipeline_band"].append(tick.output.timings_ms["total"] * 1e-3)
             self.samples["pipeline_full"].append(out.timings_ms["total"] * 1e-3)
+            self.samples["pipeline_full_cpu"].append(c_full)
             self.labels_in_view.append(
-                int(np.count_nonzero(np.bincount(tick.frame.labels.ravel())))
+                int(np.count_nonzero(np.bincount(tick.frame.labels.ravel())[1:]))
             )
 
 
@@ -98,9 +107,10 @@ def run(quick: bool = False) -> dict[str, Any]:
 def report(result: dict[str, Any]) -> str:
     header = [
         "agents",
-        "labels in view",
+        "objects in view",
         "pipeline (full)",
         "ratio",
+        "CPU ratio",
         "pipeline (band)",
         "ratio",
         "render",
@@ -108,6 +118,7 @@ def report(result: dict[str, Any]) -> str:
         "step",
         "tick",
         "ratio",
+        "CPU ratio",
     ]
     rows = []
     for agents, r in result["cases"].items():
@@ -117,6 +128,7 @@ def report(result: dict[str, Any]) -> str:
                 r["labels_in_view_median"],
                 r["pipeline_full"]["median"],
                 r["pipeline_full_ratio"],
+                r["pipeline_full_cpu_ratio"],
                 r["pipeline_band"]["median"],
                 r["pipeline_band_ratio"],
                 r["render"]["median"],
@@ -124,9 +136,10 @@ def report(result: dict[str, Any]) -> str:
                 r["step"]["median"],
                 r["tick"]["median"],
                 r["tick_ratio"],
+                r["tick_cpu_ratio"],
             ]
         )
     return (
-        f"Entities (crowd, {result['size']}, median ms over {result['rounds']} interleaved "
-        "rounds; ratio to 1 agent):\n" + table(header, rows)
+        f"Entities (crowd, {result['size']}, median wall ms over {result['rounds']} interleaved "
+        "rounds; ratios to 1 agent, wall and CPU time):\n" + table(header, rows)
     )

@@ -4,7 +4,9 @@ Each case runs the real command line in a subprocess (`python -m isp_studio.cli 
 with a preset that only sets the camera size. The real-time factor is simulated time over the
 wall time of the run loop (`sim_time_s / wall_time_s` of its JSON); the process time including
 start-up (imports, world construction) is reported beside it. Every scenario runs at its default
-entity count (crowd: 50 agents), and crowd also with 1000 agents. A run ends at its goal, at its
+entity count (crowd: 50 agents), and crowd also with 1000 agents. Beside it, "RTF (CPU)" runs
+the same loop (`Session.run`) in this process and divides by CPU time instead, which leaves out
+the waiting for a core on a shared machine. A run ends at its goal, at its
 time limit, or after `--duration-s` of simulated time.
 """
 
@@ -19,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from isp_studio import sim2d
+from isp_studio.presets import load_preset
+from isp_studio.runtime import Session
 
 from .common import log, table
 
@@ -82,24 +86,36 @@ def run(quick: bool = False) -> dict[str, Any]:
                 key = scenario if agents is None else f"{scenario}-{agents}"
                 log(f"headless: {key} at {width_px}x{height_px}")
                 size[key] = run_cli(scenario, agents, preset, duration_s)
+                size[key]["real_time_factor_cpu"] = run_in_process(
+                    scenario, agents, load_preset(str(preset)).params, duration_s
+                )
     return out
+
+
+def run_in_process(scenario: str, agents: int | None, params, duration_s: float) -> float:
+    """The same loop as `isp-studio run` (`Session.run`), timed in CPU time: simulated/CPU s."""
+    session = Session(params, scenario, 0, agents=agents)
+    start = time.process_time()
+    metrics = session.run(duration_s=duration_s)
+    return metrics["sim_time_s"] / (time.process_time() - start)
 
 
 def report(result: dict[str, Any]) -> str:
     sizes = list(result["sizes"])
     header = ["scenario"]
     for size in sizes:
-        header += [f"RTF {size}", f"pipeline ms {size}"]
+        header += [f"RTF {size}", f"RTF (CPU) {size}", f"pipeline ms {size}"]
     header += [f"RTF incl. start-up {sizes[0]}"]
     rows = []
     for key in result["sizes"][sizes[0]]:
         row: list[Any] = [key]
         for size in sizes:
             r = result["sizes"][size][key]
-            row += [r["real_time_factor"], r["pipeline_ms_median"]]
+            row += [r["real_time_factor"], r["real_time_factor_cpu"], r["pipeline_ms_median"]]
         row.append(result["sizes"][sizes[0]][key]["real_time_factor_with_startup"])
         rows.append(row)
     return (
         f"Headless `isp-studio run` (up to {result['duration_s']:g} s simulated; real-time "
-        "factor = simulated / wall time of the run loop):\n" + table(header, rows)
+        "factor RTF = simulated / wall time of the run loop; RTF (CPU) = the same loop run in "
+        "process, simulated / CPU time):\n" + table(header, rows)
     )

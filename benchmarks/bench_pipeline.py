@@ -12,7 +12,6 @@ Frames come from the `crowd` scenario (50 agents) rendered at each size, driven 
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
@@ -23,7 +22,7 @@ from isp_studio.isp.pipeline import initial_state, run_pipeline
 from isp_studio.isp.transforms import hard_constraint
 from isp_studio.runtime import Session
 
-from .common import log, stats_ms, table
+from .common import log, stats_ms, table, timed
 
 SIZES = ((320, 240), (640, 480), (1280, 720))
 STAGES = ("perception", "fields", "control", "total")
@@ -68,41 +67,41 @@ def bench_size(
     c = np.empty_like(a)
     samples: dict[str, list[float]] = {f"full_{s}": [] for s in STAGES}
     samples |= {f"band_{s}": [] for s in STAGES}
-    samples |= {"full_call": [], "band_call": [], "floor": [], "tau_image": [], "per_pixel": []}
+    for name in ("full_call", "band_call", "floor", "tau_image"):
+        samples[name], samples[f"{name}_cpu"] = [], []
+    samples["per_pixel"] = []
     warmup = min(30, reps // 5)
     for i in range(warmup + reps):
         frame = frames[i % len(frames)]
-        start = time.perf_counter()
-        full = run_pipeline(frame, params, full_state, full=True)
-        t_full = time.perf_counter() - start
+        full, t_full, c_full = timed(run_pipeline, frame, params, full_state, full=True)
         full_state = full.state
-        start = time.perf_counter()
-        band = run_pipeline(frame, params, band_state, full=False)
-        t_band = time.perf_counter() - start
+        band, t_band, c_band = timed(run_pipeline, frame, params, band_state, full=False)
         band_state = band.state
-        start = time.perf_counter()
-        np.add(a, b, out=c)
-        t_floor = time.perf_counter() - start
-        start = time.perf_counter()
-        full.tau_image(frame.labels)
-        t_tau_image = time.perf_counter() - start
+        _, t_floor, c_floor = timed(np.add, a, b, out=c)
+        _, t_tau, c_tau = timed(full.tau_image, frame.labels)
         if i < warmup:
             continue
         for stage in STAGES:
             samples[f"full_{stage}"].append(full.timings_ms[stage] * 1e-3)
             samples[f"band_{stage}"].append(band.timings_ms[stage] * 1e-3)
-        samples["full_call"].append(t_full)
-        samples["band_call"].append(t_band)
-        samples["floor"].append(t_floor)
-        samples["tau_image"].append(t_tau_image)
+        for name, wall, cpu in (
+            ("full_call", t_full, c_full),
+            ("band_call", t_band, c_band),
+            ("floor", t_floor, c_floor),
+            ("tau_image", t_tau, c_tau),
+        ):
+            samples[name].append(wall)
+            samples[f"{name}_cpu"].append(cpu)
         if len(samples["per_pixel"]) < per_pixel_reps and i % 3 == 0:
-            start = time.perf_counter()
-            per_pixel_field(frame.labels, full.tau_s, full.tau_rate, params)
-            samples["per_pixel"].append(time.perf_counter() - start)
+            _, t_pixel, _ = timed(per_pixel_field, frame.labels, full.tau_s, full.tau_rate, params)
+            samples["per_pixel"].append(t_pixel)
     result = {name: stats_ms(values) for name, values in samples.items()}
     floor = result["floor"]["median"]
     result["ratio_total_to_floor"] = result["full_total"]["median"] / floor
     result["ratio_band_to_floor"] = result["band_total"]["median"] / floor
+    result["ratio_cpu_total_to_floor"] = (
+        result["full_call_cpu"]["median"] / result["floor_cpu"]["median"]
+    )
     result["labels_in_view_median"] = float(np.median([len(np.unique(f.labels)) for f in frames]))
     return result
 
@@ -129,6 +128,9 @@ def report(result: dict[str, Any]) -> str:
         "total/floor",
         "band-only control",
         "band-only total",
+        "total CPU",
+        "floor CPU",
+        "CPU total/floor",
         "τ image (display)",
         "per-pixel fields",
     ]
@@ -145,10 +147,14 @@ def report(result: dict[str, Any]) -> str:
                 r["ratio_total_to_floor"],
                 r["band_control"]["median"],
                 r["band_total"]["median"],
+                r["full_call_cpu"]["median"],
+                r["floor_cpu"]["median"],
+                r["ratio_cpu_total_to_floor"],
                 r["tau_image"]["median"],
                 r["per_pixel"]["median"],
             ]
         )
-    return f"Per frame (median ms over {result['reps']} frames, crowd scenario):\n" + table(
-        header, rows
+    return (
+        f"Per frame (median ms over {result['reps']} frames of the crowd scenario; stages and "
+        "totals in wall time, CPU = process CPU time of the same calls):\n" + table(header, rows)
     )

@@ -19,6 +19,7 @@ before the server stops (viser's stop() waits ~6 s while a client is connected).
 from __future__ import annotations
 
 import contextlib
+import os
 import random
 import sys
 import time
@@ -87,17 +88,48 @@ class _DrawLog:
 
     def __init__(self, display: Any) -> None:
         self.frames: list[tuple[float, float | None]] = []
+        self.draw_s: list[float] = []
         draw = display.draw
 
         def logged(view: Any) -> None:
+            start = time.perf_counter()
             draw(view)
+            self.draw_s.append(time.perf_counter() - start)
             alpha = None if view is None or view.tick is None else view.params.hard.alpha
             self.frames.append((time.time(), alpha))
 
         display.draw = logged  # instance attribute: the display thread looks it up per call
 
 
-def _wait(page: Any, predicate: Any, timeout_s: float = 15.0) -> Any:
+def _descendants_cpu_s(root_pid: int) -> float:
+    """User + system CPU seconds of every live descendant process of `root_pid` (Linux /proc).
+
+    Here: Playwright's driver and the Chromium processes it started.
+    """
+    parents: dict[int, int] = {}
+    times: dict[int, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as stat:
+                fields = stat.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(entry)] = int(fields[1])
+        times[int(entry)] = (int(fields[11]) + int(fields[12])) / tick
+    total = 0.0
+    for pid in parents:
+        ancestor = parents.get(pid)
+        while ancestor is not None and ancestor not in (0, 1, root_pid):
+            ancestor = parents.get(ancestor)
+        if ancestor == root_pid:
+            total += times[pid]
+    return total
+
+
+def _wait(page: Any, predicate: Any, timeout_s: float = 30.0) -> Any:
     """Poll `predicate` (pumping Playwright's connection) until truthy; raise after timeout."""
     deadline = time.monotonic() + timeout_s
     while True:
@@ -114,12 +146,12 @@ def run(quick: bool = False) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     from isp_studio.presets import Preset
-    from isp_studio.server import Studio, _quiet_websockets
+    from isp_studio.server import Studio, quiet_websockets
 
     window_s = 5.0 if quick else 15.0
     steps = 10 if quick else 40
     scenario = "crowd"
-    _quiet_websockets()
+    quiet_websockets()
     with contextlib.redirect_stdout(sys.stderr):  # viser prints its start-up box regardless
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     studio = Studio(server, preset=Preset(name="default"), scenario=scenario, playing=True)
@@ -136,13 +168,16 @@ def run(quick: bool = False) -> dict[str, Any]:
                 page.goto(f"http://127.0.0.1:{server.get_port()}")
                 page.wait_for_selector("label", timeout=30_000)
                 page.evaluate(_RECORD_IMAGES_JS)
-                _wait(
-                    page,
-                    lambda: len(page.evaluate("() => window.__imageTimes")) > 20,
-                    timeout_s=30.0,
-                )
-                result |= _frame_rate(page, studio, draws, window_s)
-                result |= _latency(page, studio, draws, steps)
+                try:
+                    _wait(
+                        page,
+                        lambda: len(page.evaluate("() => window.__imageTimes")) > 20,
+                        timeout_s=60.0,
+                    )
+                    result |= _frame_rate(page, studio, draws, window_s)
+                    result |= _latency(page, studio, draws, steps)
+                except TimeoutError as err:  # a loaded machine: report what was measured
+                    result["error"] = str(err)
             finally:
                 browser.close()
     finally:
@@ -157,10 +192,13 @@ def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dic
     page.evaluate("() => { window.__imageTimes = []; }")
     drawn_before = len(draws.frames)
     ticks_before = studio.sim.session.metrics.frames
+    browser_cpu, server_cpu = _descendants_cpu_s(os.getpid()), time.process_time()
     start = time.time()
     # Not time.sleep(): Playwright's sync API only pumps the page connection while called.
     page.wait_for_timeout(window_s * 1e3)
     elapsed = time.time() - start
+    browser_cpu = _descendants_cpu_s(os.getpid()) - browser_cpu
+    server_cpu = time.process_time() - server_cpu
     times = page.evaluate("() => window.__imageTimes")
     per_image: dict[int, int] = {}
     for _, index in times:
@@ -173,7 +211,11 @@ def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dic
         "image_fps_max": max(rates, default=0.0),
         "server_frames_per_s": (len(draws.frames) - drawn_before) / elapsed,
         "sim_ticks_per_s": (studio.sim.session.metrics.frames - ticks_before) / elapsed,
-        "display_last_draw_ms": studio.display.last_draw_ms,
+        "display_draw_ms_median": float(np.median(draws.draw_s[drawn_before:]) * 1e3),
+        "server_cpu_cores": server_cpu / elapsed,
+        "browser_cpu_cores": browser_cpu / elapsed,
+        "load_avg_1min": os.getloadavg()[0],
+        "sim_pipeline_ms_median": studio.sim.session.metrics.to_dict()["pipeline_ms_median"],
     }
 
 
@@ -205,6 +247,14 @@ def _latency(page: Any, studio: Any, draws: _DrawLog, steps: int) -> dict[str, A
 
 def _one_step(page: Any, studio: Any, draws: _DrawLog, key: str) -> tuple[float, float]:
     """Press `key` on the focused slider; (seconds to the params snapshot, to the image)."""
+    from isp_studio.panels import Play, Reset
+
+    status = studio.sim.status
+    if status.done or not status.playing:  # the run ended: start it again, keep it playing
+        studio.post(Reset())
+        studio.post(Play(True))
+        _wait(page, lambda: studio.sim.status.run_id > status.run_id and studio.sim.status.playing)
+        page.wait_for_timeout(500)
     before = studio.params.get().hard.alpha
     t0 = time.time()
     page.keyboard.press(key)
@@ -226,12 +276,17 @@ def _one_step(page: Any, studio: Any, draws: _DrawLog, key: str) -> tuple[float,
 def report(result: dict[str, Any]) -> str:
     if "skipped" in result:
         return f"Studio: skipped ({result['skipped']})"
+    if "slider_to_image_ms_p50" not in result:
+        return f"Studio: incomplete ({result.get('error', 'no result')}); partial: {result}"
     header = [
-        "view images",
-        "frames/s per image (median)",
+        "images updating",
+        "frames/s in the page",
         "max",
         "server frames/s",
+        "draw ms",
         "sim ticks/s",
+        "CPU cores: server",
+        "browser",
         "slider→image p50 ms",
         "p95 ms",
         "slider→params p50 ms",
@@ -242,7 +297,10 @@ def report(result: dict[str, Any]) -> str:
             result["image_fps_median"],
             result["image_fps_max"],
             result["server_frames_per_s"],
+            result["display_draw_ms_median"],
             result["sim_ticks_per_s"],
+            result["server_cpu_cores"],
+            result["browser_cpu_cores"],
             result["slider_to_image_ms_p50"],
             result["slider_to_image_ms_p95"],
             result["slider_to_params_ms_p50"],

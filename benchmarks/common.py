@@ -62,11 +62,15 @@ def stats_ms(samples_s: Sequence[float]) -> dict[str, float]:
     }
 
 
-def timed(fn: Callable[[], Any]) -> tuple[Any, float]:
-    """(result, seconds) of one call."""
-    start = time.perf_counter()
-    result = fn()
-    return result, time.perf_counter() - start
+def timed(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, float, float]:
+    """(result, wall seconds, CPU seconds of this process) of one call `fn(*args, **kwargs)`.
+
+    The CPU time leaves out the time the process waited for a core: on a shared 2-core
+    machine it is the steadier measure of what a call costs; the wall time is what it took.
+    """
+    wall, cpu = time.perf_counter(), time.process_time()
+    result = fn(*args, **kwargs)
+    return result, time.perf_counter() - wall, time.process_time() - cpu
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:

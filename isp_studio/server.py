@@ -449,6 +449,7 @@ class Studio:
                 gui, self.commands, scenario=scenario, seed=seed, agents=agents,
                 playing=playing, speed=speed, notify=self._notify_all,
             )
+            self.world_panel = WorldPanel(server, preset.params, gui)
             self.metrics_panel = MetricsPanel(gui)
         with gui.add_folder("Parameters"):
             self.params_panel = ParamsPanel(gui, self.params, preset.params)
@@ -461,7 +462,6 @@ class Studio:
                                       height_px=camera.height_px)
         self.profiles_panel = ProfilesPanel(gui, views, width_px=camera.width_px)
         self.curves_panel = CurvesPanel(gui, views, preset.params)
-        self.world_panel = WorldPanel(server, preset.params)
         server.on_client_connect(self.world_panel.on_connect)
 
         self.display = DisplayLoop(
@@ -501,9 +501,12 @@ class Studio:
         self.display.stop()
 
 
-def _quiet_websockets() -> None:
-    # Chromium's speculative connections make the websockets server log harmless handshake
-    # tracebacks (NOTES-stack.md).
+def quiet_websockets() -> None:
+    """Silence the websockets server's logger (`serve` does this; tests may too).
+
+    Chromium's speculative connections make it log harmless handshake tracebacks
+    (NOTES-stack.md).
+    """
     for name in ("websockets.server", "websockets"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
 
@@ -524,7 +527,7 @@ def serve(
     network and gets a warning on stderr). A busy port silently becomes the next free one in
     viser, so the printed URL uses the port actually bound.
     """
-    _quiet_websockets()
+    quiet_websockets()
     if host not in _LOCAL_HOSTS:
         print(
             f"isp-studio: warning: binding {host}: the studio (which can write presets) is "

@@ -1130,7 +1130,13 @@ class World:
         return labels, depth, true_tau_s
 
     def _true_tau(self, labels: np.ndarray, depths_m: np.ndarray) -> dict[int, float]:
-        """τ per label from the depth at its nearest column and the closing speed."""
+        """τ per label from the depth at its nearest column and the closing speed.
+
+        Translation only, as the report's τ = s/ṡ assumes (constant velocity, zero yaw): the
+        ego's own rotation also changes the depth along the axis for an instant, but a
+        fitted τ follows the translation (adding ω·Z·tan(bearing) to the closing speed made
+        the head_on median error 4 % → 10-15 %, the truth jumping with every steering move).
+        """
         if labels.size == 0:
             return {}
         order = np.lexsort((depths_m, labels))

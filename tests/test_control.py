@@ -211,3 +211,33 @@ def test_the_chosen_column_is_never_minus_inf_and_nothing_is_nan(field, theta_d,
         assert command.blocked and command.accel == -1.0
     else:
         assert np.isfinite(cset.eroded_potential[command.column])
+
+
+class TestWidenHazards:
+    def test_paints_each_hazard_over_its_columns_where_lower(self):
+        from isp_studio.isp.control import Hazards, widen_hazards
+
+        profile = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+        rate = np.array([0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+        hazards = Hazards(potential=np.array([-2.0, NEG]), rate=np.array([0.25, 0.0]),
+                          first_col=np.array([1.0, 4.5]), last_col=np.array([2.0, 5.0]))
+        p, r = widen_hazards(profile, rate, hazards)
+        assert p.tolist() == [0.0, -2.0, -2.0, 0.0, 0.0, NEG]
+        assert r.tolist() == [0.0, 0.25, 0.25, 0.0, 0.0, 0.0]
+
+    def test_weights_apply_to_the_painted_values(self):
+        from isp_studio.isp.control import Hazards, widen_hazards
+
+        hazards = Hazards(potential=np.array([-2.0]), rate=np.array([1.0]),
+                          first_col=np.array([0.0]), last_col=np.array([1.0]))
+        p, r = widen_hazards(np.zeros(3), np.zeros(3), hazards,
+                             column_weights=np.array([0.5, 1.0, 2.0]))
+        assert p.tolist() == [-1.0, -2.0, 0.0]
+        assert r.tolist() == [0.5, 1.0, 0.0]
+
+    def test_no_hazards_is_the_identity(self):
+        from isp_studio.isp.control import Hazards, widen_hazards
+
+        empty = Hazards(np.empty(0), np.empty(0), np.empty(0), np.empty(0))
+        p, r = widen_hazards(np.array([0.0, -1.0]), np.array([0.0, 1.0]), empty)
+        assert p.tolist() == [0.0, -1.0] and r.tolist() == [0.0, 1.0]

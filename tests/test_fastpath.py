@@ -1,43 +1,53 @@
 """The fast pipeline equals the straightforward per-pixel computation, bit for bit.
 
-`run_pipeline` works per label and per run (C_h once per label, images filled run by run, the
-fields wrapped without re-validation, cached camera constants, a rate-free C_s in the
-controller). The references here do it the plain way: measure every pixel, build the τ image,
-apply C_h to every pixel, round it into a field with `ISPField`'s rules and validate it with the
-public constructor, cut the band, and run Algorithms 1 and 2 column by column with the public
-`soft_constraint`. Inputs are random label images (noise, blocks, 2.5-D columns) and random
-per-label τ and τ̇ that include -inf, +inf, NaN, the ends of the hard range, values a hair
-outside it (whose potentials and rates overflow float32) and huge or tiny magnitudes, under
-random parameters. Every intermediate, profile and the command must be identical.
+`run_pipeline` works per label and per run: the label image is measured run by run, C_h is
+applied once per label and the full-frame field is filled run by run and wrapped without
+re-validation, the band is cut from the runs, camera constants are cached, the controller
+weights the reduced profile instead of the band, uses a rate-free C_s and a cached erosion
+index, and the collision-course centroids come from the band's runs. Two references:
 
-pytest runs with warnings as errors, so a fast path that slipped into `inf - inf` fails here too.
+- per pixel: every pixel's moments, then C_h on every pixel of the τ image, rounded into a
+  float32 field by `ISPField`'s overflow rule and validated by its public constructor;
+- the same pipeline with every fast path above switched to its plain equivalent (per-pixel
+  scales, `np.take` gathers and the checked `ISPField`, per-column reduce and erosion loops,
+  the public `soft_constraint`, weights applied to the whole band, nothing cached), so the
+  comparison follows whatever the controller composes.
+
+Inputs are random label images (noise, blocks, 2.5-D columns), random parameters drawn from
+their declarations, and random per-label τ and τ̇ that include -inf, +inf, NaN, the ends of the
+hard range, values a hair outside it (whose potentials and rates overflow float32) and huge or
+tiny magnitudes. Every intermediate, profile, the command and the next state must be
+identical. pytest runs with warnings as errors, so an `inf - inf` slipped into a fast path
+fails here too.
 """
 
 from __future__ import annotations
 
-import math
+import contextlib
+import dataclasses
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import isp_studio.isp.control as control_module
 import isp_studio.isp.pipeline as pipeline_module
 from isp_studio.isp.camera import PinholeCamera
 from isp_studio.isp.control import (
+    _soft_at_zero,
     _soft_potential,
-    band_rows,
+    control_set,
     erode_profile,
-    erosion_width_px,
     reduce_band,
-    yaw_decay_weights,
 )
 from isp_studio.isp.course import band_centroids
 from isp_studio.isp.field import ISPField
 from isp_studio.isp.frame import Frame
-from isp_studio.isp.params import ControlParams, Params, PerceptionParams, from_flat, spec_of
-from isp_studio.isp.pipeline import _band_centroids, estimate_tau, initial_state, run_pipeline
-from isp_studio.isp.tau import _label_runs, braking_adequate, measure_label_scales
+from isp_studio.isp.params import Params, declarations, from_flat
+from isp_studio.isp.pipeline import _band_centroids, initial_state, run_pipeline
+from isp_studio.isp.tau import LabelScales, _label_runs, measure_label_scales
 from isp_studio.isp.transforms import ShapeParams, hard_constraint, soft_constraint
 
 DT_S = 1.0 / 30.0
@@ -92,48 +102,26 @@ def random_labels(rng: np.random.Generator, height: int, width: int, n_labels: i
 
 
 def random_params(rng: np.random.Generator) -> Params:
-    """Parameters drawn inside their declared bounds, every closed choice included.
-
-    The collision-course cap (`isp.course`) is switched off: it is no part of the fast path
-    (it reads the band's label image directly) and has tests of its own.
-    """
-    sections = {"control": ControlParams, "perception": PerceptionParams}
-
-    def choice(section: str, name: str) -> str:
-        return str(rng.choice(spec_of(sections[section], name).choices))
-
-    range_min = float(rng.uniform(-2.0, 3.0))
-    flat = {
-        **Params().flat(),
-        "hard.translation": float(rng.choice([0.0, rng.uniform(-5.0, 5.0)])),
-        "hard.range_min": range_min,
-        "hard.range_max": range_min + float(rng.choice([0.0, rng.uniform(0.0, 3.0)])),
-        "hard.alpha": float(rng.uniform(0.1, 100.0)),
-        "hard.beta": float(rng.choice([1.0, rng.uniform(0.05, 5.0)])),
-        "soft.translation": float(rng.uniform(-5.0, 5.0)),
-        "soft.alpha": float(rng.uniform(0.01, 2.0)),
-        "soft.beta": float(rng.uniform(0.1, 5.0)),
-        "control.k_p": float(rng.uniform(0.0, 3.0)),
-        "control.k_d": float(rng.choice([0.0, rng.uniform(-2.0, 2.0)])),
-        "control.horizon_frac": float(rng.uniform(0.0, 1.0)),
-        "control.band_height_frac": float(rng.uniform(0.0, 0.5)),
-        "control.band_reduce": choice("control", "band_reduce"),
-        "control.erosion_width_frac": float(rng.choice([0.0, rng.uniform(0.0, 1.0)])),
-        "control.brake_width_frac": float(rng.choice([0.0, rng.uniform(0.0, 1.0)])),
-        "control.course_margin": 0.0,
-        "control.erosion_edge": choice("control", "erosion_edge"),
-        "control.inertia": float(rng.choice([0.0, rng.uniform(0.0, 5.0)])),
-        "control.yaw_decay_left": float(rng.uniform(0.9, 1.0)),
-        "control.yaw_decay_right": float(rng.uniform(0.9, 1.0)),
-        "control.guidance_gain": float(rng.uniform(0.0, 3.0)),
-        "control.control_set_gain": float(rng.choice([0.0, rng.uniform(0.0, 20.0)])),
-        "control.accel_shape.translation": float(rng.uniform(-10.0, 2.0)),
-        "control.accel_shape.alpha": float(rng.uniform(0.05, 3.0)),
-        "perception.estimator": choice("perception", "estimator"),
-        "perception.first_seen": choice("perception", "first_seen"),
-        "perception.min_scale_px": float(rng.uniform(1.0, 4.0)),
-        "camera.hfov_deg": float(rng.uniform(30.0, 150.0)),
-    }
+    """Every declared parameter drawn inside its bounds (or left at its default), choices too."""
+    flat = Params().flat()
+    for leaf in declarations():
+        spec = leaf.spec
+        if rng.random() < 0.35 or leaf.path.startswith(("camera.width", "camera.height")):
+            continue
+        if spec.choices is not None:
+            flat[leaf.path] = str(rng.choice(spec.choices))
+        elif leaf.kind is bool:
+            flat[leaf.path] = bool(rng.random() < 0.5)
+        elif leaf.kind is int:
+            flat[leaf.path] = int(rng.integers(int(spec.lo), int(spec.hi) + 1))
+        else:
+            value = float(rng.uniform(spec.lo, spec.hi))
+            flat[leaf.path] = value if value > spec.lo else (spec.lo + spec.hi) / 2
+    for path in flat:  # the one cross-field rule: range_min <= range_max
+        if path.endswith(".range_min"):
+            other = path.replace(".range_min", ".range_max")
+            low, high = sorted((flat[path], flat[other]))
+            flat[path], flat[other] = low, high
     return from_flat(flat)
 
 
@@ -258,115 +246,97 @@ def reference_erode(potential, rate, width_px, edge):
     return out, out_rate
 
 
-def reference_control(band_potential, band_rate, band_labels, tau, rate, params, camera, frame):
-    """Algorithms 1 and 2 column by column with the public soft_constraint."""
-    control = params.control
-    accel = control.accel_shape.shape()
-    soft = params.soft.shape()
-    width = camera.width_px
-    bearings = camera.bearings()
-    weights = yaw_decay_weights(
-        bearings, decay_left=control.yaw_decay_left, decay_right=control.yaw_decay_right
-    )
-    potential, p_rate = reference_reduce(
-        band_potential * weights, band_rate * weights, control.band_reduce
-    )
-    window = erosion_width_px(width, erosion_width_frac=control.erosion_width_frac)
-    eroded, eroded_rate = reference_erode(potential, p_rate, window, control.erosion_edge)
-    # a_max comes from the (at least as wide) brake erosion.
-    brake_frac = max(control.brake_width_frac, control.erosion_width_frac)
-    brake_window = erosion_width_px(width, erosion_width_frac=brake_frac)
-    braked, braked_rate = reference_erode(potential, p_rate, brake_window, control.erosion_edge)
-    finite = np.isfinite(braked)
-    u = np.zeros_like(braked)
-    for col in np.flatnonzero(finite):
-        u[col] = control.k_p * braked[col] + control.k_d * braked_rate[col]
-    a_max = np.where(finite, soft_constraint(u, accel)[0], accel.range_min)
+def per_pixel_scales(labels, *, max_label=None) -> tuple[LabelScales, None]:
+    """`_measure_label_runs` replaced: per-pixel moments and no runs (the plain path)."""
+    arrays = reference_label_scales(np.asarray(labels))
+    for array in arrays.values():
+        array.flags.writeable = False
+    return LabelScales(**arrays), None
 
-    theta_d = frame.desired_bearing_rad
-    in_view = abs(theta_d) <= float(bearings[0]) + math.atan(0.5 / camera.fx_px)
-    desired = int(camera.column_of_bearing(theta_d))
-    guidance = soft_constraint(
-        -control.guidance_gain * np.degrees(np.abs(bearings - theta_d)), soft
-    )[0]
-    control_bias = soft_constraint(control.control_set_gain * a_max, soft)[0]
-    h_profile = eroded + guidance + control_bias
-    finite_h = np.isfinite(h_profile)
 
-    present = np.unique(band_labels)
-    approaching = [int(lab) for lab in present if np.isfinite(tau[lab]) and tau[lab] > 0]
-    adequate = True
-    if approaching:
-        urgent = min(approaching, key=lambda lab: (tau[lab], lab))
-        adequate = bool(braking_adequate(rate[urgent]))
+@contextlib.contextmanager
+def straightforward() -> Iterator[None]:
+    """Within this block every fast path of the pipeline is replaced by its plain equivalent."""
 
-    if not finite_h.any():
-        command = dict(
-            steer_rad=0.0,
-            accel=float(accel.range_min),
-            column=-1,
-            desired_column=desired,
-            blocked=True,
-            braking_adequate=adequate,
+    def soft_potential(value, shape):
+        return soft_constraint(value, shape)[0]
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(pipeline_module, "_measure_label_runs", per_pixel_scales)
+        patch.setattr(
+            pipeline_module, "_camera_and_weights", pipeline_module._camera_and_weights.__wrapped__
         )
-        tied = finite_h
-    else:
-        best = max(float(h) for h in h_profile[finite_h])
-        tied = finite_h & (h_profile >= best - control.inertia)
-        candidates = np.flatnonzero(tied)
-        chosen = int(min(candidates, key=lambda c: (abs(c - desired), -h_profile[c], c)))
-        steer = float(bearings[chosen])
-        if in_view and tied[desired]:
-            chosen, steer = desired, float(theta_d)
-        command = dict(
-            steer_rad=steer,
-            accel=min(max(float(frame.desired_accel), accel.range_min), float(a_max[chosen])),
-            column=chosen,
-            desired_column=desired,
-            blocked=False,
-            braking_adequate=adequate,
+        patch.setattr(pipeline_module, "_band_rows", pipeline_module._band_rows.__wrapped__)
+        patch.setattr(pipeline_module, "_shape", lambda section: section.shape())
+        patch.setattr(pipeline_module, "_soft_potential", soft_potential)
+        patch.setattr(control_module, "_soft_potential", soft_potential)
+        patch.setattr(control_module, "_soft_at_zero", lambda shape: soft_potential(0.0, shape))
+        patch.setattr(control_module, "_bearings", lambda camera: camera.bearings())
+        patch.setattr(control_module, "_weights_keep_order", lambda *args: False)
+        patch.setattr(
+            control_module, "reduce_band", lambda p, r, *, how="min": reference_reduce(p, r, how)
         )
-    profiles = {
-        "band_potential": potential, "band_rate": p_rate, "eroded_potential": eroded,
-        "eroded_rate": eroded_rate, "a_max": a_max, "guidance_bias": guidance,
-        "control_set_bias": control_bias, "h_profile": h_profile, "tied": tied,
-    }  # fmt: skip
-    return profiles, command
+        patch.setattr(
+            control_module,
+            "erode_profile",
+            lambda p, r, *, width_px, edge="open": reference_erode(p, r, width_px, edge),
+        )
+        yield
 
 
-def assert_matches_reference(out, labels, tau, rate, params, frame, *, full: bool) -> None:
-    """Every intermediate of `out` equals the per-pixel reference computed from (τ, τ̇)."""
-    height, width = labels.shape
-    hard = params.hard.shape()
-    field = reference_field(labels, tau, rate, hard)
-    potential64, rate64 = hard_constraint(tau, hard, rate)
-    assert_identical(out.hard_potential, potential64, "hard_potential")
-    assert_identical(out.hard_rate, rate64, "hard_rate")
-    if full:
-        assert out.hard_field is not None
-        assert_identical(out.hard_field.potential, field.potential, "hard_field.potential")
-        assert_identical(out.hard_field.rate, field.rate, "hard_field.rate")
-        assert not out.hard_field.potential.flags.writeable
-    else:
-        assert out.hard_field is None
-    band = band_rows(
-        height,
-        horizon_frac=params.control.horizon_frac,
-        band_height_frac=params.control.band_height_frac,
+def assert_same_outputs(fast, plain) -> None:
+    """Every array, number and command of two PipelineOutputs is identical."""
+    for name in ("tau_s", "tau_rate", "hard_potential", "hard_rate", "on_course"):
+        assert_identical(getattr(fast, name), getattr(plain, name), name)
+    assert fast.band == plain.band
+    for spec in dataclasses.fields(fast.scales):
+        assert_identical(
+            getattr(fast.scales, spec.name), getattr(plain.scales, spec.name), f"scales.{spec.name}"
+        )
+    for spec in dataclasses.fields(fast.control_set):
+        assert_identical(
+            getattr(fast.control_set, spec.name),
+            getattr(plain.control_set, spec.name),
+            f"control_set.{spec.name}",
+        )
+    for spec in dataclasses.fields(fast.decision):
+        if spec.name != "command":
+            assert_identical(
+                getattr(fast.decision, spec.name),
+                getattr(plain.decision, spec.name),
+                f"decision.{spec.name}",
+            )
+    assert fast.command == plain.command
+    for spec in dataclasses.fields(fast.state):
+        a, b = getattr(fast.state, spec.name), getattr(plain.state, spec.name)
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            assert_identical(a, b, f"state.{spec.name}")
+        else:
+            assert a == b, f"state.{spec.name}"
+    if fast.hard_field is not None and plain.hard_field is not None:
+        assert_identical(fast.hard_field.potential, plain.hard_field.potential, "potential")
+        assert_identical(fast.hard_field.rate, plain.hard_field.rate, "rate")
+
+
+def assert_per_pixel_field(out, labels, tau, rate, params) -> None:
+    """The full-frame field equals C_h applied to every pixel of the τ image."""
+    field = reference_field(labels, tau, rate, params.hard.shape())
+    assert_identical(out.hard_field.potential, field.potential, "hard_field.potential")
+    assert_identical(out.hard_field.rate, field.rate, "hard_field.rate")
+    assert not out.hard_field.potential.flags.writeable
+    assert not out.hard_field.rate.flags.writeable
+
+
+def make_frame(labels, rng, *, t_s=0.0) -> Frame:
+    return Frame(
+        labels=labels,
+        depth_m=np.ones(labels.shape, np.float32),
+        t_s=t_s,
+        dt_s=DT_S,
+        desired_bearing_rad=float(rng.uniform(-4.0, 4.0)),
+        desired_accel=float(rng.uniform(-1.5, 1.5)),
+        heading_rad=float(rng.uniform(-3.0, 3.0)),
     )
-    assert out.band == band
-    camera = PinholeCamera.from_hfov(width, height, params.camera.hfov_deg)
-    profiles, command = reference_control(
-        field.potential[band], field.rate[band], labels[band], tau, rate, params, camera, frame
-    )
-    cset, decision = out.control_set, out.decision
-    for name in ("band_potential", "band_rate", "eroded_potential", "eroded_rate", "a_max"):
-        assert_identical(getattr(cset, name), profiles[name], name)
-    for name in ("guidance_bias", "control_set_bias", "h_profile", "tied"):
-        assert_identical(getattr(decision, name), profiles[name], name)
-    assert cset.a_min == params.control.accel_shape.range_min
-    for name, value in command.items():
-        assert getattr(out.command, name) == value, name
 
 
 # -- the tests ---------------------------------------------------------------------------------
@@ -405,37 +375,34 @@ def test_runs_encode_the_image_exactly(height, width, seed, dtype):
 
 
 @pytest.mark.parametrize("seed", range(60))
-@pytest.mark.parametrize("full", [True, False])
-def test_fields_and_control_equal_the_per_pixel_computation(seed, full, monkeypatch):
+def test_fields_and_control_equal_the_per_pixel_computation(seed, monkeypatch):
     rng = np.random.default_rng(seed)
     params = random_params(rng)
     height, width = int(rng.integers(1, 40)), int(rng.integers(1, 64))
     labels = random_labels(rng, height, width, int(rng.choice([3, 20, 300])))
-    # Replace the estimator's τ and τ̇ by random ones (its next state is kept): what follows
-    # is the fast path from the per-label τ on.
+    frame = make_frame(labels, rng)
+    # The estimator's τ and τ̇ are replaced by random ones (its next state is kept): what
+    # follows is the fast path from the per-label τ on, on the same values in every run.
     estimate = pipeline_module.estimate_tau
     injected: dict[str, np.ndarray] = {}
 
     def random_estimate(scales, state, params, *, dt_s):
         _, _, next_state = estimate(scales, state, params, dt_s=dt_s)
         size = next_state.tau_s.shape[0]
-        injected["tau"] = random_tau(rng, size, params.hard.shape())
-        injected["rate"] = random_rate(rng, size)
+        if "tau" not in injected:
+            injected["tau"] = random_tau(rng, size, params.hard.shape())
+            injected["rate"] = random_rate(rng, size)
         return injected["tau"], injected["rate"], next_state
 
     monkeypatch.setattr(pipeline_module, "estimate_tau", random_estimate)
-    frame = Frame(
-        labels=labels,
-        depth_m=np.ones(labels.shape, np.float32),
-        t_s=0.0,
-        dt_s=DT_S,
-        desired_bearing_rad=float(rng.uniform(-4.0, 4.0)),
-        desired_accel=float(rng.uniform(-1.5, 1.5)),
-    )
-    out = run_pipeline(frame, params, initial_state(), full=full)
-    assert_matches_reference(
-        out, labels, injected["tau"], injected["rate"], params, frame, full=full
-    )
+    full = run_pipeline(frame, params, initial_state(), full=True)
+    band = run_pipeline(frame, params, initial_state(), full=False)
+    with straightforward():
+        plain = run_pipeline(frame, params, initial_state(), full=True)
+    assert_per_pixel_field(full, labels, injected["tau"], injected["rate"], params)
+    assert band.hard_field is None
+    assert_same_outputs(full, plain)
+    assert_same_outputs(band, plain)
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -448,41 +415,39 @@ def test_closed_loop_frames_equal_the_per_pixel_pipeline(seed):
         (rng.uniform(0, height), rng.uniform(0, width), rng.uniform(2, 6), rng.uniform(0.2, 2))
         for _ in range(int(rng.integers(1, 6)))
     ]
-    full_state = band_state = reference_state = initial_state(params.perception.window_frames)
+    window = params.perception.window_frames
+    full_state = band_state = plain_state = initial_state(window)
     for k in range(25):
         labels = np.zeros((height, width), dtype=np.uint16)
         for label, (row, col, size, growth) in enumerate(boxes, start=1):
             half = size * (1.0 + growth * k / 25.0)
-            top, left = int(row - half), int(col - half)
-            labels[
-                max(top, 0) : max(int(row + half), 0), max(left, 0) : max(int(col + half), 0)
-            ] = label * 7
+            top, left = max(int(row - half), 0), max(int(col - half), 0)
+            labels[top : max(int(row + half), 0), left : max(int(col + half), 0)] = label * 7
         if rng.random() < 0.2:
             labels[rng.random(labels.shape) < 0.05] = 99
-        frame = Frame(
-            labels=labels,
-            depth_m=np.ones(labels.shape, np.float32),
-            t_s=k * DT_S,
-            dt_s=DT_S,
-            desired_bearing_rad=float(rng.uniform(-1.0, 1.0)),
-            desired_accel=float(rng.uniform(-1.0, 1.0)),
-        )
+        frame = make_frame(labels, rng, t_s=k * DT_S)
         full = run_pipeline(frame, params, full_state, full=True)
         band = run_pipeline(frame, params, band_state, full=False)
-        full_state, band_state = full.state, band.state
+        with straightforward():
+            plain = run_pipeline(frame, params, plain_state, full=True)
+        full_state, band_state, plain_state = full.state, band.state, plain.state
+        assert_per_pixel_field(full, labels, full.tau_s, full.tau_rate, params)
+        assert_same_outputs(full, plain)
+        assert_same_outputs(band, plain)
 
-        # The reference: per-pixel moments, then the same estimator and per-pixel fields.
-        expected = reference_label_scales(labels)
-        for name in SCALE_FIELDS:
-            assert_identical(getattr(full.scales, name), expected[name], name)
-        tau, rate, reference_state = estimate_tau(full.scales, reference_state, params, dt_s=DT_S)
-        assert_identical(full.tau_s, tau, "tau")
-        assert_identical(full.tau_rate, rate, "tau_rate")
-        for out, is_full in ((full, True), (band, False)):
-            assert_matches_reference(out, labels, tau, rate, params, frame, full=is_full)
-            assert_identical(out.state.scale_history, reference_state.scale_history)
-            assert_identical(out.state.tau_s, reference_state.tau_s)
-        assert full.command == band.command
+
+def test_the_straightforward_switch_reaches_the_plain_paths(monkeypatch):
+    """Guard the reference itself: inside it, no run-based or cached fast path is taken."""
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a fast path ran inside straightforward()")
+
+    monkeypatch.setattr(pipeline_module, "_trusted", forbidden)
+    monkeypatch.setattr(pipeline_module, "_band_centroids", forbidden)
+    rng = np.random.default_rng(7)
+    labels = random_labels(rng, 20, 30, 20)
+    with straightforward():
+        run_pipeline(make_frame(labels, rng), Params(), initial_state(), full=True)
 
 
 @pytest.mark.parametrize("seed", range(30))
@@ -540,3 +505,46 @@ def test_band_centroids_from_runs_equal_the_per_pixel_moments(seed):
     expected = band_centroids(labels[rows], labels=size, camera=camera)
     assert_identical(fast[0], expected[0], "u")
     assert_identical(fast[1], expected[1], "half_width")
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_zero_gain_control_set_bias_is_one_constant(seed):
+    """C_s(0·a) = C_s(±0) is one value for every finite a: the shortcut sd_control takes."""
+    rng = np.random.default_rng(seed)
+    shape = ShapeParams(
+        translation=float(rng.normal() * 5),
+        range_min=-float(rng.uniform(0, 60)),
+        range_max=float(rng.uniform(0, 60)),
+        alpha=float(10 ** rng.uniform(-3, 2)),
+        beta=float(10 ** rng.uniform(-2, 2)),
+    )
+    a_max = rng.uniform(-1.0, 1.0, 50)
+    a_max[:5] = [0.0, -0.0, 1.0, -1.0, 1e-300]
+    expected = soft_constraint(0.0 * a_max, shape)[0]
+    assert_identical(np.full(a_max.shape, _soft_at_zero(shape)), expected)
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_weighting_the_reduced_profile_equals_weighting_the_band(seed):
+    """control_set on a float32 band (reduce, then weight) equals it on the same band in float64
+    (weight, then reduce), including ties, -inf, signed zeros and extreme weights."""
+    rng = np.random.default_rng(seed)
+    rows, width = int(rng.integers(1, 8)), int(rng.integers(1, 80))
+    pool = np.array(
+        [-np.inf, -1e38, -3.0, -1.0000001, -1.0, -0.0, 0.0, 1e-40, 2.5], dtype=np.float32
+    )
+    band = rng.choice(pool, (rows, width)).astype(np.float32)
+    band_rate = rng.normal(size=(rows, width)).astype(np.float32)
+    band_rate[np.isneginf(band)] = 0.0
+    weights = rng.choice([1.0, 0.5, 1e-200, 1e200, 2.0**-873, 0.9999999999], width)
+    kwargs = dict(
+        k_p=float(rng.uniform(0, 2)),
+        k_d=float(rng.uniform(-1, 1)),
+        accel_shape=ShapeParams(range_min=-1.0, range_max=1.0),
+        erosion_width_px=2 * int(rng.integers(0, 5)) + 1,
+        column_weights=weights,
+    )
+    fast = control_set(band, band_rate, **kwargs)
+    plain = control_set(band.astype(np.float64), band_rate.astype(np.float64), **kwargs)
+    for spec in dataclasses.fields(fast):
+        assert_identical(getattr(fast, spec.name), getattr(plain, spec.name), spec.name)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -25,9 +26,9 @@ from isp_studio.isp.params import Params, declarations
 from isp_studio.panels import Play, Reset, SetSpeed, Step, Switch, control_kind, render
 from isp_studio.panels.params_panel import CHANGED_MARK, SLIDER_MAX_STEPS
 from isp_studio.presets import Preset, load_preset, save_preset
-from isp_studio.server import Studio, _quiet_websockets
+from isp_studio.server import Studio, quiet_websockets
 
-_quiet_websockets()
+quiet_websockets()
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float = 10.0) -> None:
@@ -306,6 +307,43 @@ def test_upload_is_validated_and_a_bad_file_keeps_the_state(studio: Studio) -> N
     assert preset is not None and preset.name == "mine"
     assert studio.params.get().hard.alpha == 12.5
     assert "hard:" in panel.current_yaml()
+
+
+class _RecordingClient:
+    """Stands in for a viser ClientHandle: records downloads and notifications."""
+
+    def __init__(self) -> None:
+        self.downloads: list[tuple[str, bytes]] = []
+        self.notifications: list[str] = []
+
+    def send_file_download(self, filename: str, content: bytes) -> None:
+        self.downloads.append((filename, content))
+
+    def add_notification(self, title: str, body: str, **_: object) -> None:
+        self.notifications.append(f"{title}: {body}")
+
+
+def test_download_sends_the_current_values_as_a_preset_file(studio: Studio) -> None:
+    studio.params_panel.controls["hard.beta"].value = 2.0
+    client = _RecordingClient()
+    studio.presets_panel._download(client)  # what the Download button's callback runs
+    (filename, content), = client.downloads
+    assert filename == "default.yaml"
+    from isp_studio.presets import preset_from_text
+
+    assert preset_from_text(content, filename).params == studio.params.get()
+
+
+def test_panels_never_touch_pymunk_or_the_world() -> None:
+    import isp_studio.panels as panels
+
+    forbidden = re.compile(
+        r"^\s*(import|from)\s+pymunk|^\s*from\s+\.\.(runtime|sim2d)\s+import\s+.*"
+        r"(Session|World\b|make_world)|\.world\.|\.step\(|\.tick\(",
+        re.MULTILINE,
+    )
+    for path in Path(panels.__file__).parent.glob("*.py"):
+        assert not forbidden.search(path.read_text(encoding="utf-8")), path.name
 
 
 # -- the process -----------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from .transforms import ShapeParams
 BandReduce = Literal["min", "mean"]
 EdgePolicy = Literal["open", "blocked"]
 FirstSeenPolicy = Literal["block", "ignore"]
-TauEstimator = Literal["two_frame", "least_squares", "least_squares_accel"]
+TauEstimator = Literal["two_frame", "least_squares", "least_squares_accel", "least_squares_auto"]
 
 
 @dataclass(frozen=True)
@@ -242,7 +242,7 @@ class ControlParams(_Section):
                    hi=1.0, step=0.01)
     )
     margin_height_frac: float = param(
-        0.35, Spec("each object's hazard is widened on both sides by this fraction of its image "
+        0.7, Spec("each object's hazard is widened on both sides by this fraction of its image "
                    "height: about the ego's half-width over a typical object height, so the "
                    "margin grows as the object nears (0 = off)", lo=0.0, hi=5.0, step=0.05)
     )
@@ -288,18 +288,15 @@ class PerceptionParams(_Section):
     """τ from the change of scale of segmented objects."""
 
     estimator: str = param(
-        "least_squares_accel",
+        "least_squares_auto",
         Spec("τ estimator: two-frame s/ṡ − Δt; a least-squares line through 1/s (constant "
-             "closing speed); a parabola (constant closing acceleration) over the window; or "
-             "the smaller of that parabola and a line over the short window",
-             choices=("two_frame", "least_squares", "least_squares_accel", "conservative")),
-    )
-    short_window_frames: int = param(
-        10, Spec("frames of the short line fit of the conservative estimator", lo=2, hi=60,
-                 step=1)
+             "closing speed); a parabola (constant closing acceleration); or auto: the "
+             "parabola only where its curvature is significant, else the line",
+             choices=("two_frame", "least_squares", "least_squares_accel", "least_squares_auto")),
     )
     window_frames: int = param(
-        45, Spec("frames in the least-squares window", lo=2, hi=120, step=1)
+        60, Spec("frames in the least-squares window (2 s at 30 Hz: pixel quantisation of a "
+                 "15 px object averages out)", lo=2, hi=120, step=1)
     )
     first_seen: str = param(
         "block", Spec("τ of a label seen for the first time: block it (τ = 0, fail safe) or "

@@ -29,8 +29,8 @@ import numpy as np
 from .camera import PinholeCamera
 from .control import (
     ControlSet,
-    Hazards,
     Decision,
+    Hazards,
     _soft_potential,
     band_rows,
     control_set,
@@ -167,7 +167,7 @@ def estimate_tau(
     """
     perception = params.perception
     window = 2 if perception.estimator == "two_frame" else perception.window_frames
-    degree = 2 if perception.estimator in ("least_squares_accel", "conservative") else 1
+    degree = {"least_squares_accel": 2, "least_squares_auto": "auto"}.get(perception.estimator, 1)
     count = scales.area_px.shape[0]
     state = _grown(state, count, window)
     size = state.tau_s.shape[0]
@@ -185,14 +185,6 @@ def estimate_tau(
     history = np.concatenate([state.scale_history[1:], scale[None, :]], axis=0)
     tau = np.full(size, np.inf)
     fitted = tau_from_scale_history(history[:, measured], dt_s, degree=degree)
-    if perception.estimator == "conservative":
-        # The smaller positive τ of a parabola over the whole window (accurate while the
-        # closing speed changes smoothly) and a line over the short window (quick to follow a
-        # change of regime, e.g. the ego starting to move): never later than either.
-        short = tau_from_scale_history(
-            history[-perception.short_window_frames :, measured], dt_s, degree=1
-        )
-        fitted = _conservative_tau(fitted, short)
     tau[measured] = fitted
 
     first_seen = measured & np.isnan(tau)
@@ -205,17 +197,6 @@ def estimate_tau(
     rate[first_seen] = 0.0
     remembered = np.where(visible, tau, np.nan)
     return tau, rate, PipelineState(history, remembered, state.frames + 1, state.bearing_history)
-
-
-def _conservative_tau(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Elementwise the smaller of two τ estimates among the approaching (> 0) ones.
-
-    If neither approaches, the first (NaN stays NaN only where both are NaN).
-    """
-    a_pos = np.where(a > 0, a, np.inf)
-    b_pos = np.where(b > 0, b, np.inf)
-    smaller = np.minimum(a_pos, b_pos)
-    return np.where(np.isfinite(smaller), smaller, np.where(np.isnan(a), b, a))
 
 
 def run_pipeline(

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -38,6 +39,19 @@ __all__ = [
 ]
 
 BRAKING_TAU_RATE_THRESHOLD = -0.5
+
+#: F statistic above which the "auto" fit takes the parabola: with one extra parameter,
+#: 10 is well beyond the 0.1 % point of F(1, n) for n >= 10, so pixel noise alone almost never
+#: picks the noisier model.
+CURVATURE_F_CRITICAL = 10.0
+
+#: The "auto" fit's change test looks at the newest RECENT_FRAMES residuals (1/3 s at 30 Hz)
+#: and refits those frames alone when their mean is REGIME_Z_CRITICAL standard errors off.
+#: The residuals are in-sample (the fit already leans toward the new regime), which deflates
+#: z: in head_on its largest value was 2.8, hence a low threshold; on steady approaches it
+#: changes nothing measurable (synthetic 5 m/s approach: 0.7 % median error either way).
+RECENT_FRAMES = 10
+REGIME_Z_CRITICAL = 1.5
 """τ̇ at or above this means the current deceleration stops short of contact (eq. 9, Lee 1976).
 
 τ̇ = -0.5 is constant deceleration that stops exactly at contact; τ̇ = -1 is no braking at all.
@@ -111,7 +125,7 @@ def tau_from_scale_history(
     scales: ArrayLike,
     dt_s: float,
     *,
-    degree: int = 1,
+    degree: Literal[1, 2, "auto"] = 1,
 ) -> np.ndarray:
     """Least-squares τ [s] per label from a window of (noisy, e.g. pixel-quantised) scales.
 
@@ -136,7 +150,10 @@ def tau_from_scale_history(
         degree: 1 fits a line (constant closing speed); 2 fits a parabola, exact for a
             constant closing *acceleration* (Z, hence q, is then quadratic in t), so braking or
             accelerating does not bias τ; labels with fewer than 3 samples fall back to the
-            line. τ = -q̂(0)/q̂'(0) either way.
+            line. "auto" fits both and keeps the parabola only where its curvature is
+            significant (F statistic > CURVATURE_F_CRITICAL, at least 4 samples): the line
+            while the closing speed is steady (4x less noise), the parabola while it changes.
+            τ = -q̂(0)/q̂'(0) either way.
 
     Returns:
         (L,) float64 τ [s]:
@@ -164,8 +181,8 @@ def tau_from_scale_history(
     if n_frames < 2:
         return tau
 
-    if degree not in (1, 2):
-        raise ValueError(f"degree must be 1 or 2, got {degree}")
+    if degree not in (1, 2, "auto"):
+        raise ValueError(f"degree must be 1, 2 or 'auto', got {degree!r}")
     valid = ~np.isnan(s)
     n_valid = valid.sum(axis=0)
     fit = valid[-1] & (n_valid >= 2)
@@ -186,29 +203,76 @@ def tau_from_scale_history(
     s_tq = (t_dev * dq).sum(axis=0)
     slope = s_tq / s_tt  # b, inverse scale per frame
     intercept = q_now + (dq.sum(axis=0) / n - slope * t_mean)  # q̂(0)
-    if degree == 2:
-        quadratic = n >= 3
+    changed = np.zeros(n.shape, dtype=bool)
+    if degree in (2, "auto"):
+        quadratic = n >= (3 if degree == 2 else 4)
         if quadratic.any():
-            b2, a2 = _parabola_at_now(t, dq[:, quadratic], valid[:, quadratic])
-            slope[quadratic] = b2
-            intercept[quadratic] = q_now[quadratic] + a2
+            dq_q, valid_q = dq[:, quadratic], valid[:, quadratic]
+            a2, b2, c2 = _parabola(t, dq_q, valid_q)
+            if degree == "auto":
+                # Keep the line unless the curvature is significant (F-test, one extra
+                # parameter): the parabola's extra freedom costs about 4x the noise.
+                a1 = intercept[quadratic] - q_now[quadratic]
+                rss1 = (np.where(valid_q, dq_q - a1 - slope[quadratic] * t, 0.0) ** 2).sum(0)
+                fit2 = a2 + b2 * t + c2 * t * t
+                rss2 = (np.where(valid_q, dq_q - fit2, 0.0) ** 2).sum(0)
+                dof = n[quadratic] - 3.0
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    f_stat = np.where(rss2 > 0, (rss1 - rss2) * dof / rss2, np.inf)
+                use = np.where(rss1 > 0, f_stat > CURVATURE_F_CRITICAL, False)
+            else:
+                use = np.ones(a2.shape, dtype=bool)
+            chosen = np.flatnonzero(quadratic)[use]
+            slope[chosen] = b2[use]
+            intercept[chosen] = q_now[chosen] + a2[use]
+            if degree == "auto":
+                fitted = np.where(use, fit2, a1 + slope[quadratic] * t)
+                changed[quadratic] = _regime_changed(
+                    dq_q - fitted, valid_q, t, params=np.where(use, 3.0, 2.0)
+                )
 
     tau_fit = np.full(slope.shape, np.inf)
     moving = slope != 0.0
     with np.errstate(over="ignore"):  # slopes of ~1e-300 give ±inf, their limit
         np.divide(-intercept * dt, slope, out=tau_fit, where=moving)
     tau_fit[(slope < 0.0) & (intercept <= 0.0)] = 0.0
+    if degree == "auto" and n_frames > RECENT_FRAMES and changed.any():
+        # The newest samples left the fitted curve (the ego braked or set off): the window
+        # mixes two regimes, so fit the line to the recent frames alone.
+        recent = tau_from_scale_history(s[-RECENT_FRAMES:, fit][:, changed], dt_s, degree=1)
+        tau_fit[changed] = recent
     tau[fit] = tau_fit
     return tau
 
 
-def _parabola_at_now(
+def _regime_changed(
+    residual: np.ndarray, valid: np.ndarray, t: np.ndarray, *, params: np.ndarray
+) -> np.ndarray:
+    """Per column: do the newest RECENT_FRAMES residuals sit off the fit as a group?
+
+    z = |mean recent residual| · sqrt(count) / σ, σ from all residuals with `params`
+    parameters fitted; True where z > REGIME_Z_CRITICAL.
+    """
+    r = np.where(valid, residual, 0.0)
+    n = valid.sum(axis=0)
+    recent = valid & (t > -RECENT_FRAMES)
+    n_recent = recent.sum(axis=0)
+    dof = n - params
+    ok = (n_recent >= 3) & (dof > 0) & (n > n_recent)
+    sigma = np.sqrt((r * r).sum(axis=0) / np.where(ok, dof, 1.0))
+    mean_recent = np.where(recent, r, 0.0).sum(axis=0) / np.maximum(n_recent, 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.abs(mean_recent) * np.sqrt(n_recent) / sigma
+    return ok & (sigma > 0) & (z > REGIME_Z_CRITICAL)
+
+
+def _parabola(
     t: np.ndarray, dq: np.ndarray, valid: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per column, the least-squares parabola dq = a + b·t + c·t² over the valid rows.
 
-    Returns (b, a): the slope and the value at t = 0 (now). Solved from the 3×3 normal
-    equations of every label at once; t is in frames, 0 at the current frame.
+    Returns (a, b, c); a is the value at t = 0 (now), b the slope there. Solved from the 3×3
+    normal equations of every label at once; t is in frames, 0 at the current frame.
     """
     w = valid.astype(np.float64)
     powers = [np.where(valid, t**k, 0.0).sum(axis=0) for k in range(5)]  # Σ t^k, k = 0..4
@@ -219,7 +283,7 @@ def _parabola_at_now(
     rhs = np.stack([(w * t**k * dq).sum(axis=0) for k in range(3)], axis=1)
     # Frames are distinct, so three valid samples make the system regular.
     coeffs = np.linalg.solve(normal, rhs[..., np.newaxis])[..., 0]
-    return coeffs[:, 1], coeffs[:, 0]
+    return coeffs[:, 0], coeffs[:, 1], coeffs[:, 2]
 
 
 def tau_rate(tau: ArrayLike, prev_tau: ArrayLike, dt_s: float) -> np.ndarray | np.float64:
@@ -445,7 +509,9 @@ def _label_runs(image: np.ndarray) -> _LabelRuns:
         first = np.flatnonzero(marks)
         rows = first // width_px
         cols = first - rows * width_px
-    lengths = np.diff(first, append=height_px * width_px)
+    lengths = np.empty_like(first)  # np.diff(first, append=H*W) without its overhead
+    np.subtract(first[1:], first[:-1], out=lengths[:-1])
+    lengths[-1] = height_px * width_px - first[-1]
     return _LabelRuns((height_px, width_px), rows, cols, lengths, flat[first])
 
 

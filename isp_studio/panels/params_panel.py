@@ -301,13 +301,11 @@ class ParamsPanel:
                 title = self._folder_titles[section]
                 folder.label = f"{title} ({count} changed)" if count else title
         if changed_paths:
-            lines = "\n".join(
-                f"- `{p}`: {baseline[p]!r} → {current[p]!r}" for p in changed_paths[:12]
-            )
-            more = f"\n- … and {len(changed_paths) - 12} more" if len(changed_paths) > 12 else ""
+            names = ", ".join(f"`{p}`" for p in changed_paths[:8])
+            more = f" and {len(changed_paths) - 8} more" if len(changed_paths) > 8 else ""
             self._gui_summary.content = (
-                f"**{len(changed_paths)} changed** from the preset ({CHANGED_MARK.strip()}):\n"
-                f"{lines}{more}"
+                f"**{len(changed_paths)} changed** from the preset ({CHANGED_MARK.strip()}): "
+                f"{names}{more} — values in Presets ▸ diff"
             )
         else:
             self._gui_summary.content = "All parameters as in the preset."

@@ -10,14 +10,19 @@ Scene nodes are created once per run and then only moved:
 - the trail is one line-segment node, subsampled to at most `TRAIL_MAX_SEGMENTS`.
 
 Objects take the colour of their label in the camera's label view (`render.label_palette`), so
-the 3-D world and the label image can be matched by eye. The scene is redrawn at most
-`SCENE_MAX_HZ` times a second while the sim runs.
+the 3-D world and the label image can be matched by eye.
 
-Nothing casts or receives shadows. viser renders on demand, but every scene update keeps the
-canvas rendering for a 250 ms settle window, so a moving scene is rendered continuously; with
-Chromium's software WebGL (no GPU here) the shadow pass roughly doubled that cost, and turning
-shadows off took the camera images reaching the page from ~9 to ~17 frames/s on the loaded
-2-core box.
+Cost in the browser. viser renders on demand, but every scene update keeps the canvas
+rendering for a 250 ms settle window, so a scene updated a few times a second is rendered
+continuously. Without a GPU (Chromium's software WebGL, as on the 2-core test box) that render
+loop takes most of a core and starves everything else in the page: measured there (with other
+jobs loading the box), the camera images reached the page 25–34 times a second with the 3-D
+view frozen and 9–17 times with it moving. Hence:
+
+- the scene is redrawn at most `max_hz` times a second (the "3D view [Hz]" control, default
+  `SCENE_MAX_HZ`; 0 freezes it between runs) while the sim runs;
+- nothing casts or receives shadows: the shadow pass roughly doubled the render cost (camera
+  images ~9 → ~17 frames/s when it was turned off).
 """
 
 from __future__ import annotations
@@ -33,8 +38,10 @@ from ..isp.params import Params
 from . import render
 from .commands import Published
 
-#: The 3-D scene is redrawn at most this often (positions, trail), whatever the display rate.
+#: The 3-D scene is redrawn at most this often by default (positions, trail).
 SCENE_MAX_HZ = 10.0
+#: Upper end of the "3D view [Hz]" control.
+SCENE_HZ_LIMIT = 10.0
 #: The trail is subsampled to at most this many segments.
 TRAIL_MAX_SEGMENTS = 400
 #: Height of the ego's drawn body [m] (the world is 2-D; this is for display only).
@@ -124,10 +131,18 @@ class WorldPanel:
     Args:
         server: the viser server (its scene, and its clients' cameras on a new scenario).
         params: the starting parameters (camera frustum).
+        gui: where to put the "3D view [Hz]" control (the caller's container context).
+        max_hz: the starting redraw rate of the scene.
     """
 
-    def __init__(self, server: viser.ViserServer, params: Params) -> None:
+    def __init__(self, server: viser.ViserServer, params: Params, gui: viser.GuiApi, *,
+                 max_hz: float = SCENE_MAX_HZ) -> None:
         self._server = server
+        self._gui_rate = gui.add_slider(
+            "3D view [Hz]", min=0.0, max=SCENE_HZ_LIMIT, step=1.0, initial_value=float(max_hz),
+            hint="how often the 3-D world is redrawn while the sim runs (0: frozen). Without "
+                 "a GPU the browser's 3-D rendering competes with the image views for CPU.",
+        )
         self._scene = server.scene
         self._scene.set_up_direction("+z")
         self._scene.configure_default_lights(cast_shadow=False)
@@ -198,14 +213,17 @@ class WorldPanel:
     # -- drawing (display thread) ----------------------------------------------------------
 
     def draw(self, view: Published) -> None:
-        """Move everything to `view.snapshot` (at most SCENE_MAX_HZ; a new run always draws)."""
+        """Move everything to `view.snapshot` (at most `max_hz`; a new run always draws)."""
         status = view.status
         snap = view.snapshot
         run_key = (status.run_id, status.scenario, status.seed, status.agents)
         new_run = run_key != self._run_key
         now = time.monotonic()
         # Throttle only while running; a paused sim's last state must be drawn.
-        if not new_run and status.playing and now - self._last_draw_s < 1.0 / SCENE_MAX_HZ:
+        max_hz = float(self._gui_rate.value)
+        if not new_run and status.playing and (
+            max_hz <= 0.0 or now - self._last_draw_s < 1.0 / max_hz
+        ):
             return
         self._last_draw_s = now
         if new_run:

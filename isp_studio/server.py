@@ -20,6 +20,7 @@ concerns (signals, printing), for tests that bring their own `viser.ViserServer(
 from __future__ import annotations
 
 import collections
+import ipaddress
 import logging
 import math
 import signal
@@ -74,7 +75,15 @@ REALTIME_WINDOW_TICKS = 30
 #: Threads are given this long to finish on stop.
 JOIN_TIMEOUT_S = 5.0
 
-_LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+def is_loopback(host: str) -> bool:
+    """Whether binding `host` keeps the studio on this machine (127.0.0.0/8, ::1, localhost)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: assume it may be reachable from elsewhere
+        return False
 
 
 def _one_line(err: BaseException) -> str:
@@ -192,8 +201,7 @@ class SimLoop:
         """Apply one command; True if the tick schedule should restart from now."""
         if isinstance(command, Play):
             if command.playing and self._session.done:
-                self._new_session(self._session.scenario, self._session.seed,
-                                  self._session.agents)
+                self._new_session(self._session.scenario, self._session.seed, self._session.agents)
             self._playing = command.playing
             self._steps_pending = 0
             return True
@@ -216,11 +224,20 @@ class SimLoop:
 
     def _new_session(self, scenario: str, seed: int, agents: int | None) -> None:
         try:
-            session = Session(self._params.get(), scenario, seed, agents=agents,
-                              preset=self._preset_name, full=True)
-        except (ValueError, sim2d.UnknownScenarioError) as err:
+            session = Session(
+                self._params.get(),
+                scenario,
+                seed,
+                agents=agents,
+                preset=self._preset_name,
+                full=True,
+            )
+        except Exception as err:  # A bad scenario or agent count must not end the sim thread.
             self._error = _one_line(err)
-            logger.warning("cannot start %s seed %s: %s", scenario, seed, err)
+            if isinstance(err, ValueError):  # bad input (UnknownScenarioError is one too)
+                logger.warning("cannot start %s seed %s: %s", scenario, seed, err)
+            else:
+                logger.exception("cannot start %s seed %s", scenario, seed)
             return
         self._session = session
         self._error = None
@@ -236,8 +253,7 @@ class SimLoop:
                 session.set_params(params)
             tick = session.tick()
         except Exception as err:  # Any failure of a tick must pause the sim, not kill it.
-            logger.exception("tick failed in %s at t=%.3f s", session.scenario,
-                             session.world.t_s)
+            logger.exception("tick failed in %s at t=%.3f s", session.scenario, session.world.t_s)
             self._error = _one_line(err)
             self._playing = False
             self._publish()
@@ -256,17 +272,27 @@ class SimLoop:
         if len(times) >= 2 and times[-1][0] > times[0][0]:
             factor = (times[-1][1] - times[0][1]) / (times[-1][0] - times[0][0])
         return SimStatus(
-            scenario=s.scenario, seed=s.seed, agents=s.agents, preset=self._preset_name,
-            playing=self._playing, speed=self._speed, realtime_factor=factor,
-            done=s.done, error=self._error, run_id=self._run_id,
+            scenario=s.scenario,
+            seed=s.seed,
+            agents=s.agents,
+            preset=self._preset_name,
+            playing=self._playing,
+            speed=self._speed,
+            realtime_factor=factor,
+            done=s.done,
+            error=self._error,
+            run_id=self._run_id,
         )
 
     def _publish(self) -> None:
         self._status = self._make_status()
         tick = self._last
         snapshot = tick.snapshot if tick is not None else self._session.world.snapshot()
-        self._out.put(Published(tick=tick, snapshot=snapshot, params=self._session.params,
-                                status=self._status))
+        self._out.put(
+            Published(
+                tick=tick, snapshot=snapshot, params=self._session.params, status=self._status
+            )
+        )
 
 
 #: Prepares one panel's frame outside `server.atomic()` (the numpy/OpenCV work) and returns
@@ -355,7 +381,8 @@ class DisplayLoop:
         start = time.perf_counter()
         applies = (
             [self._guarded(prepare, view) for prepare in self._preparers]
-            if view is not None else []
+            if view is not None
+            else []
         )
         params, version = self._params.snapshot()
         locked = time.perf_counter()
@@ -428,14 +455,21 @@ class Studio:
         self.commands = CommandQueue()
         self._published: LatestSlot[Published] = LatestSlot()
         self.sim = SimLoop(
-            params=self.params, commands=self.commands, out=self._published,
-            scenario=scenario, seed=seed, agents=agents, preset_name=preset.name,
-            playing=playing, speed=speed,
+            params=self.params,
+            commands=self.commands,
+            out=self._published,
+            scenario=scenario,
+            seed=seed,
+            agents=agents,
+            preset_name=preset.name,
+            playing=playing,
+            speed=speed,
         )
 
         gui = server.gui
-        gui.configure_theme(titlebar_content=None, control_width="large", dark_mode=False,
-                            show_logo=False)
+        gui.configure_theme(
+            titlebar_content=None, control_width="large", dark_mode=False, show_logo=False
+        )
         gui.set_panel_label("isp-studio")
         gui.main_panel.dock_left()
         gui.main_panel.set_width(380)
@@ -446,8 +480,14 @@ class Studio:
         camera = preset.params.camera
         with gui.add_folder("Simulation"):
             self.sim_panel = SimPanel(
-                gui, self.commands, scenario=scenario, seed=seed, agents=agents,
-                playing=playing, speed=speed, notify=self._notify_all,
+                gui,
+                self.commands,
+                scenario=scenario,
+                seed=seed,
+                agents=agents,
+                playing=playing,
+                speed=speed,
+                notify=self._notify_all,
             )
             self.world_panel = WorldPanel(server, preset.params, gui)
             self.metrics_panel = MetricsPanel(gui)
@@ -455,22 +495,36 @@ class Studio:
             self.params_panel = ParamsPanel(gui, self.params, preset.params)
         with gui.add_folder("Presets", expand_by_default=False):
             self.presets_panel = PresetsPanel(
-                gui, slot=self.params, loaded=preset, presets_dir=presets_dir,
+                gui,
+                slot=self.params,
+                loaded=preset,
+                presets_dir=presets_dir,
                 on_loaded=self._on_preset_loaded,
             )
-        self.views_panel = ViewsPanel(gui, views, width_px=camera.width_px,
-                                      height_px=camera.height_px)
+        self.views_panel = ViewsPanel(
+            gui, views, width_px=camera.width_px, height_px=camera.height_px
+        )
         self.profiles_panel = ProfilesPanel(gui, views, width_px=camera.width_px)
         self.curves_panel = CurvesPanel(gui, views, preset.params)
         server.on_client_connect(self.world_panel.on_connect)
 
         self.display = DisplayLoop(
-            server, self._published, self.params,
-            preparers=(deferred(self.sim_panel.draw), deferred(self.metrics_panel.draw),
-                       self.views_panel.prepare, deferred(self.profiles_panel.draw),
-                       deferred(self.world_panel.draw)),
-            params_watchers=(self.params_panel.refresh, self.presets_panel.on_params,
-                             self.curves_panel.on_params, self.world_panel.on_params),
+            server,
+            self._published,
+            self.params,
+            preparers=(
+                deferred(self.sim_panel.draw),
+                deferred(self.metrics_panel.draw),
+                self.views_panel.prepare,
+                deferred(self.profiles_panel.draw),
+                deferred(self.world_panel.draw),
+            ),
+            params_watchers=(
+                self.params_panel.refresh,
+                self.presets_panel.on_params,
+                self.curves_panel.on_params,
+                self.world_panel.on_params,
+            ),
         )
 
     def _on_preset_loaded(self, preset: Preset) -> None:
@@ -523,12 +577,12 @@ def serve(
 ) -> int:
     """Run the studio until Ctrl-C or SIGTERM; returns the exit code (0).
 
-    Binds `host` (127.0.0.1 unless asked otherwise; any other address is reachable from the
-    network and gets a warning on stderr). A busy port silently becomes the next free one in
-    viser, so the printed URL uses the port actually bound.
+    Binds `host` (127.0.0.1 unless asked otherwise; an address other than loopback is
+    reachable from the network and gets a warning on stderr). A busy port silently becomes the
+    next free one in viser, so the printed URL uses the port actually bound.
     """
     quiet_websockets()
-    if host not in _LOCAL_HOSTS:
+    if not is_loopback(host):
         print(
             f"isp-studio: warning: binding {host}: the studio (which can write presets) is "
             "reachable from other machines",
@@ -542,12 +596,23 @@ def serve(
             restore[sig] = signal.signal(sig, lambda *_: stop.set())
     studio: Studio | None = None
     try:
-        studio = Studio(server, preset=preset, scenario=scenario, seed=seed, agents=agents,
-                        presets_dir=presets_dir)
+        studio = Studio(
+            server,
+            preset=preset,
+            scenario=scenario,
+            seed=seed,
+            agents=agents,
+            presets_dir=presets_dir,
+        )
         studio.start()
         shown_host = "127.0.0.1" if host in ("0.0.0.0", "::") else host
-        print(f"isp-studio: serving on http://{shown_host}:{server.get_port()} "
-              f"(preset {preset.name}, scenario {scenario}); Ctrl-C to stop", flush=True)
+        if ":" in shown_host:  # an IPv6 literal goes in brackets in a URL
+            shown_host = f"[{shown_host}]"
+        print(
+            f"isp-studio: serving on http://{shown_host}:{server.get_port()} "
+            f"(preset {preset.name}, scenario {scenario}); Ctrl-C to stop",
+            flush=True,
+        )
         while not stop.wait(0.5):
             pass
     finally:

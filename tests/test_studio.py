@@ -53,8 +53,9 @@ def studio(presets_dir: Path) -> Iterator[Studio]:
     before = set(threading.enumerate())
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     preset = load_preset("default", presets_dir)
-    built = Studio(server, preset=preset, scenario="head_on", presets_dir=presets_dir,
-                   playing=False)
+    built = Studio(
+        server, preset=preset, scenario="head_on", presets_dir=presets_dir, playing=False
+    )
     try:
         yield built
     finally:
@@ -140,8 +141,9 @@ def test_an_invalid_value_is_refused_and_the_last_good_value_kept(studio: Studio
 def test_concurrent_changes_are_not_lost(studio: Studio) -> None:
     controls = studio.params_panel.controls
     values = {"hard.alpha": 31.0, "hard.beta": 1.5, "control.k_p": 2.0, "vehicle.radius_m": 0.6}
-    threads = [threading.Thread(target=setattr, args=(controls[p], "value", v))
-               for p, v in values.items()]
+    threads = [
+        threading.Thread(target=setattr, args=(controls[p], "value", v)) for p, v in values.items()
+    ]
     for thread in threads:
         thread.start()
     for thread in threads:
@@ -246,7 +248,8 @@ def test_neg_inf_gets_its_own_colour_and_never_the_colormap_end() -> None:
     assert tuple(rgb[0, 3]) == tuple(render.POTENTIAL_LUT[255, 0])
     assert all(tuple(c) != render.NEG_INF_RGB for c in rgb[0, 1:])
     assert tuple(render.symlog(np.array([-np.inf, -9.0, 0.0, 99.0]))) == pytest.approx(
-        (-math.inf, -1.0, 0.0, 2.0))
+        (-math.inf, -1.0, 0.0, 2.0)
+    )
     labels = np.array([[0, 1], [2, 1]], dtype=np.uint16)
     table = np.array([[1, 2, 3], [4, 5, 6], [7, 8, 9]], dtype=np.uint8)
     assert np.array_equal(render.gather(table, labels), table[labels])
@@ -327,7 +330,7 @@ def test_download_sends_the_current_values_as_a_preset_file(studio: Studio) -> N
     studio.params_panel.controls["hard.beta"].value = 2.0
     client = _RecordingClient()
     studio.presets_panel._download(client)  # what the Download button's callback runs
-    (filename, content), = client.downloads
+    ((filename, content),) = client.downloads
     assert filename == "default.yaml"
     from isp_studio.presets import preset_from_text
 
@@ -353,9 +356,21 @@ def test_serve_prints_the_url_warns_off_localhost_and_stops_on_sigterm(tmp_path:
     preset_file = tmp_path / "p.yaml"
     preset_file.write_text("schema_version: 1\n")
     process = subprocess.Popen(
-        [sys.executable, "-m", "isp_studio.cli", "serve", "--preset", str(preset_file),
-         "--host", "0.0.0.0", "--port", "0"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "isp_studio.cli",
+            "serve",
+            "--preset",
+            str(preset_file),
+            "--host",
+            "0.0.0.0",
+            "--port",
+            "0",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:

@@ -352,8 +352,8 @@ def _trusted(potential: NDArray[Any], rate: NDArray[Any]) -> ISPField:
 
     For producers that can prove validity more cheaply than the O(H*W) checks of the public
     constructor (several full-frame passes and two copies): the pipeline gathers both channels
-    from per-label tables that `hard_constraint` guarantees to be NaN- and `+inf`-free with a
-    finite rate that is 0 wherever the potential is `-inf`, so every gathered pixel is valid.
+    from per-label tables that are themselves a valid field (C_h's output, rounded to float32 by
+    `_finish`), so every gathered pixel is valid.
 
     The caller guarantees: both arrays are fresh (owned by nobody else), of the same shape and
     float dtype, the potential finite or `-inf`, the rate finite and 0 where the potential is

@@ -246,6 +246,11 @@ class ControlParams(_Section):
                    "height: about the ego's half-width over a typical object height, so the "
                    "margin grows as the object nears (0 = off)", lo=0.0, hi=5.0, step=0.05)
     )
+    edge_memory_s: float = param(
+        1.0, Spec("after a near object leaves the image at a side, the steering stays off that "
+                  "side for this long: the camera cannot see beside the vehicle (0 = off)",
+                  unit="s", lo=0.0, hi=10.0, step=0.1)
+    )
     course_margin: float = param(
         2.0, Spec("an object whose predicted miss distance at contact is below this many of its "
                   "half-widths is on a collision course and limits the acceleration in every "

@@ -11,15 +11,17 @@ label and the images are built by indexing those per-label values with the label
 
 The full-frame work is one comparison pass that encodes the label image as horizontal runs of
 equal labels (`tau._label_runs`), one scan of its result, and, with `full=True`, one run-wise
-fill per channel (`np.repeat`) that writes each output pixel once. Everything else is O(runs),
-O(labels) or O(width). The fields are wrapped without the public constructor's O(H*W)
-validation: they are gathered from C_h's per-label tables, which are valid by C_h's contract.
-`tests/test_fastpath.py` checks the result against the straightforward per-pixel computation.
-Measured costs: `benchmarks/RESULTS.md`.
+fill of both channels (`np.repeat`) that writes each output pixel once. Everything else is
+O(runs), O(labels) or O(width). The fields are wrapped without the public constructor's O(H*W)
+validation: they are gathered from C_h's per-label tables rounded to float32 by the field's own
+rule, which makes the tables, and so every pixel, a valid field. `tests/test_fastpath.py` checks
+every output against the straightforward per-pixel computation. Measured costs:
+`benchmarks/RESULTS.md`.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
@@ -53,6 +55,10 @@ from .tau import (
 )
 from .transforms import ShapeParams, hard_constraint
 
+#: The shortest frame interval accepted. Rates are differences over dt: below about 1e-308 s
+#: (subnormal) they overflow, and no camera delivers frames a nanosecond apart.
+MIN_DT_S = 1e-9
+
 #: Labels a state has room for before it grows (it grows by doubling, never shrinks).
 _INITIAL_LABELS = 64
 
@@ -67,12 +73,18 @@ class PipelineState:
         frames: number of frames run so far.
         bearing_history: (COURSE_WINDOW_FRAMES, L) heading-stabilised bearing of each label's
             centre in the band, oldest first, NaN where absent (see `course`).
+        edge_side: (L,) int8, the image edge each label touched in the previous frame (-1 left,
+            +1 right, 0 neither).
+        edge_hold_s: (left, right) time the steering stays off that side because a near
+            object left the image there (`control.edge_memory_s`).
     """
 
     scale_history: np.ndarray
     tau_s: np.ndarray
     frames: int = 0
     bearing_history: np.ndarray | None = None
+    edge_side: np.ndarray | None = None
+    edge_hold_s: tuple[float, float] = (0.0, 0.0)
 
 
 def initial_state(window_frames: int = 12, labels: int = _INITIAL_LABELS) -> PipelineState:
@@ -212,7 +224,17 @@ def run_pipeline(
 
     Returns:
         Every intermediate, the command and the next state.
+
+    Raises:
+        ValueError: naming the field, if `frame.dt_s` is not finite and >= MIN_DT_S or
+            `frame.desired_bearing_rad`, `frame.desired_accel` or `frame.heading_rad` is not
+            finite (a NaN accel would reach the command; an infinite heading would NaN the
+            bearing history). A finite θ_d is used wrapped into [-pi, pi].
     """
+    _check_frame(frame)
+    # A bearing is an angle: wrapped into [-pi, pi] (exactly unchanged there) so that a finite
+    # but huge θ_d cannot overflow the guidance bias's |θ_i - θ_d| in degrees.
+    desired_bearing_rad = math.remainder(float(frame.desired_bearing_rad), math.tau)
     timings: dict[str, float] = {}
     start = time.perf_counter()
     labels = frame.labels
@@ -283,6 +305,10 @@ def run_pipeline(
         erosion_edge=control.erosion_edge,  # type: ignore[arg-type]
         column_weights=weights,
     )
+    hold, edge_side = _edge_memory(scales, state, params, dt_s=frame.dt_s)
+    next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold)
+    if hold[0] > 0 or hold[1] > 0:
+        cset = _block_sides(cset, hold, camera)
     if on_course.any():
         cset = replace(
             cset,
@@ -294,7 +320,7 @@ def run_pipeline(
     decision = sd_control(
         cset,
         camera=camera,
-        desired_bearing_rad=frame.desired_bearing_rad,
+        desired_bearing_rad=desired_bearing_rad,
         desired_accel=frame.desired_accel,
         soft_shape=_shape(params.soft),
         guidance_gain=control.guidance_gain,
@@ -319,6 +345,17 @@ def run_pipeline(
         timings_ms=timings,
         on_course=on_course,
     )
+
+
+def _check_frame(frame: Frame) -> None:
+    """Refuse the frame's non-finite scalars at the boundary instead of letting them propagate."""
+    dt_s = float(frame.dt_s)
+    if not (math.isfinite(dt_s) and dt_s >= MIN_DT_S):
+        raise ValueError(f"frame.dt_s must be finite and >= {MIN_DT_S:g} s, got {dt_s!r}")
+    for name in ("desired_bearing_rad", "desired_accel", "heading_rad"):
+        value = float(getattr(frame, name))
+        if not math.isfinite(value):
+            raise ValueError(f"frame.{name} must be finite, got {value!r}")
 
 
 def _collision_course(
@@ -413,6 +450,57 @@ def _band_centroids(
     half_width = width_px / (2.0 * camera.fx_px)
     u[0] = half_width[0] = np.nan  # label 0 is "nothing"
     return u, half_width
+
+
+#: Only objects that left the image with τ below this count for the edge memory [s].
+EDGE_MEMORY_TAU_S = 3.0
+
+
+def _edge_memory(
+    scales: LabelScales, state: PipelineState, params: Params, *, dt_s: float
+) -> tuple[tuple[float, float], np.ndarray]:
+    """The edge holds after this frame, and the edge each label touches now.
+
+    A near object (τ < EDGE_MEMORY_TAU_S) that touched the left or right image edge in the
+    previous frame and is gone now has left the field of view beside the vehicle, where the
+    camera cannot see it: the steering stays off that side for `control.edge_memory_s`.
+    """
+    side = np.zeros(scales.area_px.shape[0], dtype=np.int8)
+    side[scales.touches_left] = -1
+    side[scales.touches_right] = 1
+    side[0] = 0
+    left, right = (max(0.0, h - dt_s) for h in state.edge_hold_s)
+    memory_s = params.control.edge_memory_s
+    previous = state.edge_side
+    if memory_s > 0 and previous is not None:
+        gone = np.ones(previous.shape[0], dtype=bool)  # labels beyond this image's max too
+        n = min(previous.shape[0], side.shape[0])
+        gone[:n] = scales.area_px[:n] == 0
+        tau = np.full(previous.shape[0], np.nan)
+        m = min(previous.shape[0], state.tau_s.shape[0])
+        tau[:m] = state.tau_s[:m]
+        near = np.isfinite(tau) & (tau < EDGE_MEMORY_TAU_S)
+        left_now = gone & near & (previous == -1)
+        right_now = gone & near & (previous == 1)
+        left = memory_s if left_now.any() else left
+        right = memory_s if right_now.any() else right
+    return (left, right), side
+
+
+def _block_sides(cset: ControlSet, hold: tuple[float, float], camera: PinholeCamera) -> ControlSet:
+    """`cset` with the held half of the image (edge to centre) a hard constraint."""
+    blocked = np.zeros(cset.eroded_potential.shape[0], dtype=bool)
+    bearings = camera.bearings()
+    if hold[0] > 0:
+        blocked |= bearings > 0
+    if hold[1] > 0:
+        blocked |= bearings < 0
+    return replace(
+        cset,
+        eroded_potential=np.where(blocked, -np.inf, cset.eroded_potential),
+        eroded_rate=np.where(blocked, 0.0, cset.eroded_rate),
+        a_max=np.where(blocked, cset.a_min, cset.a_max),
+    )
 
 
 def _course_accel_cap(potential: np.ndarray, rate: np.ndarray, params: Params) -> float:

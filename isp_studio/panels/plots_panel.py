@@ -70,12 +70,16 @@ class ProfilesPanel:
         {"label": "control set F_B^u", "stroke": "#ae3ec9", "width": 1.0, "dash": (2.0, 3.0)},
         {"label": "a_max", "stroke": "#868e96", "width": 1.5, "scale": "accel"},
         {"label": "chosen", "stroke": "#2f9e44", "width": 2.0, "scale": "accel"},
-        {"label": "desired", "stroke": "#1c7ed6", "width": 1.0, "scale": "accel",
-         "dash": (3.0, 3.0)},
+        {
+            "label": "desired",
+            "stroke": "#1c7ed6",
+            "width": 1.0,
+            "scale": "accel",
+            "dash": (3.0, 3.0),
+        },
     )
 
-    def __init__(self, gui: viser.GuiApi, panel: viser.PanelHandle, *, width_px: int = 640
-                 ) -> None:
+    def __init__(self, gui: viser.GuiApi, panel: viser.PanelHandle, *, width_px: int = 640) -> None:
         self._drawn_tick: object = None
         x = np.arange(width_px, dtype=np.float64)
         zeros = np.zeros(width_px)
@@ -92,8 +96,12 @@ class ProfilesPanel:
                 axes=(
                     {"label": "image column (0 = left)"},
                     {"label": "potential (arcsinh axis)"},
-                    {"side": 1, "scale": "accel", "label": "a_max / markers",
-                     "grid": {"show": False}},
+                    {
+                        "side": 1,
+                        "scale": "accel",
+                        "label": "a_max / markers",
+                        "grid": {"show": False},
+                    },
                 ),
                 aspect=1.3,
             )
@@ -181,12 +189,19 @@ class CurvesPanel:
                 series=(
                     {"label": "τ [s]"},
                     {"label": "C_h(τ)", "stroke": "#1c7ed6", "width": 2.0},
-                    {"label": "−∞ interval", "stroke": "rgba(255,0,255,0.6)", "width": 0.5,
-                     "fill": NEG_INF_FILL, "fillTo": float(hard["floor"])},  # type: ignore
+                    {
+                        "label": "−∞ interval",
+                        "stroke": "rgba(255,0,255,0.6)",
+                        "width": 0.5,
+                        "fill": NEG_INF_FILL,
+                        "fillTo": float(hard["floor"]),
+                    },  # type: ignore
                 ),
                 title=self._hard_title(params),
-                scales={**_X_SCALE, "y": {"auto": False,
-                                          "range": (hard["floor"], hard["ceiling"])}},
+                scales={
+                    **_X_SCALE,
+                    "y": {"auto": False, "range": (hard["floor"], hard["ceiling"])},
+                },
                 axes=({"label": "τ [s]"}, {"label": "potential"}),
                 aspect=1.8,
             )
@@ -202,16 +217,21 @@ class CurvesPanel:
     @staticmethod
     def _hard_title(params: Params) -> str:
         h = params.hard
-        return (f"C_h · α={h.alpha:g} β={h.beta:g} t={h.translation:g} "
-                f"range [{h.range_min:g}, {h.range_max:g}] s")
+        return (
+            f"C_h · α={h.alpha:g} β={h.beta:g} t={h.translation:g} "
+            f"range [{h.range_min:g}, {h.range_max:g}] s"
+        )
 
     @staticmethod
     def _soft_title(shape: ShapeSection, name: str) -> str:
-        return (f"{name} · α={shape.alpha:g} β={shape.beta:g} t={shape.translation:g} "
-                f"range [{shape.range_min:g}, {shape.range_max:g}]")
+        return (
+            f"{name} · α={shape.alpha:g} β={shape.beta:g} t={shape.translation:g} "
+            f"range [{shape.range_min:g}, {shape.range_max:g}]"
+        )
 
-    def _soft_plot(self, gui: viser.GuiApi, shape: ShapeSection, name: str, x_label: str
-                   ) -> viser.GuiUplotHandle:
+    def _soft_plot(
+        self, gui: viser.GuiApi, shape: ShapeSection, name: str, x_label: str
+    ) -> viser.GuiUplotHandle:
         curve = soft_curve(shape)
         return gui.add_uplot(
             data=(curve["x"], curve["y"], curve["lo"], curve["hi"]),
@@ -241,7 +261,8 @@ class CurvesPanel:
             {**self._gui_hard.series[2], "fillTo": float(hard["floor"])},  # type: ignore
         )
         self._gui_hard.scales = {
-            **_X_SCALE, "y": {"auto": False, "range": (hard["floor"], hard["ceiling"])}
+            **_X_SCALE,
+            "y": {"auto": False, "range": (hard["floor"], hard["ceiling"])},
         }
         self._gui_hard.title = self._hard_title(params)
         for handle, shape, name in (

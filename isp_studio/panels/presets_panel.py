@@ -84,7 +84,8 @@ class PresetsPanel:
 
         names = list_presets(self._presets_dir)
         self._gui_choice = gui.add_dropdown(
-            "preset", names or [_NO_PRESETS],
+            "preset",
+            names or [_NO_PRESETS],
             initial_value=loaded.name if loaded.name in names else (names or [_NO_PRESETS])[0],
             hint=f"presets in {self._presets_dir}",
         )
@@ -95,8 +96,7 @@ class PresetsPanel:
             "overwrite", False, hint="confirm replacing an existing preset (clears after saving)"
         )
         self._gui_save = gui.add_button("Save", icon=viser.Icon.DEVICE_FLOPPY)
-        self._gui_download = gui.add_button("Download YAML", icon=viser.Icon.DOWNLOAD,
-                                            color="gray")
+        self._gui_download = gui.add_button("Download YAML", icon=viser.Icon.DOWNLOAD, color="gray")
         self._gui_upload = gui.add_upload_button(
             "Upload YAML", icon=viser.Icon.UPLOAD, color="gray", mime_type=".yaml,.yml"
         )
@@ -120,9 +120,14 @@ class PresetsPanel:
     def controls(self) -> dict[str, object]:
         """The handles by name (choice, load, name, description, overwrite, save, ...)."""
         return {
-            "choice": self._gui_choice, "load": self._gui_load, "name": self._gui_name,
-            "description": self._gui_description, "overwrite": self._gui_overwrite,
-            "save": self._gui_save, "download": self._gui_download, "upload": self._gui_upload,
+            "choice": self._gui_choice,
+            "load": self._gui_load,
+            "name": self._gui_name,
+            "description": self._gui_description,
+            "overwrite": self._gui_overwrite,
+            "save": self._gui_save,
+            "download": self._gui_download,
+            "upload": self._gui_upload,
         }
 
     @property
@@ -162,8 +167,9 @@ class PresetsPanel:
         try:
             path = save_preset(preset, self._presets_dir, overwrite=overwrite)
         except PresetError as err:
-            hint = " — tick **overwrite** and save again to replace it" if "exists" in str(
-                err) else ""
+            hint = (
+                " — tick **overwrite** and save again to replace it" if "exists" in str(err) else ""
+            )
             self._error(f"{err}{hint}", client)
             return None
         if overwrite:
@@ -176,8 +182,11 @@ class PresetsPanel:
     def upload(self, filename: str, content: bytes) -> Preset | None:
         """Apply an uploaded preset file (validated; an error keeps the current state)."""
         if len(content) > MAX_PRESET_BYTES:
-            self._error(f"{filename}: {len(content)} bytes is over the {MAX_PRESET_BYTES} byte "
-                        "limit of a preset", None)
+            self._error(
+                f"{filename}: {len(content)} bytes is over the {MAX_PRESET_BYTES} byte "
+                "limit of a preset",
+                None,
+            )
             return None
         try:
             preset = preset_from_text(content, source=filename or "<upload>")
@@ -194,8 +203,12 @@ class PresetsPanel:
         with self._lock:
             loaded = self._loaded
         name = str(self._gui_name.value).strip() or loaded.name
-        preset = Preset(name=name, description=str(self._gui_description.value),
-                        params=self._slot.get(), regression=loaded.regression)
+        preset = Preset(
+            name=name,
+            description=str(self._gui_description.value),
+            params=self._slot.get(),
+            regression=loaded.regression,
+        )
         return dump_preset(preset)
 
     # -- display thread ----------------------------------------------------------------------
@@ -211,8 +224,9 @@ class PresetsPanel:
             self._gui_diff.content = f"**diff** to {self.loaded.name}: none"
             return
         shown = "\n".join(f"- `{line}`" for line in lines[:DIFF_MAX_LINES])
-        more = f"\n- … and {len(lines) - DIFF_MAX_LINES} more" if len(lines) > DIFF_MAX_LINES \
-            else ""
+        more = (
+            f"\n- … and {len(lines) - DIFF_MAX_LINES} more" if len(lines) > DIFF_MAX_LINES else ""
+        )
         self._gui_diff.content = f"**diff** to {self.loaded.name} ({len(lines)}):\n{shown}{more}"
 
     # -- helpers -----------------------------------------------------------------------------
@@ -239,8 +253,9 @@ class PresetsPanel:
         uploaded = self._gui_upload.value
         preset = self.upload(uploaded.name, uploaded.content)
         if preset is None and client is not None:
-            client.add_notification("Upload refused", self.status_text.strip("*⚠ "),
-                                    color="red", auto_close_seconds=6.0)
+            client.add_notification(
+                "Upload refused", self.status_text.strip("*⚠ "), color="red", auto_close_seconds=6.0
+            )
 
     def _ok(self, text: str) -> None:
         self._gui_status.content = text

@@ -166,8 +166,7 @@ def table_colors(
 def tau_colors(tau_s: np.ndarray) -> np.ndarray:
     """(L, 3) RGB per label for τ: [0, TAU_DISPLAY_MAX_S] on TAU_LUT, +inf and receding apart."""
     tau = np.asarray(tau_s, dtype=np.float32)
-    clipped = np.clip(np.nan_to_num(tau, nan=0.0, posinf=TAU_DISPLAY_MAX_S), 0.0,
-                      TAU_DISPLAY_MAX_S)
+    clipped = np.clip(np.nan_to_num(tau, nan=0.0, posinf=TAU_DISPLAY_MAX_S), 0.0, TAU_DISPLAY_MAX_S)
     rgb, _ = table_colors(clipped, TAU_LUT, value_range=(0.0, TAU_DISPLAY_MAX_S))
     rgb[np.isposinf(tau)] = POS_INF_RGB
     rgb[tau < 0] = RECEDING_RGB
@@ -218,9 +217,13 @@ def label_image(labels: np.ndarray, palette: np.ndarray, backdrop: np.ndarray) -
     return image
 
 
-def rows_image(profile: np.ndarray, height_px: int, lut: np.ndarray, *,
-               value_range: tuple[float, float] | None = None
-               ) -> tuple[np.ndarray, tuple[float, float] | None]:
+def rows_image(
+    profile: np.ndarray,
+    height_px: int,
+    lut: np.ndarray,
+    *,
+    value_range: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, tuple[float, float] | None]:
     """A per-column profile (W,) broadcast down `height_px` rows and coloured (bias fields)."""
     row, used = scalar_image(np.asarray(profile).reshape(1, -1), lut, value_range=value_range)
     return np.ascontiguousarray(np.broadcast_to(row, (height_px, row.shape[1], 3))), used

@@ -71,7 +71,9 @@ class SimPanel:
         self._shown_status: tuple[object, ...] | None = None
 
         self._gui_scenario = gui.add_dropdown(
-            "scenario", sim2d.SCENARIOS, initial_value=scenario,
+            "scenario",
+            sim2d.SCENARIOS,
+            initial_value=scenario,
             hint="the world to drive in; switching starts it from the beginning",
         )
         self._gui_seed = gui.add_number(
@@ -79,7 +81,11 @@ class SimPanel:
         )
         start_agents = default_agents(scenario) if agents is None else int(agents)
         self._gui_agents = gui.add_number(
-            "agents", start_agents, min=0, max=sim2d.MAX_AGENTS, step=1,
+            "agents",
+            start_agents,
+            min=0,
+            max=sim2d.MAX_AGENTS,
+            step=1,
             disabled=scenario not in AGENT_DEFAULTS,
             hint="agent count (crowd, crossing); other scenarios have a fixed cast",
         )
@@ -92,8 +98,12 @@ class SimPanel:
             "Reset", hint="start the scenario again with the current parameters", color="gray"
         )
         self._gui_speed = gui.add_slider(
-            "speed ×", min=SPEED_MIN, max=SPEED_MAX, step=0.25,
-            initial_value=float(speed), hint="simulated seconds per wall-clock second",
+            "speed ×",
+            min=SPEED_MIN,
+            max=SPEED_MAX,
+            step=0.25,
+            initial_value=float(speed),
+            hint="simulated seconds per wall-clock second",
         )
         self._gui_status = gui.add_markdown("starting…")
 
@@ -111,8 +121,12 @@ class SimPanel:
     def controls(self) -> dict[str, object]:
         """The handles by name (scenario, seed, agents, play, step, reset, speed), for tests."""
         return {
-            "scenario": self._gui_scenario, "seed": self._gui_seed, "agents": self._gui_agents,
-            "play": self._gui_play, "step": self._gui_step, "reset": self._gui_reset,
+            "scenario": self._gui_scenario,
+            "seed": self._gui_seed,
+            "agents": self._gui_agents,
+            "play": self._gui_play,
+            "step": self._gui_step,
+            "reset": self._gui_reset,
             "speed": self._gui_speed,
         }
 
@@ -153,8 +167,17 @@ class SimPanel:
         self._notified_error = status.error
         t_s = view.snapshot.t_s
         rt = status.realtime_factor
-        key = (status.playing, status.done, status.error, status.speed, status.scenario,
-               status.seed, status.agents, round(t_s, 1), None if rt != rt else round(rt, 2))
+        key = (
+            status.playing,
+            status.done,
+            status.error,
+            status.speed,
+            status.scenario,
+            status.seed,
+            status.agents,
+            round(t_s, 1),
+            None if rt != rt else round(rt, 2),
+        )
         if key == self._shown_status:
             return
         self._shown_status = key
@@ -175,6 +198,7 @@ class SimPanel:
         if status.done:
             lines.append("goal reached or time up — **Play** starts the run again")
         if status.error:
-            lines.append(f"**⚠ error:** `{status.error}` — the sim paused; change parameters "
-                         "and **Reset**")
+            lines.append(
+                f"**⚠ error:** `{status.error}` — the sim paused; change parameters and **Reset**"
+            )
         self._gui_status.content = "  \n".join(lines)

@@ -21,6 +21,7 @@ Colour keys (also shown under the images):
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import viser
@@ -51,7 +52,11 @@ class ViewsPanel:
     """
 
     def __init__(
-        self, gui: viser.GuiApi, panel: viser.PanelHandle, *, width_px: int = 640,
+        self,
+        gui: viser.GuiApi,
+        panel: viser.PanelHandle,
+        *,
+        width_px: int = 640,
         height_px: int = 480,
     ) -> None:
         blank = render.blank(height_px, width_px)
@@ -96,8 +101,13 @@ class ViewsPanel:
                 "The combined field (subsumption by addition): −∞ survives the sum (magenta)."
             )
         self._images = (
-            self._gui_labels, self._gui_tau, self._gui_hard, self._gui_hard_rate,
-            self._gui_guidance, self._gui_control_bias, self._gui_combined,
+            self._gui_labels,
+            self._gui_tau,
+            self._gui_hard,
+            self._gui_hard_rate,
+            self._gui_guidance,
+            self._gui_control_bias,
+            self._gui_combined,
         )
 
     def _blank_all(self, run_id: int, height_px: int, width_px: int) -> Apply | None:
@@ -130,7 +140,7 @@ class ViewsPanel:
         if tick is self._drawn_tick:
             return None  # the same tick republished with a new status: nothing to redraw
         self._drawn_tick = tick
-        updates: list[tuple[object, str, object]] = []
+        updates: list[tuple[Any, str, Any]] = []
         labels = tick.frame.labels
         out = tick.output
         command = tick.command
@@ -149,24 +159,30 @@ class ViewsPanel:
             self._backdrop = render.sky_and_ground(*labels.shape, labels.shape[0] / 2)
         labels_rgb = render.label_image(labels, self._palette[:count], self._backdrop)
         updates.append((self._gui_labels, "image", render.draw_overlay(labels_rgb, **overlay)))
-        updates.append((self._gui_tau, "image",
-                        render.gather(render.tau_colors(out.tau_s), labels)))
+        updates.append(
+            (self._gui_tau, "image", render.gather(render.tau_colors(out.tau_s), labels))
+        )
 
         # The hard field is a lookup of per-label tables: colour the tables, then gather.
         potential = render.symlog(out.hard_potential)
         hard_colors, hard_range = render.table_colors(potential, render.POTENTIAL_LUT)
         updates.append((self._gui_hard, "image", render.gather(hard_colors, labels)))
-        updates.append((self._gui_hard, "label",
-                        f"F = C_h(τ) · symlog, {_range_text(hard_range, 'finite')} · "
-                        "magenta = −∞"))
+        updates.append(
+            (
+                self._gui_hard,
+                "label",
+                f"F = C_h(τ) · symlog, {_range_text(hard_range, 'finite')} · magenta = −∞",
+            )
+        )
         rate = render.symlog(out.hard_rate)
         rate_range = render.finite_range(rate)
         extent = max(abs(rate_range[0]), abs(rate_range[1]), 1e-6) if rate_range else 1.0
         rate_colors, _ = render.table_colors(rate, render.RATE_LUT, value_range=(-extent, extent))
         rate_colors[np.isneginf(out.hard_potential)] = render.NEG_INF_RGB
         updates.append((self._gui_hard_rate, "image", render.gather(rate_colors, labels)))
-        updates.append((self._gui_hard_rate, "label",
-                        f"Ḟ · symlog, ±{extent:.3g} · magenta where F = −∞"))
+        updates.append(
+            (self._gui_hard_rate, "label", f"Ḟ · symlog, ±{extent:.3g} · magenta where F = −∞")
+        )
 
         soft = view.params.soft
         soft_range = (soft.range_min, soft.range_max)
@@ -175,15 +191,23 @@ class ViewsPanel:
         previous = self._drawn_biases
         # The bias profiles often stay put (steady bearing, free field): skip two JPEG encodes
         # (~1 ms each) when nothing changed.
-        if previous is None or previous[2] != soft_range or not (
-            np.array_equal(previous[0], biases[0]) and np.array_equal(previous[1], biases[1])
-            and previous[0].shape[0] == labels.shape[1]
+        if (
+            previous is None
+            or previous[2] != soft_range
+            or not (
+                np.array_equal(previous[0], biases[0])
+                and np.array_equal(previous[1], biases[1])
+                and previous[0].shape[0] == labels.shape[1]
+            )
         ):
             self._drawn_biases = biases
-            for handle, profile in ((self._gui_guidance, decision.guidance_bias),
-                                    (self._gui_control_bias, decision.control_set_bias)):
-                rgb, _ = render.rows_image(profile, height, render.POTENTIAL_LUT,
-                                           value_range=soft_range)
+            for handle, profile in (
+                (self._gui_guidance, decision.guidance_bias),
+                (self._gui_control_bias, decision.control_set_bias),
+            ):
+                rgb, _ = render.rows_image(
+                    profile, height, render.POTENTIAL_LUT, value_range=soft_range
+                )
                 updates.append((handle, "image", rgb))
 
         field = (
@@ -194,19 +218,30 @@ class ViewsPanel:
         bias = (decision.guidance_bias + decision.control_set_bias).astype(np.float32)
         combined = render.symlog(field + bias[None, :])  # -inf + finite stays -inf
         combined_rgb, combined_range = render.scalar_image(combined, render.POTENTIAL_LUT)
-        updates.append((self._gui_combined, "image",
-                        render.draw_overlay(combined_rgb, **overlay)))
-        updates.append((self._gui_combined, "label",
-                        f"F* = F + F_B^d + F_B^u · symlog, "
-                        f"{_range_text(combined_range, 'finite')} · magenta = −∞"))
+        updates.append((self._gui_combined, "image", render.draw_overlay(combined_rgb, **overlay)))
+        updates.append(
+            (
+                self._gui_combined,
+                "label",
+                f"F* = F + F_B^d + F_B^u · symlog, "
+                f"{_range_text(combined_range, 'finite')} · magenta = −∞",
+            )
+        )
         return _assign(updates)
 
 
-def _assign(updates: list[tuple[object, str, object]]) -> Apply:
-    """A function that sets each (handle, attribute, value), in order."""
+def _assign(updates: list[tuple[Any, str, Any]]) -> Apply:
+    """A function that sets each (handle, attribute, value), in order.
+
+    An image equal to the one the handle already shows is skipped: comparing costs ~0.1 ms,
+    encoding and sending ~1 ms (views of an empty road, or of objects that do not move, stay
+    the same from tick to tick). Other attributes are compared by viser itself.
+    """
 
     def apply() -> None:
         for handle, name, value in updates:
+            if name == "image" and np.array_equal(handle.image, value):
+                continue
             setattr(handle, name, value)
 
     return apply

@@ -59,16 +59,26 @@ TRAIL_RGB = (255, 146, 43)
 
 def _unit_box() -> tuple[np.ndarray, np.ndarray]:
     """A unit cube centred on the origin: (8, 3) vertices, (12, 3) outward-wound faces."""
-    v = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)],
-                 dtype=np.float32)
-    faces = np.array([
-        [0, 1, 3], [0, 3, 2],  # x = -0.5
-        [4, 6, 7], [4, 7, 5],  # x = +0.5
-        [0, 4, 5], [0, 5, 1],  # y = -0.5
-        [2, 3, 7], [2, 7, 6],  # y = +0.5
-        [0, 2, 6], [0, 6, 4],  # z = -0.5
-        [1, 5, 7], [1, 7, 3],  # z = +0.5
-    ], dtype=np.uint32)
+    v = np.array(
+        [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], dtype=np.float32
+    )
+    faces = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],  # x = -0.5
+            [4, 6, 7],
+            [4, 7, 5],  # x = +0.5
+            [0, 4, 5],
+            [0, 5, 1],  # y = -0.5
+            [2, 3, 7],
+            [2, 7, 6],  # y = +0.5
+            [0, 2, 6],
+            [0, 6, 4],  # z = -0.5
+            [1, 5, 7],
+            [1, 7, 3],  # z = +0.5
+        ],
+        dtype=np.uint32,
+    )
     return v, faces
 
 
@@ -107,12 +117,15 @@ _CAMERA_IN_EGO = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 def _matrix_wxyz(m: np.ndarray) -> tuple[float, float, float, float]:
     """Quaternion (w, x, y, z) of a proper rotation matrix (trace > -1 branch suffices here)."""
     w = math.sqrt(max(0.0, 1.0 + m[0, 0] + m[1, 1] + m[2, 2])) / 2.0
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + m[0, 0] - m[1, 1] - m[2, 2])) / 2.0,
-                      m[2, 1] - m[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] + m[1, 1] - m[2, 2])) / 2.0,
-                      m[0, 2] - m[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] - m[1, 1] + m[2, 2])) / 2.0,
-                      m[1, 0] - m[0, 1])
+    x = math.copysign(
+        math.sqrt(max(0.0, 1.0 + m[0, 0] - m[1, 1] - m[2, 2])) / 2.0, m[2, 1] - m[1, 2]
+    )
+    y = math.copysign(
+        math.sqrt(max(0.0, 1.0 - m[0, 0] + m[1, 1] - m[2, 2])) / 2.0, m[0, 2] - m[2, 0]
+    )
+    z = math.copysign(
+        math.sqrt(max(0.0, 1.0 - m[0, 0] - m[1, 1] + m[2, 2])) / 2.0, m[1, 0] - m[0, 1]
+    )
     return (w, x, y, z)
 
 
@@ -135,13 +148,23 @@ class WorldPanel:
         max_hz: the starting redraw rate of the scene.
     """
 
-    def __init__(self, server: viser.ViserServer, params: Params, gui: viser.GuiApi, *,
-                 max_hz: float = SCENE_MAX_HZ) -> None:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        params: Params,
+        gui: viser.GuiApi,
+        *,
+        max_hz: float = SCENE_MAX_HZ,
+    ) -> None:
         self._server = server
         self._gui_rate = gui.add_slider(
-            "3D view [Hz]", min=0.0, max=SCENE_HZ_LIMIT, step=1.0, initial_value=float(max_hz),
+            "3D view [Hz]",
+            min=0.0,
+            max=SCENE_HZ_LIMIT,
+            step=1.0,
+            initial_value=float(max_hz),
             hint="how often the 3-D world is redrawn while the sim runs (0: frozen). Without "
-                 "a GPU the browser's 3-D rendering competes with the image views for CPU.",
+            "a GPU the browser's 3-D rendering competes with the image views for CPU.",
         )
         self._scene = server.scene
         self._scene.set_up_direction("+z")
@@ -152,34 +175,59 @@ class WorldPanel:
         self._palette = render.label_palette(256)
         self._camera_key: object = None
         self._view_target: tuple[np.ndarray, np.ndarray] = (
-            np.array([-14.0, -12.0, 12.0]), np.array([20.0, 0.0, 0.0])
+            np.array([-14.0, -12.0, 12.0]),
+            np.array([20.0, 0.0, 0.0]),
         )
         self._scene_nodes: dict[str, Any] = {}
         self._agent_count = (0, 0)
 
         self._gui_ground = self._scene.add_grid(
-            "/ground", width=200.0, height=200.0, plane="xy", cell_size=1.0, section_size=10.0,
-            cell_color=(210, 210, 210), section_color=(150, 150, 150),
+            "/ground",
+            width=200.0,
+            height=200.0,
+            plane="xy",
+            cell_size=1.0,
+            section_size=10.0,
+            cell_color=(210, 210, 210),
+            section_color=(150, 150, 150),
         )
         self._gui_ego = self._scene.add_frame("/ego", show_axes=False)
         self._gui_ego_body = self._scene.add_cylinder(
-            "/ego/body", radius=0.5, height=EGO_BODY_HEIGHT_M, color=EGO_RGB, **_NO_SHADOW,
+            "/ego/body",
+            radius=0.5,
+            height=EGO_BODY_HEIGHT_M,
+            color=EGO_RGB,
+            **_NO_SHADOW,
             position=(0.0, 0.0, EGO_BODY_HEIGHT_M / 2),  # viser cylinders stand along +z
         )
         self._gui_ego_nose = self._scene.add_box(
-            "/ego/nose", color=(230, 60, 60), dimensions=(0.5, 0.2, 0.2), **_NO_SHADOW,
+            "/ego/nose",
+            color=(230, 60, 60),
+            dimensions=(0.5, 0.2, 0.2),
+            **_NO_SHADOW,
             position=(0.45, 0.0, EGO_BODY_HEIGHT_M),
         )
         self._gui_frustum: viser.CameraFrustumHandle | None = None
         self._gui_goal = self._scene.add_cylinder(
-            "/goal", radius=1.0, height=0.05, color=GOAL_RGB, opacity=0.6, **_NO_SHADOW,
+            "/goal",
+            radius=1.0,
+            height=0.05,
+            color=GOAL_RGB,
+            opacity=0.6,
+            **_NO_SHADOW,
         )
         self._gui_goal_pole = self._scene.add_box(
-            "/goal_pole", color=GOAL_RGB, dimensions=(0.08, 0.08, 2.5), **_NO_SHADOW,
+            "/goal_pole",
+            color=GOAL_RGB,
+            dimensions=(0.08, 0.08, 2.5),
+            **_NO_SHADOW,
         )
         self._gui_trail = self._scene.add_line_segments(
-            "/trail", points=np.zeros((1, 2, 3), dtype=np.float32), colors=TRAIL_RGB,
-            thickness=0.08, visible=False,
+            "/trail",
+            points=np.zeros((1, 2, 3), dtype=np.float32),
+            colors=TRAIL_RGB,
+            thickness=0.08,
+            visible=False,
         )
         self.on_params(params)
 
@@ -205,9 +253,15 @@ class WorldPanel:
         if self._gui_frustum is not None:
             self._gui_frustum.remove()
         self._gui_frustum = self._scene.add_camera_frustum(
-            "/ego/camera", fov=vfov, aspect=camera.width_px / camera.height_px,
-            scale=FRUSTUM_SCALE_M, color=(40, 120, 255), thickness=0.03, **_NO_SHADOW,
-            wxyz=_matrix_wxyz(_CAMERA_IN_EGO), position=(0.0, 0.0, camera.mount_height_m),
+            "/ego/camera",
+            fov=vfov,
+            aspect=camera.width_px / camera.height_px,
+            scale=FRUSTUM_SCALE_M,
+            color=(40, 120, 255),
+            thickness=0.03,
+            **_NO_SHADOW,
+            wxyz=_matrix_wxyz(_CAMERA_IN_EGO),
+            position=(0.0, 0.0, camera.mount_height_m),
         )
 
     # -- drawing (display thread) ----------------------------------------------------------
@@ -221,8 +275,10 @@ class WorldPanel:
         now = time.monotonic()
         # Throttle only while running; a paused sim's last state must be drawn.
         max_hz = float(self._gui_rate.value)
-        if not new_run and status.playing and (
-            max_hz <= 0.0 or now - self._last_draw_s < 1.0 / max_hz
+        if (
+            not new_run
+            and status.playing
+            and (max_hz <= 0.0 or now - self._last_draw_s < 1.0 / max_hz)
         ):
             return
         self._last_draw_s = now
@@ -258,12 +314,21 @@ class WorldPanel:
         yaws = np.concatenate([snap.box_angles_rad[statics], wall_yaw])
         heights = np.concatenate([snap.box_heights_m[statics], snap.wall_heights_m])
         labels = np.concatenate([snap.box_labels[statics], wall_l])
-        self._replace_node("static_boxes", lambda: self._boxes(
-            "/static/boxes", centres, sizes, yaws, heights, labels))
+        self._replace_node(
+            "static_boxes",
+            lambda: self._boxes("/static/boxes", centres, sizes, yaws, heights, labels),
+        )
         poles = ~snap.circle_is_agent
-        self._replace_node("static_poles", lambda: self._cylinders(
-            "/static/poles", snap.circle_centers_xy[poles], snap.circle_radii_m[poles],
-            snap.circle_heights_m[poles], snap.circle_labels[poles]))
+        self._replace_node(
+            "static_poles",
+            lambda: self._cylinders(
+                "/static/poles",
+                snap.circle_centers_xy[poles],
+                snap.circle_radii_m[poles],
+                snap.circle_heights_m[poles],
+                snap.circle_labels[poles],
+            ),
+        )
         self._agent_count = (-1, -1)  # force the agent meshes to be rebuilt
         self._update_agents(snap)
 
@@ -273,8 +338,9 @@ class WorldPanel:
         self._gui_goal_pole.position = (gx, gy, 1.25)
         self._gui_ego_body.scale = (snap.ego_radius_m / 0.5, snap.ego_radius_m / 0.5, 1.0)
         # Centre the ground and the default view on the span from the start to the goal.
-        points = np.vstack([[0.0, 0.0], [gx, gy], centres.reshape(-1, 2),
-                            snap.circle_centers_xy.reshape(-1, 2)])
+        points = np.vstack(
+            [[0.0, 0.0], [gx, gy], centres.reshape(-1, 2), snap.circle_centers_xy.reshape(-1, 2)]
+        )
         lo, hi = points.min(axis=0), points.max(axis=0)
         centre = (lo + hi) / 2
         extent = float(max(hi[0] - lo[0], hi[1] - lo[1], 20.0))
@@ -289,30 +355,54 @@ class WorldPanel:
             for client in self._server.get_clients().values():
                 self.on_connect(client)
 
-    def _boxes(self, name: str, centres: np.ndarray, sizes: np.ndarray, yaws: np.ndarray,
-               heights: np.ndarray, labels: np.ndarray) -> Any:
+    def _boxes(
+        self,
+        name: str,
+        centres: np.ndarray,
+        sizes: np.ndarray,
+        yaws: np.ndarray,
+        heights: np.ndarray,
+        labels: np.ndarray,
+    ) -> Any:
         count = centres.shape[0]
         if count == 0:
             return None
         positions = np.column_stack([centres, heights / 2])
         scales = np.column_stack([sizes, heights])
         return self._scene.add_batched_meshes_simple(
-            name, *_BOX, batched_wxyzs=yaw_wxyz(yaws), batched_positions=positions,
-            batched_scales=scales, batched_colors=self._colors(labels), flat_shading=True,
-            lod="off", **_NO_SHADOW,
+            name,
+            *_BOX,
+            batched_wxyzs=yaw_wxyz(yaws),
+            batched_positions=positions,
+            batched_scales=scales,
+            batched_colors=self._colors(labels),
+            flat_shading=True,
+            lod="off",
+            **_NO_SHADOW,
         )
 
-    def _cylinders(self, name: str, centres: np.ndarray, radii: np.ndarray,
-                   heights: np.ndarray, labels: np.ndarray) -> Any:
+    def _cylinders(
+        self,
+        name: str,
+        centres: np.ndarray,
+        radii: np.ndarray,
+        heights: np.ndarray,
+        labels: np.ndarray,
+    ) -> Any:
         count = centres.shape[0]
         if count == 0:
             return None
         positions = np.column_stack([centres, heights / 2])
         scales = np.column_stack([radii, radii, heights])
         return self._scene.add_batched_meshes_simple(
-            name, *_CYLINDER, batched_wxyzs=np.tile((1.0, 0.0, 0.0, 0.0), (count, 1)),
-            batched_positions=positions, batched_scales=scales,
-            batched_colors=self._colors(labels), lod="off", **_NO_SHADOW,
+            name,
+            *_CYLINDER,
+            batched_wxyzs=np.tile((1.0, 0.0, 0.0, 0.0), (count, 1)),
+            batched_positions=positions,
+            batched_scales=scales,
+            batched_colors=self._colors(labels),
+            lod="off",
+            **_NO_SHADOW,
         )
 
     def _update_agents(self, snap: Any) -> None:
@@ -321,21 +411,38 @@ class WorldPanel:
         count = (int(cars.sum()), int(people.sum()))
         if count != self._agent_count:
             self._agent_count = count
-            self._replace_node("cars", lambda: self._boxes(
-                "/agents/cars", snap.box_centers_xy[cars], snap.box_sizes_m[cars],
-                snap.box_angles_rad[cars], snap.box_heights_m[cars], snap.box_labels[cars]))
-            self._replace_node("people", lambda: self._cylinders(
-                "/agents/people", snap.circle_centers_xy[people], snap.circle_radii_m[people],
-                snap.circle_heights_m[people], snap.circle_labels[people]))
+            self._replace_node(
+                "cars",
+                lambda: self._boxes(
+                    "/agents/cars",
+                    snap.box_centers_xy[cars],
+                    snap.box_sizes_m[cars],
+                    snap.box_angles_rad[cars],
+                    snap.box_heights_m[cars],
+                    snap.box_labels[cars],
+                ),
+            )
+            self._replace_node(
+                "people",
+                lambda: self._cylinders(
+                    "/agents/people",
+                    snap.circle_centers_xy[people],
+                    snap.circle_radii_m[people],
+                    snap.circle_heights_m[people],
+                    snap.circle_labels[people],
+                ),
+            )
             return
         if "cars" in self._scene_nodes:
             node = self._scene_nodes["cars"]
             node.batched_positions = np.column_stack(
-                [snap.box_centers_xy[cars], snap.box_heights_m[cars] / 2])
+                [snap.box_centers_xy[cars], snap.box_heights_m[cars] / 2]
+            )
             node.batched_wxyzs = yaw_wxyz(snap.box_angles_rad[cars])
         if "people" in self._scene_nodes:
             self._scene_nodes["people"].batched_positions = np.column_stack(
-                [snap.circle_centers_xy[people], snap.circle_heights_m[people] / 2])
+                [snap.circle_centers_xy[people], snap.circle_heights_m[people] / 2]
+            )
 
     def _update_trail(self, trail_xy: np.ndarray) -> None:
         if trail_xy.shape[0] < 2:

@@ -438,3 +438,49 @@ def test_a_non_positive_or_subnanosecond_dt_is_refused_naming_the_field(dt_s: fl
                   t_s=0.0, dt_s=dt_s)
     with pytest.raises(ValueError, match=r"frame\.dt_s must be finite and >= 1e-09 s"):
         run_pipeline(frame, Params(), initial_state())
+
+
+def _end_values(leaf) -> list:
+    spec = leaf.spec
+    if spec.choices is not None or leaf.kind is bool or spec.lo is None or spec.hi is None:
+        return []
+    lo = spec.lo if not spec.lo_open else spec.lo + (1 if leaf.kind is int else 1e-6)
+    hi = spec.hi if not spec.hi_open else spec.hi - 1e-6
+    return [leaf.kind(lo), leaf.kind(hi)]
+
+
+def _valid_with(path: str, value: float) -> bool:
+    try:
+        Params().replace(path, value)
+    except ParamError:  # a cross-field rule with the other end's default (range_min > max)
+        return False
+    return True
+
+
+#: Each numeric leaf the pipeline reads at each end of its declared range, with the widest
+#: camera (170°: the largest bearings, so the strongest yaw decay).
+_EXTREMES = [
+    (leaf.path, value)
+    for leaf in declarations()
+    if not leaf.path.startswith("vehicle.") and leaf.path != "camera.hfov_deg"
+    for value in _end_values(leaf)
+    if _valid_with(leaf.path, value)
+]
+
+
+@pytest.mark.parametrize(("path", "value"), _EXTREMES, ids=[f"{p}={v:g}" for p, v in _EXTREMES])
+def test_every_declared_end_value_gives_a_finite_command(path: str, value: float) -> None:
+    """A preset may hold any declared value; none may make the pipeline raise or NaN."""
+    params = Params().replace(path, value).replace("camera.hfov_deg", 170.0)
+    state = initial_state(params.perception.window_frames)
+    height, width = 24, 48
+    for k in range(4):  # a box that grows: approaching, so τ is finite after two frames
+        labels = np.zeros((height, width), np.uint16)
+        half = 3 + 2 * k
+        labels[12 - half : 12 + half, 24 - half : 24 + half] = 1
+        labels[10:14, 0:4] = 2
+        frame = Frame(labels=labels, depth_m=np.ones((height, width), np.float32), t_s=k / 30,
+                      dt_s=1 / 30, desired_bearing_rad=0.3, desired_accel=0.5)
+        out = run_pipeline(frame, params, state)
+        _assert_valid_output(out, params)
+        state = out.state

@@ -60,9 +60,14 @@ def test_json_safe_writes_null_for_non_finite():
 
 @pytest.mark.slow
 def test_tau_is_accurate_in_head_on():
-    session = Session(Params(), "head_on", 0)
-    session.run()
-    # The window: 0.5 s <= τ_true <= 5 s, median relative error <= 5 %.
+    # The estimator's accuracy, measured while the controller swerves at speed. With the
+    # default collision-course cap "all" the ego brakes and sets off again in front of the
+    # car, and those jerks, not the estimator, dominate the error (14-22 %, see the note).
+    params = Params().replace("control.course_cap", "hard")
+    session = Session(params, "head_on", 0)
+    metrics = session.run()
+    assert metrics["collisions"] == 0
+    # The window: 0.5 s <= τ_true <= 5 s, median relative error <= 5 %.
     assert session.metrics.tau_rel_error_median(0.5, 5.0) <= 0.05
 
 
@@ -81,6 +86,7 @@ def test_default_head_on_brakes_or_swerves(seed):
     metrics = Session(Params(), "head_on", seed).run()
     assert metrics["collisions"] == 0
     assert metrics["min_ttc_s"] > 0
+    assert metrics["reached_goal"]  # it swerved: braking alone would leave it facing the car
 
 
 @pytest.mark.slow
@@ -93,9 +99,11 @@ def test_default_stops_short_in_the_cul_de_sac(seed):
 
 @pytest.mark.slow
 def test_crowd_of_200_is_mostly_collision_free():
+    # 10 of 10 seeds were collision-free when this was written (see the closing note); five
+    # keep CI short, "most" means at least four.
     free = [Session(Params(), "crowd", seed, agents=200).run()["collisions"] == 0
             for seed in range(5)]
-    assert sum(free) >= 3
+    assert sum(free) >= 4
 
 
 class TestRunCommand:

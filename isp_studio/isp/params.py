@@ -257,7 +257,9 @@ class ControlParams(_Section):
                   "column (0 = off)", lo=0.0, hi=20.0, step=0.1)
     )
     course_cap: str = param(
-        "hard", Spec("what an object on a collision course does to every column: brake fully "
+        # "all" is the safe default: with "hard" an object crossing on a constant bearing was
+        # braked for only once inside the hard range, too late in 1 of 3 crossing seeds.
+        "all", Spec("what an object on a collision course does to every column: brake fully "
                      "once it is a hard constraint (hard), or also cap a_max by its finite "
                      "potential (all)", choices=("hard", "all"))
     )

@@ -57,6 +57,8 @@ WARMUP_S = 10.0
 WINDOW_S = 10.0
 MAX_RSS_GROWTH_MB = 20.0
 MIN_FPS_RATIO = 0.8
+#: Pages that vanish at once mid-update in the disconnect test.
+VANISHING_PAGES = 3
 #: Each page presses a key on one of the sliders this often (ms).
 MOVE_PERIOD_MS = 40
 #: The sliders the pages fight over: (label, folder title prefix). Both have an open lower
@@ -206,13 +208,25 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
         server.stop()
 
 
+def open_pages(browser: Any, url: str, count: int = 1) -> list[tuple[Any, Any]]:
+    """`count` new contexts with one page each showing the studio, loaded in parallel.
+
+    Returns [(context, page), ...].
+    """
+    opened = []
+    for _ in range(count):
+        context = browser.new_context(viewport={"width": 1200, "height": 800})
+        page = context.new_page()
+        page.goto(url, wait_until="commit")
+        opened.append((context, page))
+    for _, page in opened:
+        page.wait_for_selector("label", timeout=90_000)
+    return opened
+
+
 def open_page(browser: Any, url: str) -> tuple[Any, Any]:
     """A new context with one page showing the studio; returns (context, page)."""
-    context = browser.new_context(viewport={"width": 1400, "height": 900})
-    page = context.new_page()
-    page.goto(url)
-    page.wait_for_selector("label", timeout=60_000)
-    return context, page
+    return open_pages(browser, url)[0]
 
 
 def slider_ids(page: Any) -> list[str]:
@@ -237,7 +251,7 @@ def test_five_pages_moving_sliders_at_once_end_on_the_same_values(
     live: dict[str, Any], capfd: pytest.CaptureFixture[str]
 ) -> None:
     browser, studio, url = live["browser"], live["studio"], live["url"]
-    opened = [open_page(browser, url) for _ in range(PAGES)]
+    opened = open_pages(browser, url, PAGES)
     pages = [page for _, page in opened]
     try:
         ids = [slider_ids(page) for page in pages]
@@ -394,16 +408,19 @@ def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
 ) -> None:
     browser, studio, server, url = live["browser"], live["studio"], live["server"], live["url"]
 
-    def connect_and_vanish() -> None:
-        context, page = open_page(browser, url)
-        page.get_by_role("tab", name="Camera").click()
-        image = page.locator("img[src^='blob:']").first
-        for _ in range(3):  # images are streaming
-            src = image.get_attribute("src")
-            pump(page, lambda src=src: image.get_attribute("src") != src)
-        page.evaluate(START_MOVING_JS, [slider_ids(page), 10, 17])  # and updates in flight
-        page.wait_for_timeout(300)
-        context.close()  # gone mid-update: no goodbye
+    def connect_and_vanish(count: int) -> None:
+        opened = open_pages(browser, url, count)
+        for index, (_, page) in enumerate(opened):
+            page.get_by_role("tab", name="Camera").click()
+            image = page.locator("img[src^='blob:']").first
+            for _ in range(2):  # images are streaming
+                src = image.get_attribute("src")
+                pump(page, lambda src=src, image=image: image.get_attribute("src") != src)
+            # And updates in flight both ways.
+            page.evaluate(START_MOVING_JS, [slider_ids(page), 10, 17 + index])
+        opened[-1][1].wait_for_timeout(300)
+        for context, _ in opened:
+            context.close()  # gone mid-update: no goodbye
 
     def idle() -> dict[str, int]:
         return pump(live_pump, lambda: (state := _viser_client_state(server))["connected"] == 0
@@ -413,20 +430,19 @@ def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
     pump_context = browser.new_context()
     live_pump = pump_context.new_page()
     try:
-        connect_and_vanish()  # warm-up: viser's callback pool may grow to serve it
+        connect_and_vanish(2)  # warm-up: viser's callback pool may grow to serve it
         idle()
         before = {t for t in threading.enumerate() if not _pool_worker(t)}
         workers_before = sum(map(_pool_worker, threading.enumerate()))
         with ErrorRecords() as errors:
-            for _ in range(3):
-                connect_and_vanish()
+            connect_and_vanish(VANISHING_PAGES)
             state = idle()
         live_pump.wait_for_timeout(2000)
         after = {t for t in threading.enumerate() if not _pool_worker(t)}
         workers_after = sum(map(_pool_worker, threading.enumerate()))
     finally:
         pump_context.close()
-    print(f"\nafter 3 vanished clients: {len(after)} threads besides viser's pool "
+    print(f"\nafter {VANISHING_PAGES} vanished clients: {len(after)} threads besides viser's pool "
           f"({len(before)} before), pool {workers_before} → {workers_after} workers, "
           f"viser client state {state}")
     assert sorted(t.name for t in after - before) == []

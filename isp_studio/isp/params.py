@@ -272,12 +272,14 @@ class ControlParams(_Section):
                    "desired column", lo=0.0, hi=100.0, step=0.05)
     )
     yaw_decay_left: float = param(
-        0.995, Spec("per-degree weight on the field left of centre (w·F, Lemma 2)", lo=0.0,
-                    lo_open=True, hi=1.0, step=0.001)
+        # >= 0.5 keeps every weight (0.5^85 at the edge of a 170° view) a normal float32 > 0.
+        0.995, Spec("per-degree weight on the field left of centre (w·F, Lemma 2)", lo=0.5,
+                    hi=1.0, step=0.001)
     )
     yaw_decay_right: float = param(
-        0.995, Spec("per-degree weight on the field right of centre (w·F, Lemma 2)", lo=0.0,
-                    lo_open=True, hi=1.0, step=0.001)
+        # >= 0.5 keeps every weight (0.5^85 at the edge of a 170° view) a normal float32 > 0.
+        0.995, Spec("per-degree weight on the field right of centre (w·F, Lemma 2)", lo=0.5,
+                    hi=1.0, step=0.001)
     )
     guidance_gain: float = param(
         1.0, Spec("bias value per degree away from the desired bearing", unit="1/deg", lo=0.0,

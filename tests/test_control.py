@@ -36,8 +36,8 @@ def decide(field: np.ndarray, *, theta_d: float = 0.0, a_d: float = 0.0, inertia
     cset = control_set(field, np.zeros_like(field), k_p=k_p, k_d=0.0, accel_shape=ACCEL,
                        erosion_width_px=erosion_px)
     decision = sd_control(cset, camera=camera, desired_bearing_rad=theta_d, desired_accel=a_d,
-                          soft_shape=SOFT, guidance_gain=guidance_gain, control_set_gain=control_set_gain,
-                          inertia=inertia)
+                          soft_shape=SOFT, guidance_gain=guidance_gain,
+                          control_set_gain=control_set_gain, inertia=inertia)
     return camera, cset, decision
 
 
@@ -201,7 +201,7 @@ def test_yaw_decay_weights_are_positive_and_one_at_centre():
     st.floats(-2.0, 2.0),
 )
 def test_the_chosen_column_is_never_minus_inf_and_nothing_is_nan(field, theta_d, a_d):
-    camera, cset, decision = decide(field, theta_d=theta_d, a_d=a_d, erosion_px=3, inertia=0.5)
+    _, cset, decision = decide(field, theta_d=theta_d, a_d=a_d, erosion_px=3, inertia=0.5)
     command = decision.command
     assert not np.isnan(cset.a_max).any()
     assert not np.isnan(decision.h_profile).any()

@@ -215,7 +215,7 @@ def open_pages(browser: Any, url: str, count: int = 1) -> list[tuple[Any, Any]]:
     """
     opened = []
     for _ in range(count):
-        context = browser.new_context(viewport={"width": 1200, "height": 800})
+        context = browser.new_context(viewport={"width": 1600, "height": 1000})
         page = context.new_page()
         page.goto(url, wait_until="commit")
         opened.append((context, page))

@@ -35,6 +35,7 @@ import math
 import os
 import re
 import tempfile
+import threading
 import types
 import typing
 from collections.abc import Iterator, Mapping, Sequence
@@ -85,6 +86,9 @@ SCHEMA_VERSION = 1
 
 #: Preset names (and so file stems in presets/): no slash, dot, space or NUL can get through.
 NAME_PATTERN = r"[A-Za-z0-9_-]{1,64}"
+
+#: Saves in this process take turns, so one can clear the stale temp files of killed ones.
+_SAVE_LOCK = threading.Lock()
 _NAME_RE = re.compile(NAME_PATTERN)
 
 #: A preset is a few kB; anything much larger is not a preset (and is not parsed).
@@ -122,9 +126,9 @@ class PresetError(ValueError):
 
     def __init__(self, source: str, rule: str, key: str | None = None) -> None:
         self.source = _one_line(source)
-        self.key = key
+        self.key = None if key is None else _one_line(key)
         self.rule = _one_line(rule)
-        where = f"{self.source}: {key}: " if key else f"{self.source}: "
+        where = f"{self.source}: {self.key}: " if self.key else f"{self.source}: "
         super().__init__(where + self.rule)
 
 
@@ -421,6 +425,12 @@ def _parse_yaml(data: str | bytes, source: str) -> Any:
         raise PresetError(source, f"malformed YAML: {err}") from None
     except RecursionError:
         raise PresetError(source, "malformed YAML: nested too deeply") from None
+    except Exception as err:
+        # PyYAML's scalar constructors raise plain ValueError, KeyError, ... for an explicit
+        # tag on a value that does not fit it (`!!float fast`, `!!bool maybe`, `!!int 1.5`).
+        raise PresetError(
+            source, f"malformed YAML: a tagged value does not fit its tag ({err!r})"
+        ) from None
 
 
 def _line(mark: Any) -> str:
@@ -893,6 +903,18 @@ def save_preset(
         mode = target.stat().st_mode & 0o7777
     except OSError:
         mode = 0o644
+    with _SAVE_LOCK:
+        # Temp files of this preset left by a save that was killed: a running save in this
+        # process holds the lock, and a killed one never renames its file, so they are stale.
+        for stale in presets_dir.glob(f".{name}.*.tmp"):
+            stale.unlink(missing_ok=True)
+        return _write_atomically(presets_dir, target, data, mode, name, source)
+
+
+def _write_atomically(
+    presets_dir: Path, target: Path, data: bytes, mode: int, name: str, source: str
+) -> Path:
+    """Temp file, fsync, rename over `target`, fsync the folder (see `save_preset`)."""
     tmp_path: str | None = None
     try:
         fd, tmp_path = tempfile.mkstemp(dir=presets_dir, prefix=f".{name}.", suffix=".tmp")

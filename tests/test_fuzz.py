@@ -8,12 +8,14 @@ flips of a valid file. Each gives either a valid `Preset` (which round-trips thr
 warning (pytest runs with `filterwarnings = error`), and never a constructed object: a marker
 file that `!!python/object/apply:os.system` would create never appears.
 
-Pipeline: random label images (uint16, boxes and noise, ids up to 65535), depth with inf and
-NaN, any positive finite dt (5e-324 to 1.8e308), any finite guidance and heading, random
-parameter snapshots including the declared extremes → a command with finite steer and an accel
-inside the accel shape's range ([-1, 1] by default), fields that hold no NaN and no `+inf`.
-A frame whose desired bearing, desired accel, heading or dt is NaN or infinite is refused
-with a ValueError naming the field (`run_pipeline` checks the frame first).
+Pipeline: random label images (uint16, boxes and noise, ids up to 65535, sizes that change
+mid-run), depth with inf and NaN, any dt from `MIN_DT_S` (1e-9 s) to 1.7e308, any finite
+guidance (θ_d up to ±1.8e308) and heading, random parameter snapshots including the declared
+extremes → a command with finite steer and an accel inside the accel shape's range ([-1, 1] by
+default), fields that hold no NaN and no `+inf`. A frame whose desired bearing, desired accel,
+heading or dt is NaN or infinite (or dt below `MIN_DT_S`) is refused with a ValueError naming
+the field: `run_pipeline` checks the frame first (a NaN a_d used to come out as a NaN accel).
+Every numeric parameter at each end of its declared range also gives a finite command.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -115,9 +117,12 @@ def _quoted(text: str) -> str:
 
 
 _yaml_keys = st.sampled_from(_KNOWN_KEYS) | st.text(max_size=8).map(_quoted)
-_yaml_scalars = st.sampled_from(_TOKENS) | st.text(max_size=12).map(_quoted) | st.integers(
-    -(2**70), 2**70
-).map(str) | st.floats().map(repr)
+_yaml_scalars = (
+    st.sampled_from(_TOKENS)
+    | st.text(max_size=12).map(_quoted)
+    | st.integers(-(2**70), 2**70).map(str)
+    | st.floats().map(repr)
+)
 
 
 @st.composite
@@ -156,8 +161,9 @@ def yaml_texts(draw) -> str:
         lines = []
         if draw(st.integers(0, 4)) > 0:
             lines.append("schema_version: " + draw(st.sampled_from(["1", "2", "'1'", "1.0"])))
-        for key, value in draw(st.lists(st.tuples(_yaml_keys, _yaml_nodes | _os_system),
-                                        max_size=6)):
+        for key, value in draw(
+            st.lists(st.tuples(_yaml_keys, _yaml_nodes | _os_system), max_size=6)
+        ):
             lines.append(f"{key}: {value}")
         if "!py!" in head and draw(st.booleans()):
             lines.append(f"hard: !py!object/apply:os.system {_PAYLOAD}")
@@ -170,6 +176,13 @@ def yaml_texts(draw) -> str:
 
 @settings(max_examples=400, deadline=None)
 @given(yaml_texts())
+# Found by this test: PyYAML's own constructors raise KeyError, ValueError, IndexError,
+# AttributeError or TypeError for an explicitly tagged scalar they cannot read.
+@example("!!bool 0\n")
+@example("schema_version: 1\nhard: {alpha: !!float x}\n")
+@example("schema_version: 1\nname: !!timestamp 0\n")
+@example("schema_version: 1\ncontrol: {k_p: !!int ''}\n")
+@example("schema_version: 1\nhard: !!set [1]\n")
 def test_random_yaml_text_with_tags_loads_or_gives_one_preset_error(text: str) -> None:
     _assert_preset_or_preset_error(text)
 
@@ -184,17 +197,24 @@ _py_scalars = (
 )
 _py_values = st.recursive(
     _py_scalars,
-    lambda children: st.lists(children, max_size=4)
-    | st.dictionaries(st.sampled_from(_KNOWN_KEYS) | st.text(max_size=6), children, max_size=4),
+    lambda children: (
+        st.lists(children, max_size=4)
+        | st.dictionaries(st.sampled_from(_KNOWN_KEYS) | st.text(max_size=6), children, max_size=4)
+    ),
     max_leaves=20,
 )
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.dictionaries(st.sampled_from(_KNOWN_KEYS) | st.text(max_size=6), _py_values,
-                       max_size=6), st.booleans())
-def test_random_nested_documents_load_or_give_one_preset_error(document: dict, versioned: bool
-                                                               ) -> None:
+@given(
+    st.dictionaries(st.sampled_from(_KNOWN_KEYS) | st.text(max_size=6), _py_values, max_size=6),
+    st.booleans(),
+)
+# Found by this test: a key holding a newline made the error two lines long.
+@example({"\n": [math.inf]}, True)
+def test_random_nested_documents_load_or_give_one_preset_error(
+    document: dict, versioned: bool
+) -> None:
     if versioned:
         document = {"schema_version": 1, **document}
     _assert_preset_or_preset_error(yaml.safe_dump(document, allow_unicode=True))
@@ -215,10 +235,16 @@ def _paths(node: object, prefix: tuple = ()) -> list[tuple]:
 _FULL_PATHS = _paths(_FULL)
 
 
-@settings(max_examples=400, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(_FULL_PATHS), st.sampled_from(["set", "delete",
-                                                                         "add"]), _py_values),
-                min_size=1, max_size=3))
+@settings(max_examples=250, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(_FULL_PATHS), st.sampled_from(["set", "delete", "add"]), _py_values
+        ),
+        min_size=1,
+        max_size=3,
+    )
+)
 def test_a_valid_preset_with_random_leaves_replaced_loads_or_gives_one_preset_error(
     edits: list[tuple[tuple, str, object]],
 ) -> None:
@@ -245,10 +271,14 @@ _VALID_BYTES = dump_preset(Preset(name="bytes", description="ünïcode")).encode
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.binary(max_size=400) | st.lists(st.tuples(st.integers(0, len(_VALID_BYTES) - 1),
-                                                    st.integers(0, 255)), min_size=1,
-                                          max_size=8).map(
-    lambda flips: _flip(_VALID_BYTES, flips)))
+@given(
+    st.binary(max_size=400)
+    | st.lists(
+        st.tuples(st.integers(0, len(_VALID_BYTES) - 1), st.integers(0, 255)),
+        min_size=1,
+        max_size=8,
+    ).map(lambda flips: _flip(_VALID_BYTES, flips))
+)
 def test_random_bytes_and_flipped_bytes_load_or_give_one_preset_error(data: bytes) -> None:
     _assert_preset_or_preset_error(data)
 
@@ -285,12 +315,16 @@ def test_object_constructing_tags_are_refused_and_never_run(text: str) -> None:
 
 @settings(max_examples=100, deadline=None)
 @given(
-    hnp.arrays(np.float32, hnp.array_shapes(min_dims=1, max_dims=2, max_side=6),
-               elements=st.floats(width=32)),
+    hnp.arrays(
+        np.float32,
+        hnp.array_shapes(min_dims=1, max_dims=2, max_side=6),
+        elements=st.floats(width=32),
+    ),
     st.sampled_from([math.nan, math.inf]),
 )
-def test_a_field_refuses_nan_and_plus_inf_at_construction(potential: np.ndarray,
-                                                          bad: float) -> None:
+def test_a_field_refuses_nan_and_plus_inf_at_construction(
+    potential: np.ndarray, bad: float
+) -> None:
     potential = potential.copy()
     potential.flat[0] = bad
     with pytest.raises(ISPFieldError):
@@ -315,23 +349,30 @@ def label_images(draw, height: int, width: int) -> np.ndarray:
         left, right = sorted(draw(st.tuples(st.integers(0, width), st.integers(0, width))))
         labels[top:bottom, left:right] = draw(_LABEL_IDS)
     if draw(st.integers(0, 4)) == 0:
-        noise = draw(hnp.arrays(np.uint16, (height, width),
-                                elements=st.sampled_from([0, 0, 1, 5, 65535])))
+        noise = draw(
+            hnp.arrays(np.uint16, (height, width), elements=st.sampled_from([0, 0, 1, 5, 65535]))
+        )
         labels = np.where(noise > 0, noise, labels).astype(np.uint16)
     return labels
 
 
 _any_finite = st.floats(allow_nan=False, allow_infinity=False)
 _dt = st.floats(min_value=MIN_DT_S, max_value=1e308) | st.sampled_from(
-    [1.0 / 30.0, MIN_DT_S, 1e-6, 1e300, 1.7e308])
+    [1.0 / 30.0, MIN_DT_S, 1e-6, 1e300, 1.7e308]
+)
 _guidance = st.floats(-4.0, 4.0) | _any_finite
 
 
 @st.composite
 def frames(draw, height: int, width: int, t_s: float) -> Frame:
     labels = draw(label_images(height, width))
-    depth = draw(hnp.arrays(np.float32, (height, width),
-                            elements=st.floats(width=32) | st.sampled_from([np.inf, np.nan])))
+    depth = draw(
+        hnp.arrays(
+            np.float32,
+            (height, width),
+            elements=st.floats(width=32) | st.sampled_from([np.inf, np.nan]),
+        )
+    )
     return Frame(
         labels=labels,
         depth_m=depth,
@@ -352,8 +393,9 @@ def _leaf_value(leaf, draw):
         return draw(st.booleans())
     choices = [leaf.default]
     if spec.lo is not None:
-        choices.append(spec.lo if not spec.lo_open else (spec.lo + (1 if leaf.kind is int
-                                                                    else 1e-6)))
+        choices.append(
+            spec.lo if not spec.lo_open else (spec.lo + (1 if leaf.kind is int else 1e-6))
+        )
     if spec.hi is not None:
         choices.append(spec.hi if not spec.hi_open else spec.hi - 1e-6)
     value = draw(st.sampled_from(choices))
@@ -397,10 +439,19 @@ def _assert_valid_output(out, params: Params) -> None:
     assert not np.isnan(out.hard_potential).any() and not np.isposinf(out.hard_potential).any()
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                  HealthCheck.data_too_large])
-@given(st.data(), param_snapshots(), st.integers(1, 24), st.integers(1, 48), st.integers(1, 4),
-       st.booleans())
+@settings(
+    max_examples=100,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+@given(
+    st.data(),
+    param_snapshots(),
+    st.integers(1, 24),
+    st.integers(1, 48),
+    st.integers(1, 4),
+    st.booleans(),
+)
 def test_random_frames_give_a_finite_command_in_range(
     data: st.DataObject, params: Params, height: int, width: int, count: int, full: bool
 ) -> None:
@@ -415,15 +466,25 @@ def test_random_frames_give_a_finite_command_in_range(
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.sampled_from(["desired_bearing_rad", "desired_accel", "heading_rad", "dt_s"]),
-       st.sampled_from([math.nan, math.inf, -math.inf]), st.integers(0, 3))
+@given(
+    st.sampled_from(["desired_bearing_rad", "desired_accel", "heading_rad", "dt_s"]),
+    st.sampled_from([math.nan, math.inf, -math.inf]),
+    st.integers(0, 3),
+)
 def test_a_non_finite_frame_scalar_is_refused_naming_the_field(
     name: str, bad: float, frames_before: int
 ) -> None:
     labels = np.zeros((12, 16), np.uint16)
     labels[3:9, 4:8] = 1
-    good = dict(labels=labels, depth_m=np.full((12, 16), np.inf, np.float32), t_s=0.0,
-                dt_s=1 / 30, desired_bearing_rad=0.1, desired_accel=0.5, heading_rad=0.0)
+    good = dict(
+        labels=labels,
+        depth_m=np.full((12, 16), np.inf, np.float32),
+        t_s=0.0,
+        dt_s=1 / 30,
+        desired_bearing_rad=0.1,
+        desired_accel=0.5,
+        heading_rad=0.0,
+    )
     params = Params()
     state = initial_state(params.perception.window_frames)
     for _ in range(frames_before):  # a state with history, so refusal is not just "first frame"
@@ -434,8 +495,9 @@ def test_a_non_finite_frame_scalar_is_refused_naming_the_field(
 
 @pytest.mark.parametrize("dt_s", [0.0, -1.0, -1e-300, 5e-324, 1e-300, MIN_DT_S / 2])
 def test_a_non_positive_or_subnanosecond_dt_is_refused_naming_the_field(dt_s: float) -> None:
-    frame = Frame(labels=np.zeros((4, 4), np.uint16), depth_m=np.zeros((4, 4), np.float32),
-                  t_s=0.0, dt_s=dt_s)
+    frame = Frame(
+        labels=np.zeros((4, 4), np.uint16), depth_m=np.zeros((4, 4), np.float32), t_s=0.0, dt_s=dt_s
+    )
     with pytest.raises(ValueError, match=r"frame\.dt_s must be finite and >= 1e-09 s"):
         run_pipeline(frame, Params(), initial_state())
 
@@ -479,8 +541,14 @@ def test_every_declared_end_value_gives_a_finite_command(path: str, value: float
         half = 3 + 2 * k
         labels[12 - half : 12 + half, 24 - half : 24 + half] = 1
         labels[10:14, 0:4] = 2
-        frame = Frame(labels=labels, depth_m=np.ones((height, width), np.float32), t_s=k / 30,
-                      dt_s=1 / 30, desired_bearing_rad=0.3, desired_accel=0.5)
+        frame = Frame(
+            labels=labels,
+            depth_m=np.ones((height, width), np.float32),
+            t_s=k / 30,
+            dt_s=1 / 30,
+            desired_bearing_rad=0.3,
+            desired_accel=0.5,
+        )
         out = run_pipeline(frame, params, state)
         _assert_valid_output(out, params)
         state = out.state

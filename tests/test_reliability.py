@@ -137,12 +137,16 @@ def _cases(f: dict[str, Path]) -> dict[str, tuple[list[str], str]]:
         "zero-duration": ([*run, "--duration-s", "0"], "--duration-s: must be a finite"),
         "too-many-agents": (["run", "--scenario", "crowd", "--agents", "100000"], "agents"),
         "unknown-preset-name": ([*run, "--preset", "nope"], "no preset named 'nope'"),
-        "missing-preset-file": ([*run, "--preset", str(f["good_a.yaml"].parent / "gone.yaml")],
-                                "no such file"),
+        "missing-preset-file": (
+            [*run, "--preset", str(f["good_a.yaml"].parent / "gone.yaml")],
+            "no such file",
+        ),
         "preset-is-a-directory": ([*run, "--preset", str(f["dir.yaml"])], "no such file"),
         "preset-not-yaml": ([*run, "--preset", str(f["notes.txt"])], "not a preset name"),
-        "invalid-value": ([*run, "--preset", str(f["invalid_value.yaml"])],
-                          "hard.alpha: must be > 0, got -1"),
+        "invalid-value": (
+            [*run, "--preset", str(f["invalid_value.yaml"])],
+            "hard.alpha: must be > 0, got -1",
+        ),
         "unknown-key": ([*run, "--preset", str(f["unknown_key.yaml"])], "hard.alhpa: unknown key"),
         "nan-value": ([*run, "--preset", str(f["nan.yaml"])], "control.k_p: must be finite"),
         "malformed-yaml": ([*run, "--preset", str(f["malformed.yaml"])], "malformed YAML"),
@@ -150,37 +154,63 @@ def _cases(f: dict[str, Path]) -> dict[str, tuple[list[str], str]]:
         "binary-file": ([*run, "--preset", str(f["binary.yaml"])], "not valid UTF-8"),
         "oversized-file": ([*run, "--preset", str(f["too_big.yaml"])], "size limit"),
         "python-tag": ([*run, "--preset", str(f["python_tag.yaml"])], "YAML tag not allowed"),
-        "python-tag-in-section": ([*run, "--preset", str(f["python_tag_in_section.yaml"])],
-                                  "YAML tag not allowed"),
+        "python-tag-in-section": (
+            [*run, "--preset", str(f["python_tag_in_section.yaml"])],
+            "YAML tag not allowed",
+        ),
         "bad-float-tag": ([*run, "--preset", str(f["bad_float_tag.yaml"])], "bad_float_tag.yaml"),
         "bad-bool-tag": ([*run, "--preset", str(f["bad_bool_tag.yaml"])], "bad_bool_tag.yaml"),
         "schema-2": ([*run, "--preset", str(f["schema_2.yaml"])], "schema_version: must be 1"),
         "no-schema": ([*run, "--preset", str(f["no_schema.yaml"])], "schema_version: required"),
         "top-level-list": ([*run, "--preset", str(f["list.yaml"])], "mapping at the top level"),
         "alias": ([*run, "--preset", str(f["alias.yaml"])], "aliases are not allowed"),
-        "unknown-regression-scenario": ([*run, "--preset", str(f["bad_scenario.yaml"])],
-                                        "regression[0].scenario"),
+        "unknown-regression-scenario": (
+            [*run, "--preset", str(f["bad_scenario.yaml"])],
+            "regression[0].scenario",
+        ),
         "serve-port-out-of-range": (["serve", "--port", "70000"], "--port: must be <= 65535"),
-        "serve-unknown-scenario": (["serve", "--scenario", "nowhere", "--port", "0"],
-                                   "unknown scenario 'nowhere'"),
-        "serve-invalid-preset": (["serve", "--preset", str(f["invalid_value.yaml"]), "--port",
-                                  "0"], "hard.alpha"),
+        "serve-unknown-scenario": (
+            ["serve", "--scenario", "nowhere", "--port", "0"],
+            "unknown scenario 'nowhere'",
+        ),
+        "serve-invalid-preset": (
+            ["serve", "--preset", str(f["invalid_value.yaml"]), "--port", "0"],
+            "hard.alpha",
+        ),
         "check-unknown-preset": (["check", "nope"], "no preset named 'nope'"),
         "check-invalid-preset": (["check", str(f["invalid_value.yaml"])], "hard.alpha"),
         "diff-unknown-preset": (["diff", str(f["good_a.yaml"]), "nope"], "nope"),
-        "import-ros-missing-files": (["import-ros", str(f["good_a.yaml"].parent / "x.yaml"),
-                                      str(f["good_a.yaml"].parent / "y.yaml"), "--name", "x"],
-                                     "cannot read"),
-        "import-ros-escaping-name": (["import-ros", str(ROS_DIR / "isp_field_params.yaml"),
-                                      str(ROS_DIR / "controller_params.yaml"), "--name",
-                                      "../escape"], "name: must match"),
+        "import-ros-missing-files": (
+            [
+                "import-ros",
+                str(f["good_a.yaml"].parent / "x.yaml"),
+                str(f["good_a.yaml"].parent / "y.yaml"),
+                "--name",
+                "x",
+            ],
+            "cannot read",
+        ),
+        "import-ros-escaping-name": (
+            [
+                "import-ros",
+                str(ROS_DIR / "isp_field_params.yaml"),
+                str(ROS_DIR / "controller_params.yaml"),
+                "--name",
+                "../escape",
+            ],
+            "name: must match",
+        ),
     }
 
 
 def _run_cli(argv: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "isp_studio.cli", *argv], cwd=cwd, capture_output=True,
-        text=True, timeout=60, env={**os.environ, "PYTHONWARNINGS": "error"},
+        [sys.executable, "-m", "isp_studio.cli", *argv],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONWARNINGS": "error"},
     )
 
 
@@ -195,8 +225,13 @@ def cli_results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         futures = {case: pool.submit(_run_cli, argv, folder) for case, (argv, _) in cases.items()}
         results = {case: future.result() for case, future in futures.items()}
     presets_after = sorted(os.listdir(PRESETS_DIR))
-    return {"results": results, "cases": cases, "files": files,
-            "presets": (presets_before, presets_after), "folder": folder}
+    return {
+        "results": results,
+        "cases": cases,
+        "files": files,
+        "presets": (presets_before, presets_after),
+        "folder": folder,
+    }
 
 
 _CASE_IDS = list(_cases({name: Path("/x") / name for name in (
@@ -235,8 +270,9 @@ def test_the_cli_reads_a_preset_outside_presets_it_is_the_users_own_file(
     cli_results: dict[str, Any],
 ) -> None:
     files = cli_results["files"]
-    result = _run_cli(["diff", str(files["good_a.yaml"]), str(files["good_b.yaml"])],
-                      cli_results["folder"])
+    result = _run_cli(
+        ["diff", str(files["good_a.yaml"]), str(files["good_b.yaml"])], cli_results["folder"]
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "hard.alpha: 25 → 30"
 
@@ -283,8 +319,12 @@ def test_sigkill_in_a_loop_while_saving_never_corrupts_loses_or_piles_up(tmp_pat
     folder = tmp_path / "presets"
     folder.mkdir()
     started = tmp_path / "started"
-    save_preset(Preset(name="victim", description="version 0 ",
-                       params=Params().replace("control.k_p", 1.0)), folder)
+    save_preset(
+        Preset(
+            name="victim", description="version 0 ", params=Params().replace("control.k_p", 1.0)
+        ),
+        folder,
+    )
     rng = random.Random(0)
     mid_save_kills = 0
     for round_index in range(KILL_ROUNDS):
@@ -303,8 +343,8 @@ def test_sigkill_in_a_loop_while_saving_never_corrupts_loses_or_piles_up(tmp_pat
                 deadline = time.monotonic() + 5
                 while time.monotonic() < deadline:
                     if set(_temp_files(folder)) - known_temps:
+                        mid_save_kills += 1
                         break
-                mid_save_kills += 1
             else:
                 # Read while the writer runs: every read sees one whole version.
                 stop = time.monotonic() + rng.uniform(0.0, 0.25)
@@ -429,7 +469,7 @@ def _listening(pid: int) -> list[tuple[str, int]]:
         except OSError:
             continue
         if link.startswith("socket:["):
-            inodes.add(link[len("socket:["):-1])
+            inodes.add(link[len("socket:[") : -1])
     found = []
     for table, family in (("tcp", socket.AF_INET), ("tcp6", socket.AF_INET6)):
         for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
@@ -447,9 +487,20 @@ def _listening(pid: int) -> list[tuple[str, int]]:
 
 def _serve(preset: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "isp_studio.cli", "serve", "--preset", str(preset), "--port",
-         "0", *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "isp_studio.cli",
+            "serve",
+            "--preset",
+            str(preset),
+            "--port",
+            "0",
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
 
@@ -487,8 +538,9 @@ def test_the_studio_binds_127_0_0_1_by_default_and_warns_when_bound_elsewhere(
         for process in (default, anywhere):
             process.send_signal(signal.SIGTERM)
         codes = [process.wait(timeout=20) for process in (default, anywhere)]
-        errors = [process.stderr.read() if process.stderr else "" for process in
-                  (default, anywhere)]
+        errors = [
+            process.stderr.read() if process.stderr else "" for process in (default, anywhere)
+        ]
         for process in (default, anywhere):
             for stream in (process.stdout, process.stderr):
                 if stream is not None:
@@ -511,8 +563,9 @@ def studio(tmp_path: Path) -> Iterator[Studio]:
     save_preset(Preset(name="default"), folder)
     before = set(threading.enumerate())
     viser_server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    built = Studio(viser_server, preset=load_preset("default", folder), presets_dir=folder,
-                   playing=False)
+    built = Studio(
+        viser_server, preset=load_preset("default", folder), presets_dir=folder, playing=False
+    )
     built.start()
     try:
         yield built
@@ -540,16 +593,25 @@ class HostileClient:
         import websockets
 
         self._ws = await websockets.connect(
-            f"ws://127.0.0.1:{self._port}", subprotocols=[f"viser-v{viser.__version__}"],
+            f"ws://127.0.0.1:{self._port}",
+            subprotocols=[f"viser-v{viser.__version__}"],
             max_size=None,
         )
         self._drain = asyncio.ensure_future(self._drain_forever())
         # A client counts as connected (its callbacks run) after its first camera message.
-        await self._send(viser_messages.ViewerCameraMessage(
-            wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 1.0), fov=1.0, near=0.01, far=100.0,
-            image_height=100, image_width=100, look_at=(0.0, 0.0, 0.0),
-            up_direction=(0.0, 0.0, 1.0),
-        ))
+        await self._send(
+            viser_messages.ViewerCameraMessage(
+                wxyz=(1.0, 0.0, 0.0, 0.0),
+                position=(0.0, 0.0, 1.0),
+                fov=1.0,
+                near=0.01,
+                far=100.0,
+                image_height=100,
+                image_width=100,
+                look_at=(0.0, 0.0, 0.0),
+                up_direction=(0.0, 0.0, 1.0),
+            )
+        )
 
     async def _drain_forever(self) -> None:
         try:
@@ -563,8 +625,7 @@ class HostileClient:
 
     def set(self, handle: Any, value: Any) -> None:
         """Send a new value for a GUI input, as a browser would (but any value at all)."""
-        self._call(self._send(viser_messages.GuiUpdateMessage(handle._impl.uuid,
-                                                              {"value": value})))
+        self._call(self._send(viser_messages.GuiUpdateMessage(handle._impl.uuid, {"value": value})))
 
     def click(self, button: Any) -> None:
         self.set(button, True)
@@ -574,12 +635,20 @@ class HostileClient:
         parts = [content[i : i + part_bytes] for i in range(0, len(content), part_bytes)]
 
         async def send() -> None:
-            await self._send(viser_messages.FileTransferStartUpload(
-                button._impl.uuid, transfer, filename, "application/x-yaml", len(parts),
-                len(content)))
+            await self._send(
+                viser_messages.FileTransferStartUpload(
+                    button._impl.uuid,
+                    transfer,
+                    filename,
+                    "application/x-yaml",
+                    len(parts),
+                    len(content),
+                )
+            )
             for index, part in enumerate(parts):
-                await self._send(viser_messages.FileTransferPart(button._impl.uuid, transfer,
-                                                                 index, part))
+                await self._send(
+                    viser_messages.FileTransferPart(button._impl.uuid, transfer, index, part)
+                )
 
         self._call(send())
 
@@ -647,8 +716,12 @@ def test_a_hostile_dropdown_value_cannot_load_a_file_outside_presets(
         wait_until(lambda ref=ref: controls["choice"].value == ref)
         hostile.click(controls["load"])
         # Either way the click is answered in the status line: an error, or (the bug) "loaded".
-        wait_until(lambda: "⚠" in studio.presets_panel.status_text
-                   or "outside" in studio.presets_panel.status_text)
+        wait_until(
+            lambda: (
+                "⚠" in studio.presets_panel.status_text
+                or "outside" in studio.presets_panel.status_text
+            )
+        )
         assert studio.params.get() == before, (
             f"a client set the preset dropdown to {ref!r} and Load read that file, outside "
             f"the presets folder: {studio.presets_panel.status_text!r}"
@@ -663,8 +736,13 @@ UPLOAD_MARKER = Path(tempfile.gettempdir()) / f"isp-studio-upload-marker-{os.get
     ("filename", "content", "expected"),
     [
         ("big.yaml", b"schema_version: 1\n" + b"#" * MAX_PRESET_BYTES, "limit"),
-        ("tag.yaml", b"schema_version: 1\nhard: !!python/object/apply:os.system [touch "
-         + str(UPLOAD_MARKER).encode() + b"]\n", "YAML tag not allowed"),
+        (
+            "tag.yaml",
+            b"schema_version: 1\nhard: !!python/object/apply:os.system [touch "
+            + str(UPLOAD_MARKER).encode()
+            + b"]\n",
+            "YAML tag not allowed",
+        ),
         ("bad.yaml", b"schema_version: 1\nhard: {alpha: -1}\n", "hard.alpha"),
         ("float_tag.yaml", b"schema_version: 1\nhard: {alpha: !!float x}\n", "float_tag.yaml"),
         ("binary.yaml", bytes(range(256)) * 4, "UTF-8"),
@@ -673,7 +751,11 @@ UPLOAD_MARKER = Path(tempfile.gettempdir()) / f"isp-studio-upload-marker-{os.get
     ids=["oversized", "python-tag", "invalid", "bad-float-tag", "binary", "escaping-filename"],
 )
 def test_a_hostile_upload_is_refused_shown_and_keeps_the_state(
-    studio: Studio, hostile: HostileClient, filename: str, content: bytes, expected: str,
+    studio: Studio,
+    hostile: HostileClient,
+    filename: str,
+    content: bytes,
+    expected: str,
 ) -> None:
     before = studio.params.get()
     status_before = studio.presets_panel.status_text
@@ -710,8 +792,9 @@ def test_an_exception_in_a_tick_is_logged_shown_and_the_studio_keeps_serving_and
         logging.getLogger().removeHandler(handler)
     assert "frame.desired_accel must be finite" in studio.sim.status.error
     assert not studio.sim.status.playing
-    failures = [r for r in records if r.name == "isp_studio.server" and "tick failed" in
-                r.getMessage()]
+    failures = [
+        r for r in records if r.name == "isp_studio.server" and "tick failed" in r.getMessage()
+    ]
     assert failures and failures[0].exc_info is not None  # logged with its traceback
     wait_until(lambda: "frame.desired_accel must be finite" in studio.sim_panel.status_text)
     assert studio.sim.alive and studio.display.alive
@@ -720,8 +803,7 @@ def test_an_exception_in_a_tick_is_logged_shown_and_the_studio_keeps_serving_and
         assert response.status == 200  # still serving
     studio.post(Reset())
     studio.post(Step())
-    wait_until(lambda: studio.sim.session is not session
-               and studio.sim.session.metrics.frames == 1)
+    wait_until(lambda: studio.sim.session is not session and studio.sim.session.metrics.frames == 1)
     assert studio.sim.status.error is None
     assert studio.sim.session.last is not None
     command = studio.sim.session.last.command

@@ -61,6 +61,10 @@ MIN_FPS_RATIO = 0.8
 VANISHING_PAGES = 3
 #: Each page presses a key on one of the sliders this often (ms).
 MOVE_PERIOD_MS = 40
+#: The scenario played: its agents keep moving in view, so every tick changes the camera image
+#: (viser sends an image only when it changed; head_on's empty road after the pass sent none
+#: for ~10 s at a time, and the frame rate then measured the scene, not the studio).
+SOAK_SCENARIO = "crowd"
 #: The sliders the pages fight over: (label, folder title prefix). Both have an open lower
 #: bound (α, β > 0), so "Home" is refused and reverted: refusals happen under load too.
 SLIDERS = (("alpha", "Hard constraint"), ("beta", "Hard constraint"))
@@ -190,17 +194,28 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     presets_dir = tmp_path_factory.mktemp("presets")
     save_preset(Preset(name="default", description="defaults"), presets_dir)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    studio = Studio(server, preset=load_preset("default", presets_dir), scenario="head_on",
-                    presets_dir=presets_dir, playing=True)
+    studio = Studio(
+        server,
+        preset=load_preset("default", presets_dir),
+        scenario=SOAK_SCENARIO,
+        presets_dir=presets_dir,
+        playing=True,
+    )
     studio.start()
     url = f"http://127.0.0.1:{server.get_port()}"
     try:
         with Keeper(studio) as keeper, playwright_api.sync_playwright() as playwright:
-            browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                                 args=CHROMIUM_ARGS)
+            browser = playwright.chromium.launch(
+                executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS
+            )
             try:
-                yield {"browser": browser, "studio": studio, "server": server, "url": url,
-                       "keeper": keeper}
+                yield {
+                    "browser": browser,
+                    "studio": studio,
+                    "server": server,
+                    "url": url,
+                    "keeper": keeper,
+                }
             finally:
                 browser.close()  # before server.stop(): see the module docstring
     finally:
@@ -220,7 +235,8 @@ def open_pages(browser: Any, url: str, count: int = 1) -> list[tuple[Any, Any]]:
         page.goto(url, wait_until="commit")
         opened.append((context, page))
     for _, page in opened:
-        page.wait_for_selector("label", timeout=90_000)
+        # Not wait_for_selector("label"): the first label in the DOM is a hidden one of viser's.
+        page.wait_for_function(CONTROL_ID_JS, arg=list(SLIDERS[0]), timeout=90_000)
     return opened
 
 
@@ -230,8 +246,10 @@ def open_page(browser: Any, url: str) -> tuple[Any, Any]:
 
 
 def slider_ids(page: Any) -> list[str]:
-    ids = [pump(page, lambda t=text, f=folder: page.evaluate(CONTROL_ID_JS, [t, f]))
-           for text, folder in SLIDERS]
+    ids = [
+        pump(page, lambda t=text, f=folder: page.evaluate(CONTROL_ID_JS, [t, f]))
+        for text, folder in SLIDERS
+    ]
     for control_id in ids:
         page.locator(f"[id='{control_id}'] [role=slider]").wait_for(timeout=20_000)
     return ids
@@ -270,28 +288,34 @@ def test_five_pages_moving_sliders_at_once_end_on_the_same_values(
 
             def converged() -> bool:
                 expected = server_values(studio)
-                final[:] = [page.evaluate(SLIDER_VALUES_JS, ids[i]) for i, page in
-                            enumerate(pages)]
+                final[:] = [page.evaluate(SLIDER_VALUES_JS, ids[i]) for i, page in enumerate(pages)]
                 return all(values == [f"{v:g}" for v in expected] for values in final)
 
             try:
                 pump(pages[0], converged, timeout_s=15.0)
+                disagreement = None
             except AssertionError:
-                raise AssertionError(
-                    f"the pages disagree after the load: server {server_values(studio)}, "
-                    f"pages {final}"
-                ) from None
-        print(f"\n{PAGES} pages pressed {sum(moves)} keys in {LOAD_S:.0f} s "
-              f"({sum(moves) / LOAD_S:.0f}/s); the server saw {len(seen)} distinct (α, β); "
-              f"{studio.display.frames - ticks_before} frames drawn; final {final[0]}")
+                disagreement = f"server {server_values(studio)}, pages {final}"
+        print(
+            f"\n{PAGES} pages pressed {sum(moves)} keys in {LOAD_S:.0f} s "
+            f"({sum(moves) / LOAD_S:.0f}/s); the server saw {len(seen)} distinct (α, β); "
+            f"{studio.display.frames - ticks_before} frames drawn; final {final}"
+        )
         assert min(moves) > LOAD_S * 1000 / MOVE_PERIOD_MS * 0.2, moves  # they really moved
         assert len(seen) > 10
-        assert errors.lines() == []
         assert studio.sim.alive and studio.display.alive
-        assert studio.display.errors == ()
         assert served_ok(url)
         frames = studio.sim.session.metrics.frames
         pump(pages[0], lambda: studio.sim.session.metrics.frames != frames)  # still ticking
+        # Every problem at once, so that one run names all of them.
+        problems = []
+        if disagreement:
+            problems.append(f"the pages disagree after the load: {disagreement}")
+        if errors.lines():
+            problems.append(f"logged at ERROR: {errors.lines()}")
+        if studio.display.errors:
+            problems.append(f"display errors: {studio.display.errors}")
+        assert problems == []
     finally:
         for context, _ in opened:
             context.close()
@@ -325,13 +349,22 @@ def test_one_page_for_a_minute_keeps_memory_and_frame_rate(
     assert "Traceback" not in captured.err, captured.err[-3000:]
 
 
-def soak(page: Any, studio: Studio, *, duration_s: float,
-         out: io.TextIOBase | None = None) -> dict[str, Any]:
+def soak(
+    page: Any, studio: Studio, *, duration_s: float, out: io.TextIOBase | None = None
+) -> dict[str, Any]:
     """Watch the camera view on `page` for `duration_s`, nudging α every few seconds.
 
     Returns the per-second samples `(t_s, frames shown, RSS MB)` and the ERROR records. Also
     used by `benchmarks/bench_soak.py`.
     """
+    # The 3-D view frozen (it is still rebuilt at every run start): its software WebGL render
+    # loop takes most of a core on a GPU-less box (world_panel.py) and would make the page's
+    # frame rate measure the box's CPU contention rather than the studio.
+    rate_id = pump(page, lambda: page.evaluate(CONTROL_ID_JS, ["3D view [Hz]", "Simulation"]))
+    rate = page.locator(f"[id='{rate_id}'] [role=slider]")
+    rate.focus()
+    page.keyboard.press("Home")
+    pump(page, lambda: rate.get_attribute("aria-valuenow") == "0")
     page.get_by_role("tab", name="Camera").click()
     image = page.locator("img[src^='blob:']").first
     first = image.get_attribute("src")
@@ -348,8 +381,9 @@ def soak(page: Any, studio: Studio, *, duration_s: float,
             samples.append((now, page.evaluate("() => window.__frames"), rss_mb()))
             if out is not None and second % 30 == 0:
                 t, frames, rss = samples[-1]
-                print(f"  t={t:6.1f} s  frames={frames:6d}  RSS={rss:7.1f} MB", file=out,
-                      flush=True)
+                print(
+                    f"  t={t:6.1f} s  frames={frames:6d}  RSS={rss:7.1f} MB", file=out, flush=True
+                )
             if now >= duration_s:
                 break
             if second % 3 == 0:  # a parameter change every 3 s: the params path soaks too
@@ -360,8 +394,9 @@ def soak(page: Any, studio: Studio, *, duration_s: float,
     return {"samples": samples, "errors": errors.lines(), "duration_s": duration_s}
 
 
-def summarize(result: dict[str, Any], *, warmup_s: float = WARMUP_S,
-              window_s: float = WINDOW_S) -> dict[str, Any]:
+def summarize(
+    result: dict[str, Any], *, warmup_s: float = WARMUP_S, window_s: float = WINDOW_S
+) -> dict[str, Any]:
     """RSS growth after the warm-up and frames/s in the first and last windows after it."""
     samples = result["samples"]
 
@@ -423,8 +458,15 @@ def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
             context.close()  # gone mid-update: no goodbye
 
     def idle() -> dict[str, int]:
-        return pump(live_pump, lambda: (state := _viser_client_state(server))["connected"] == 0
-                    and state["client_states"] == 0 and state, timeout_s=15.0)
+        return pump(
+            live_pump,
+            lambda: (
+                (state := _viser_client_state(server))["connected"] == 0
+                and state["client_states"] == 0
+                and state
+            ),
+            timeout_s=15.0,
+        )
 
     # A page kept open only to pump Playwright's connection while waiting.
     pump_context = browser.new_context()
@@ -442,13 +484,20 @@ def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
         workers_after = sum(map(_pool_worker, threading.enumerate()))
     finally:
         pump_context.close()
-    print(f"\nafter {VANISHING_PAGES} vanished clients: {len(after)} threads besides viser's pool "
-          f"({len(before)} before), pool {workers_before} → {workers_after} workers, "
-          f"viser client state {state}")
+    print(
+        f"\nafter {VANISHING_PAGES} vanished clients: {len(after)} threads besides viser's pool "
+        f"({len(before)} before), pool {workers_before} → {workers_after} workers, "
+        f"viser client state {state}"
+    )
     assert sorted(t.name for t in after - before) == []
     assert workers_after <= 32  # viser's pool is bounded (ThreadPoolExecutor(max_workers=32))
-    assert state == {"client_states": 0, "live_connections": 0, "broadcast_cursors": 0,
-                     "uploads": 0, "connected": 0}
+    assert state == {
+        "client_states": 0,
+        "live_connections": 0,
+        "broadcast_cursors": 0,
+        "uploads": 0,
+        "connected": 0,
+    }
     assert errors.lines() == []
     assert studio.sim.alive and studio.display.alive and served_ok(url)
     captured = capfd.readouterr()

@@ -24,6 +24,7 @@ from ..presets import (
     MAX_PRESET_BYTES,
     Preset,
     PresetError,
+    check_name,
     diff_params,
     dump_preset,
     list_presets,
@@ -141,9 +142,13 @@ class PresetsPanel:
         return self._gui_diff.content
 
     def load(self, name: str, client: viser.ClientHandle | None = None) -> Preset | None:
-        """Load preset `name` from the presets folder; on error keep everything and say why."""
+        """Load preset `name` from the presets folder; on error keep everything and say why.
+
+        `name` comes from a client: only a preset name (never a path) is accepted, so nothing
+        outside the presets folder can be read.
+        """
         try:
-            preset = load_preset(name, self._presets_dir)
+            preset = load_preset(check_name(name), self._presets_dir)
         except PresetError as err:
             self._error(str(err), client)
             return None

@@ -377,11 +377,8 @@ class _StrictLoader(yaml.SafeLoader):
 
 
 # YAML 1.2 floats: also `1e-3` and `1E5` (YAML 1.1 needs a dot: PyYAML reads `1e-3` as a string).
-_StrictLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)$"),
-    list("-+0123456789"),
-)
+_YAML12_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)$")
+_StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT, list("-+0123456789"))
 
 
 def _parse_yaml(data: str | bytes, source: str) -> Any:
@@ -811,13 +808,29 @@ class _Block(str):
 
 
 class _Dumper(yaml.SafeDumper):
-    """SafeDumper that writes `_FlowDict` in flow style and `_Block` as a literal block."""
+    """SafeDumper that writes `_FlowDict` in flow style and `_Block` as a literal block.
+
+    It resolves plain scalars as the loader does (the YAML 1.2 floats below), so a string the
+    loader would read as a number (a preset named `0E0`) is written quoted.
+    """
 
 
+# Line breaks YAML folds or normalises inside block and plain scalars (NEL, LS, PS, CR): a
+# string holding one is written double-quoted, where they are escaped and read back exactly.
+_OTHER_LINE_BREAKS = re.compile("[\r\x85\u2028\u2029]")
+
+
+def _block_style(text: str) -> str | None:
+    if _OTHER_LINE_BREAKS.search(text):
+        return '"'
+    return "|" if "\n" in text else None
+
+
+_Dumper.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT, list("-+0123456789"))
 _Dumper.add_representer(
     _Block,
     lambda dumper, data: dumper.represent_scalar(
-        "tag:yaml.org,2002:str", str(data), style="|" if "\n" in data else None
+        "tag:yaml.org,2002:str", str(data), style=_block_style(data)
     ),
 )
 

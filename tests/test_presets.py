@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from isp_studio import presets
@@ -150,6 +150,11 @@ def test_a_file_with_only_the_schema_version_is_the_default_preset(tmp_path: Pat
 
 @settings(max_examples=60, deadline=None)
 @given(valid_presets())
+# Found by this property: a name the loader reads as a YAML 1.2 float was written unquoted,
+# and NEL, LS, PS and CR in a description were folded by the block style.
+@example(Preset(name="0E0"))
+@example(Preset(name="1_0e-5", description="a\x85b"))
+@example(Preset(name="x", description="one\ntwo\u2028three\u2029four\r\n"))
 def test_dump_then_load_gives_back_the_same_preset(preset: Preset) -> None:
     loaded = preset_from_text(dump_preset(preset), "<test>")
     assert loaded == dataclasses.replace(preset, source="<test>")

@@ -28,18 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from .common import log, table
+from isp_studio.browser import CHROMIUM, CHROMIUM_ARGS, CONTROL_ID_JS, VIEWPORT
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from .common import log, table
 
 # Records (Date.now(), image index) for every src change of an <img>.
 _RECORD_IMAGES_JS = """
@@ -53,19 +44,6 @@ _RECORD_IMAGES_JS = """
     }
   });
   observer.observe(document.body, {attributes: true, attributeFilter: ["src"], subtree: true});
-}
-"""
-
-# The control id of a labelled parameter inside the folder whose title starts with `folder`.
-_CONTROL_ID_JS = """
-([text, folder]) => {
-  for (const label of document.querySelectorAll("label")) {
-    if (label.textContent.trim().replace(" •", "") !== text) continue;
-    const paper = label.closest(".mantine-Paper-root");
-    const title = paper && paper.firstElementChild ? paper.firstElementChild.textContent : "";
-    if (title.startsWith(folder)) return label.htmlFor;
-  }
-  return null;
 }
 """
 
@@ -164,7 +142,7 @@ def run(quick: bool = False) -> dict[str, Any]:
                 executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS
             )
             try:
-                page = browser.new_page(viewport={"width": 1600, "height": 1000})
+                page = browser.new_page(viewport=VIEWPORT)
                 page.goto(f"http://127.0.0.1:{server.get_port()}")
                 page.wait_for_selector("label", timeout=30_000)
                 page.evaluate(_RECORD_IMAGES_JS)
@@ -221,7 +199,7 @@ def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dic
 
 def _latency(page: Any, studio: Any, draws: _DrawLog, steps: int) -> dict[str, Any]:
     log(f"studio: {steps} slider steps")
-    control_id = page.evaluate(_CONTROL_ID_JS, ["alpha", "Hard constraint"])
+    control_id = page.evaluate(CONTROL_ID_JS, ["alpha", "Hard constraint"])
     if not control_id:
         raise RuntimeError("no 'alpha' slider in the 'Hard constraint' folder")
     slider = page.locator(f"[id='{control_id}'] [role=slider]")

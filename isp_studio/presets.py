@@ -87,7 +87,8 @@ SCHEMA_VERSION = 1
 #: Preset names (and so file stems in presets/): no slash, dot, space or NUL can get through.
 NAME_PATTERN = r"[A-Za-z0-9_-]{1,64}"
 
-#: Saves in this process take turns, so one can clear the stale temp files of killed ones.
+#: Saves in this process take turns, so one can clear the stale temp files of killed ones
+#: (temp files carry their process id: another process's are cleared once it is gone).
 _SAVE_LOCK = threading.Lock()
 _NAME_RE = re.compile(NAME_PATTERN)
 
@@ -887,7 +888,7 @@ def save_preset(
     """Write `preset` to `presets_dir/<name>.yaml` atomically and return the path.
 
     The text is validated by loading it back before anything is written. It goes to a hidden
-    temp file in the same folder (`.<name>.*.tmp`), is flushed and fsynced, renamed over the
+    temp file in the same folder (`.<name>.<pid>.*.tmp`), is flushed and fsynced, renamed over the
     target with `os.replace`, and the folder is fsynced. On any error the temp file is removed
     and the previous version of the preset is untouched; a killed process can at worst leave a
     hidden temp file, never a partial preset. A new file gets mode 0644, a replaced one keeps
@@ -917,11 +918,33 @@ def save_preset(
     except OSError:
         mode = 0o644
     with _SAVE_LOCK:
-        # Temp files of this preset left by a save that was killed: a running save in this
-        # process holds the lock, and a killed one never renames its file, so they are stale.
         for stale in presets_dir.glob(f".{name}.*.tmp"):
-            stale.unlink(missing_ok=True)
+            if _is_stale(stale):
+                stale.unlink(missing_ok=True)
         return _write_atomically(presets_dir, target, data, mode, name, source)
+
+
+def _is_stale(temp: Path) -> bool:
+    """Whether a temp file `.<name>.<pid>.<random>.tmp` belongs to no save in progress.
+
+    A save in this process holds `_SAVE_LOCK` while its file exists, so one of ours is stale;
+    another process's is stale once that process is gone (a killed save never renames its
+    file). A live other process's file is left alone: it may be mid-write.
+    """
+    parts = temp.name.split(".")
+    try:
+        pid = int(parts[2])
+    except (IndexError, ValueError):  # not written by this code
+        return True
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # alive, another user's
+        return False
+    return False
 
 
 def _write_atomically(
@@ -930,7 +953,9 @@ def _write_atomically(
     """Temp file, fsync, rename over `target`, fsync the folder (see `save_preset`)."""
     tmp_path: str | None = None
     try:
-        fd, tmp_path = tempfile.mkstemp(dir=presets_dir, prefix=f".{name}.", suffix=".tmp")
+        fd, tmp_path = tempfile.mkstemp(
+            dir=presets_dir, prefix=f".{name}.{os.getpid()}.", suffix=".tmp"
+        )
         with os.fdopen(fd, "wb") as file:
             file.write(data)
             file.flush()

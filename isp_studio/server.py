@@ -20,6 +20,7 @@ concerns (signals, printing), for tests that bring their own `viser.ViserServer(
 from __future__ import annotations
 
 import collections
+import ctypes
 import ipaddress
 import logging
 import math
@@ -33,7 +34,7 @@ from typing import Any
 
 import viser
 
-from . import sim2d
+from . import sim2d, viser_fixes
 from .isp.params import Params
 from .panels import (
     CommandQueue,
@@ -61,6 +62,9 @@ from .presets import PRESETS_DIR, Preset
 from .runtime import Session, Tick
 
 logger = logging.getLogger(__name__)
+
+# Before any studio creates its ViserServer (see viser_fixes).
+viser_fixes.install()
 
 #: The display draws at most this often. 30 Hz matches the sim's DT_S and the ~30 JPEG frames a
 #: second Chromium was measured to take at 640×480 (NOTES-stack.md).
@@ -326,6 +330,8 @@ class DisplayLoop:
         params: the parameter slot; watchers run when its version changes (also while paused).
         preparers: one per panel, called with each drawn `Published`, in order.
         params_watchers: called with the new parameters after every change.
+        housekeeping: called every iteration (at most `max_hz` times a second, also while
+            nothing is drawn), outside atomic(); here the `EchoReconciler`.
         max_hz: the frame-rate cap.
     """
 
@@ -337,9 +343,11 @@ class DisplayLoop:
         *,
         preparers: Sequence[Preparer],
         params_watchers: Sequence[ParamsWatcher],
+        housekeeping: Sequence[Callable[[], None]] = (),
         max_hz: float = DISPLAY_MAX_HZ,
     ) -> None:
         self._server = server
+        self._housekeeping = tuple(housekeeping)
         self._source = source
         self._params = params
         self._preparers = tuple(preparers)
@@ -415,6 +423,8 @@ class DisplayLoop:
     def _run(self) -> None:
         while not self._stop.is_set():
             view = self._source.take(timeout_s=self._period_s)
+            for chore in self._housekeeping:
+                self._guarded(chore)
             if view is None and self._params.version == self._params_version:
                 continue
             start = time.monotonic()
@@ -507,6 +517,8 @@ class Studio:
         self.profiles_panel = ProfilesPanel(gui, views, width_px=camera.width_px)
         self.curves_panel = CurvesPanel(gui, views, preset.params)
         server.on_client_connect(self.world_panel.on_connect)
+        # After every control exists: it watches all of them.
+        self.echoes = viser_fixes.EchoReconciler(server)
 
         self.display = DisplayLoop(
             server,
@@ -525,6 +537,7 @@ class Studio:
                 self.curves_panel.on_params,
                 self.world_panel.on_params,
             ),
+            housekeeping=(self.echoes.run_due, MemoryTrimmer()),
         )
 
     def _on_preset_loaded(self, preset: Preset) -> None:
@@ -553,6 +566,38 @@ class Studio:
         """Stop and join the sim and display threads (the viser server keeps running)."""
         self.sim.stop()
         self.display.stop()
+
+
+#: How often the studio hands freed heap memory back to the system [s] (see `MemoryTrimmer`).
+TRIM_PERIOD_S = 30.0
+
+
+class MemoryTrimmer:
+    """Calls glibc's `malloc_trim(0)` at most every `period_s` (a no-op without glibc).
+
+    The display and sim threads allocate and free megabytes of frame arrays every second;
+    glibc keeps freed memory in per-thread arenas, so the studio's resident size crept up by
+    ~20 MB over 10 minutes of soak although `tracemalloc` saw +1.5 MB of live Python objects
+    and 40 resets left one `Session` alive (docs/reliability.md). Trimming gives that memory
+    back; it costs ~1 ms.
+    """
+
+    def __init__(self, period_s: float = TRIM_PERIOD_S) -> None:
+        self._period_s = period_s
+        self._next_s = time.monotonic() + period_s
+        self.trims = 0
+        try:
+            self._trim: Callable[[int], int] | None = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):  # not glibc
+            self._trim = None
+
+    def __call__(self) -> None:
+        now = time.monotonic()
+        if self._trim is None or now < self._next_s:
+            return
+        self._next_s = now + self._period_s
+        self._trim(0)
+        self.trims += 1
 
 
 def quiet_websockets() -> None:

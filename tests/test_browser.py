@@ -16,6 +16,7 @@ from typing import Any
 import pytest
 import viser
 
+from isp_studio.browser import CHROMIUM, CHROMIUM_ARGS, CONTROL_ID_JS, COUNT_FRAMES_JS, VIEWPORT
 from isp_studio.isp.params import Params
 from isp_studio.panels import Step
 from isp_studio.presets import Preset, load_preset, save_preset
@@ -24,43 +25,6 @@ from isp_studio.server import Studio, quiet_websockets
 playwright_api = pytest.importorskip("playwright.sync_api")
 
 pytestmark = pytest.mark.browser
-
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
-
-# Counts the frames one <img> shows: viser swaps in a new blob URL per frame.
-_COUNT_FRAMES_JS = """
-(img) => {
-  window.__frames = 0;
-  let last = img.src;
-  const observer = new MutationObserver(() => {
-    if (img.src !== last) { last = img.src; window.__frames++; }
-  });
-  observer.observe(img, {attributes: true, attributeFilter: ["src"]});
-  window.__observer = observer;
-}
-"""
-
-# The control id of a labelled parameter inside the folder whose title starts with `folder`.
-_CONTROL_ID_JS = """
-([text, folder]) => {
-  for (const label of document.querySelectorAll("label")) {
-    if (label.textContent.trim().replace(" •", "") !== text) continue;
-    const paper = label.closest(".mantine-Paper-root");
-    const title = paper && paper.firstElementChild ? paper.firstElementChild.textContent : "";
-    if (title.startsWith(folder)) return label.htmlFor;
-  }
-  return null;
-}
-"""
 
 # Bytes of the <img> shown under the image label starting with `prefix`, as hex SHA-1.
 _IMAGE_HASH_JS = """
@@ -127,7 +91,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
             executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS
         )
         try:
-            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            page = browser.new_page(viewport=VIEWPORT)
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             page.wait_for_selector("label", timeout=30_000)
             _PAGE.append(page)
@@ -140,7 +104,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
 
 
 def _control_id(page: Any, text: str, folder: str) -> str:
-    control_id = page.evaluate(_CONTROL_ID_JS, [text, folder])
+    control_id = page.evaluate(CONTROL_ID_JS, [text, folder])
     assert control_id, f"no control labelled {text!r} in folder {folder!r}"
     return control_id
 
@@ -189,7 +153,7 @@ def test_views_render_and_keep_updating(live: dict[str, Any]) -> None:
     # The first seconds after loading are slow (software WebGL compiles its shaders): measure
     # the steady state.
     page.wait_for_timeout(3000)
-    image.evaluate(_COUNT_FRAMES_JS)
+    image.evaluate(COUNT_FRAMES_JS)
     _restart(page, studio)
     live_rate = _frames_per_s(page)
     # Freeze the 3-D view (its software rendering competes for the CPU) and count again.

@@ -43,7 +43,7 @@ import pytest
 import viser
 from viser import _messages as viser_messages
 
-from isp_studio import cli, server
+from isp_studio import cli, server, viser_fixes
 from isp_studio.isp.params import Params, declarations
 from isp_studio.panels import Reset, Step
 from isp_studio.presets import (
@@ -367,6 +367,27 @@ def test_sigkill_in_a_loop_while_saving_never_corrupts_loses_or_piles_up(tmp_pat
         assert sorted(p.name for p in folder.iterdir()) == sorted(["victim.yaml", *temps])
 
 
+def test_a_save_clears_dead_processes_temp_files_but_not_a_live_ones(tmp_path: Path) -> None:
+    # Two processes may save one preset at once (the studio, `import-ros --overwrite`): a save
+    # must not delete the other's temp file while it is being written.
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        dead_temp = tmp_path / f".mine.{dead.pid}.abc123.tmp"
+        live_temp = tmp_path / f".mine.{alive.pid}.def456.tmp"
+        own_temp = tmp_path / f".mine.{os.getpid()}.ghi789.tmp"  # no save of ours is running
+        old_format = tmp_path / ".mine.xyz.tmp"
+        other_preset = tmp_path / f".other.{dead.pid}.abc123.tmp"
+        for path in (dead_temp, live_temp, own_temp, old_format, other_preset):
+            path.write_text("partial")
+        save_preset(Preset(name="mine"), tmp_path)
+        assert _temp_files(tmp_path) == sorted([live_temp.name, other_preset.name])
+    finally:
+        alive.kill()
+        alive.wait()
+
+
 # ----------------------------------------------------------------------------------------------
 # Security: names, tags, sizes
 
@@ -584,6 +605,8 @@ class HostileClient:
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self._thread.start()
         self._ws: Any = None
+        #: The last value the server sent this client for each control (uuid → value).
+        self.values: dict[str, Any] = {}
         self._call(self._connect())
 
     def _call(self, coroutine: Any) -> Any:
@@ -616,9 +639,21 @@ class HostileClient:
     async def _drain_forever(self) -> None:
         try:
             while True:
-                await self._ws.recv()
+                self._record(await self._ws.recv())
         except Exception:  # closed
             return
+
+    def _record(self, data: bytes) -> None:
+        # viser's window: [8 B msgpack size][8 B compressed size][zstd msgpack][binary buffers].
+        import zstandard
+
+        compressed = int.from_bytes(data[8:16], "little")
+        inner = zstandard.ZstdDecompressor().decompress(
+            data[16 : 16 + compressed], max_output_size=int.from_bytes(data[:8], "little")
+        )
+        for message in msgspec.msgpack.decode(inner)["messages"]:
+            if message.get("type") == "GuiUpdateMessage" and "value" in message["updates"]:
+                self.values[message["uuid"]] = message["updates"]["value"]
 
     async def _send(self, message: Any) -> None:
         await self._ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
@@ -661,6 +696,93 @@ class HostileClient:
         self._loop.call_soon_threadsafe(self._loop.stop)
         self._thread.join(5)
         self._loop.close()
+
+
+def test_crossed_updates_from_two_clients_end_with_both_on_the_servers_value(
+    studio: Studio,
+) -> None:
+    # viser echoes a client's update to every client but the sender: two updates crossing in
+    # flight leave one client showing the other's value. The studio re-sends a control to
+    # everyone once it is quiet (viser_fixes.EchoReconciler).
+    alpha = studio.params_panel.controls["hard.alpha"]
+    uuid_ = alpha._impl.uuid
+    first, second = HostileClient(studio.server.get_port()), HostileClient(studio.server.get_port())
+    try:
+        wait_until(lambda: len(studio.server.get_clients()) == 2)
+        sent_before = studio.echoes.sent
+        for value in (31.0, 32.0, 33.0):
+            first.set(alpha, value)
+            second.set(alpha, value + 10.0)
+        wait_until(lambda: studio.echoes.sent > sent_before and studio.echoes.pending == 0)
+        final = studio.params.get().hard.alpha
+        assert final in (33.0, 43.0) and alpha.value == final
+        wait_until(lambda: first.values.get(uuid_) == final and second.values.get(uuid_) == final)
+    finally:
+        first.close()
+        second.close()
+
+
+def test_every_control_is_re_sent_to_every_client_while_nobody_moves_it(
+    studio: Studio, hostile: HostileClient
+) -> None:
+    # The browser's one throttle for all controls can drop a page's update to one control
+    # when it moves another within 50 ms: the page shows a value the server never got. The
+    # sweep re-sends every quiet control, so such a page falls back to the value in effect.
+    controls = studio.params_panel.controls
+    wanted = {
+        controls[path]._impl.uuid: controls[path].value
+        for path in ("hard.alpha", "soft.beta", "camera.hfov_deg")
+    }
+    sweeps = studio.echoes.sweeps
+    wait_until(
+        lambda: all(hostile.values.get(uuid) == value for uuid, value in wanted.items()),
+        timeout_s=3 * viser_fixes.SWEEP_S,
+    )
+    assert studio.echoes.sweeps > sweeps
+
+
+def test_viser_fixes_apply_to_this_viser() -> None:
+    viser_server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        assert viser_fixes.installed_on(viser_server)
+    finally:
+        viser_server.stop()
+
+
+def test_a_loop_safe_event_set_from_another_thread_wakes_waiters_on_the_loop_only() -> None:
+    loop = asyncio.new_event_loop()
+    try:
+        event = viser_fixes.LoopSafeEvent(loop)
+        waiter = loop.create_task(event.wait())
+        loop.run_until_complete(asyncio.sleep(0))  # the waiter is parked on the event
+        setter = threading.Thread(target=event.set)
+        setter.start()
+        setter.join()
+        # asyncio.Event.set() would have completed the waiter's future here, from the setter
+        # thread, while the loop may be touching the same deque.
+        assert not event.is_set() and not waiter.done()
+        loop.run_until_complete(asyncio.wait_for(waiter, timeout=5))
+        assert event.is_set() and waiter.result() is True
+        event.clear()
+        loop.run_until_complete(_set_on_loop(event))  # on its loop it is a plain set()
+        assert event.is_set()
+    finally:
+        loop.close()
+    event.set()  # a closed loop: nothing to wake, no error
+
+
+def test_the_memory_trimmer_trims_once_a_period() -> None:
+    trimmer = server.MemoryTrimmer(period_s=0.2)
+    trimmer()
+    assert trimmer.trims == 0  # not before the first period is over
+    time.sleep(0.25)
+    trimmer()
+    trimmer()
+    assert trimmer.trims == 1
+
+
+async def _set_on_loop(event: asyncio.Event) -> None:
+    event.set()
 
 
 @pytest.fixture

@@ -22,7 +22,13 @@ view frozen and 9–17 times with it moving. Hence:
 - the scene is redrawn at most `max_hz` times a second (the "3D view [Hz]" control, default
   `SCENE_MAX_HZ`; 0 freezes it between runs) while the sim runs;
 - nothing casts or receives shadows: the shadow pass roughly doubled the render cost (camera
-  images ~9 → ~17 frames/s when it was turned off).
+  images ~9 → ~17 frames/s when it was turned off);
+- no environment map (image-based lighting): without it a 3-D frame costs ~30 % less (the page's
+  animation frames went 8.4 → 12.8 a second, idle box); a hemisphere light replaces it;
+- the default rate is 2 Hz. Each update keeps the canvas rendering for 250 ms, so at 10 Hz the
+  page rendered the scene continuously at ~9 frames/s (~110 ms a frame in software WebGL) and
+  the camera images reached it 17 times a second; at 2 Hz they reach it ~25 times (idle box,
+  `python -m benchmarks --only studio`). With a GPU, raise it to 10.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ from . import render
 from .commands import Published
 
 #: The 3-D scene is redrawn at most this often by default (positions, trail).
-SCENE_MAX_HZ = 10.0
+SCENE_MAX_HZ = 2.0
 #: Upper end of the "3D view [Hz]" control.
 SCENE_HZ_LIMIT = 10.0
 #: The trail is subsampled to at most this many segments.
@@ -169,6 +175,16 @@ class WorldPanel:
         self._scene = server.scene
         self._scene.set_up_direction("+z")
         self._scene.configure_default_lights(cast_shadow=False)
+        # No image-based lighting (see the module docstring); a hemisphere light keeps the
+        # sides of the boxes readable instead.
+        self._scene.configure_environment_map(None)
+        self._scene.add_light_hemisphere(
+            "/lights/sky",
+            sky_color=(255, 255, 255),
+            ground_color=(120, 120, 120),
+            intensity=1.0,
+            position=(0.0, 0.0, 1.0),  # three.js points a hemisphere light along its position
+        )
         self._run_key: tuple[object, ...] | None = None
         self._scenario: str | None = None
         self._last_draw_s = -math.inf

@@ -1,0 +1,171 @@
+"""Three fixes for viser 1.1 that the studio's load test found, kept in one place.
+
+1. **Waking the sender from other threads.** `AsyncMessageBuffer.push` calls
+   `asyncio.Event.set()` on its `message_event` directly from whichever thread queued the
+   message (the display thread, viser's callback pool), and again through
+   `call_soon_threadsafe`. `asyncio.Event` is not thread-safe: the direct call walks the
+   event's waiters while the event loop adds or removes one, and under load it raised
+   `RuntimeError: deque mutated during iteration` in the display thread, which then dropped
+   the rest of that frame's updates. `install()` gives every buffer an event whose `set()`
+   from a foreign thread is handed to the loop instead (the direct call only served
+   synchronous readers, and viser has none).
+
+2. **Crossed slider echoes.** When a client moves a control, viser echoes the new value to
+   every client *except the sender*. Two clients whose updates cross in flight therefore end
+   apart: the server keeps the update it processed last, and the client that sent it receives
+   the other client's (earlier) value and shows that. `broadcast_value()` sends a control's
+   current value to every client, the sender included; `EchoReconciler` calls it for a control
+   once the clients have left it alone for `QUIET_S`, so every page ends on the server's value
+   without fighting a drag in progress.
+
+3. **Lost updates.** The browser sends GUI updates through one 50 ms throttle shared by *all*
+   controls, keeping only the latest message: a page that moves β and then α within 50 ms
+   never sends β, and goes on showing a β the server never received (the 5-page load test
+   ended with one page on a stale β in 2 of 4 runs). The server cannot know, so
+   `EchoReconciler` also re-sends every control nobody is moving every `SWEEP_S`: such a page
+   falls back to the value in effect within two seconds.
+
+All three touch viser internals (`viser.infra`, the server's websocket interface), which is why
+pyproject.toml bounds viser below 1.2; `tests/test_reliability.py` checks that they still
+apply.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from typing import Any
+
+import viser
+from viser import _messages
+from viser.infra import _async_message_buffer
+
+
+class LoopSafeEvent(asyncio.Event):
+    """An `asyncio.Event` that may be `set()` from any thread: off the loop, it defers to it."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        super().__init__()
+        self._owner_loop = loop
+
+    def set(self) -> None:
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is self._owner_loop:
+            super().set()
+            return
+        try:
+            self._owner_loop.call_soon_threadsafe(super().set)
+        except RuntimeError:  # the loop is closed: nobody waits any more
+            pass
+
+
+_original_init = _async_message_buffer.AsyncMessageBuffer.__init__
+
+
+def _init_with_safe_event(self: Any, *args: Any, **kwargs: Any) -> None:
+    _original_init(self, *args, **kwargs)
+    self.message_event = LoopSafeEvent(self.event_loop)
+
+
+def install() -> None:
+    """Make every `AsyncMessageBuffer` created from now on use a `LoopSafeEvent` (idempotent).
+
+    Called when `isp_studio.server` is imported, i.e. before any studio's `ViserServer` exists.
+    """
+    _async_message_buffer.AsyncMessageBuffer.__init__ = _init_with_safe_event  # type: ignore[method-assign]
+
+
+def installed_on(server: viser.ViserServer) -> bool:
+    """Whether `server`'s broadcast buffer has the fix (it was created after `install()`)."""
+    buffer = server._websock_server._broadcast_buffer
+    return isinstance(buffer.message_event, LoopSafeEvent)
+
+
+def broadcast_value(handle: viser.GuiInputHandle[Any]) -> None:
+    """Send `handle`'s current value to every client, the one that last set it included."""
+    state = handle._impl
+    state.gui_api._websock_interface.queue_message(
+        _messages.GuiUpdateMessage(state.uuid, {"value": state.value})
+    )
+
+
+#: A control the clients stopped moving is re-sent to every client this long after their last
+#: update [s]: longer than the client's 50 ms send throttle, so a drag in progress is left alone.
+QUIET_S = 0.3
+#: Every control that no client moved in the last `QUIET_S` is re-sent this often [s] (see 3.
+#: in the module docstring). ~60 small GUI-only messages; a page ignores an unchanged value.
+SWEEP_S = 2.0
+
+
+class EchoReconciler:
+    """Keeps every page showing the server's value of every input control.
+
+    Args:
+        server: whose input controls (all of them existing now, buttons excluded) to watch.
+        quiet_s: a control moved by a client is re-sent this long after the last move.
+        sweep_s: every control left alone for `quiet_s` is re-sent this often.
+
+    `run_due()` does the sending; the studio's display thread calls it every iteration.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        *,
+        quiet_s: float = QUIET_S,
+        sweep_s: float = SWEEP_S,
+    ) -> None:
+        self._quiet_s = quiet_s
+        self._sweep_s = sweep_s
+        self._lock = threading.Lock()
+        self._handles: list[viser.GuiInputHandle[Any]] = [
+            handle
+            for handle in list(server.gui._gui_input_handle_from_uuid.values())
+            if not handle._impl.is_button
+        ]
+        self._last_move_s: dict[str, float] = {}  # uuid → the clients' last update
+        self._due: set[str] = set()  # moved and not re-sent since
+        self._next_sweep_s = time.monotonic() + sweep_s
+        self.sent = 0
+        self.sweeps = 0
+        for handle in self._handles:
+            handle.on_update(self._mark)
+
+    def _mark(self, event: viser.GuiEvent) -> None:
+        if event.client_id is None:  # set by the server: viser already sent it to everyone
+            return
+        uuid = event.target._impl.uuid
+        with self._lock:
+            self._last_move_s[uuid] = time.monotonic()
+            self._due.add(uuid)
+
+    @property
+    def pending(self) -> int:
+        """Controls moved by a client and not re-sent since."""
+        with self._lock:
+            return len(self._due)
+
+    def run_due(self) -> None:
+        """Re-send the controls that are due: quiet after a move, or all quiet ones per sweep."""
+        now = time.monotonic()
+        sweep = now >= self._next_sweep_s
+        if sweep:
+            self._next_sweep_s = now + self._sweep_s
+            self.sweeps += 1
+        resend: list[viser.GuiInputHandle[Any]] = []
+        with self._lock:
+            for handle in self._handles:
+                uuid = handle._impl.uuid
+                quiet = now - self._last_move_s.get(uuid, -math.inf) >= self._quiet_s
+                if quiet and (sweep or uuid in self._due):
+                    self._due.discard(uuid)
+                    resend.append(handle)
+        for handle in resend:
+            if not handle._impl.removed:
+                broadcast_value(handle)
+                self.sent += 1

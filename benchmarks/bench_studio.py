@@ -1,7 +1,9 @@
 """Benchmark 4: the studio in a real headless Chromium at 640×480 with every view.
 
 An in-process `Studio` on a `viser.ViserServer(port=0)` runs a scenario in real time; Debian's
-Chromium, driven by Playwright, shows it. Two numbers:
+Chromium, driven by Playwright, shows it. Measured twice (`CASES`): as the studio starts, and
+with the 3-D view frozen, which shows what the browser's software WebGL costs the image views on
+a machine without a GPU. Two numbers each:
 
 - frames per second delivered: every `src` change of an `<img>` in the page is counted by a
   MutationObserver over a fixed wall-clock window; the rate of each image (one per view tab)
@@ -119,23 +121,37 @@ def _wait(page: Any, predicate: Any, timeout_s: float = 30.0) -> Any:
         page.wait_for_timeout(5)
 
 
+#: The cases measured: the studio as it starts, and with the 3-D view frozen (what the browser's
+#: software WebGL costs the image views on a machine without a GPU).
+CASES = (("3-D view at its default rate", None), ("3-D view frozen", 0.0))
+
+
 def run(quick: bool = False) -> dict[str, Any]:
+    window_s = 5.0 if quick else 15.0
+    steps = 10 if quick else 40
+    cases = []
+    for name, scene_hz in CASES:
+        log(f"studio: {name}")
+        cases.append({"case": name} | _measure(scene_hz, window_s, steps))
+    return {"scenario": "crowd", "size": "640x480", "window_s": window_s, "cases": cases}
+
+
+def _measure(scene_hz: float | None, window_s: float, steps: int) -> dict[str, Any]:
     import viser
     from playwright.sync_api import sync_playwright
 
     from isp_studio.presets import Preset
     from isp_studio.server import Studio, quiet_websockets
 
-    window_s = 5.0 if quick else 15.0
-    steps = 10 if quick else 40
-    scenario = "crowd"
     quiet_websockets()
     with contextlib.redirect_stdout(sys.stderr):  # viser prints its start-up box regardless
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    studio = Studio(server, preset=Preset(name="default"), scenario=scenario, playing=True)
+    studio = Studio(server, preset=Preset(name="default"), scenario="crowd", playing=True)
+    if scene_hz is not None:
+        studio.world_panel.max_hz = scene_hz
     draws = _DrawLog(studio.display)
     studio.start()
-    result: dict[str, Any] = {"scenario": scenario, "size": "640x480", "window_s": window_s}
+    result: dict[str, Any] = {"scene_hz": studio.world_panel.max_hz}
     try:
         with sync_playwright() as playwright:
             browser = playwright.chromium.launch(
@@ -254,12 +270,11 @@ def _one_step(page: Any, studio: Any, draws: _DrawLog, key: str) -> tuple[float,
 def report(result: dict[str, Any]) -> str:
     if "skipped" in result:
         return f"Studio: skipped ({result['skipped']})"
-    if "slider_to_image_ms_p50" not in result:
-        return f"Studio: incomplete ({result.get('error', 'no result')}); partial: {result}"
     header = [
+        "case",
+        "3-D Hz",
         "images updating",
         "frames/s in the page",
-        "max",
         "server frames/s",
         "draw ms",
         "sim ticks/s",
@@ -269,22 +284,29 @@ def report(result: dict[str, Any]) -> str:
         "p95 ms",
         "slider→params p50 ms",
     ]
-    rows = [
-        [
-            result["images"],
-            result["image_fps_median"],
-            result["image_fps_max"],
-            result["server_frames_per_s"],
-            result["display_draw_ms_median"],
-            result["sim_ticks_per_s"],
-            result["server_cpu_cores"],
-            result["browser_cpu_cores"],
-            result["slider_to_image_ms_p50"],
-            result["slider_to_image_ms_p95"],
-            result["slider_to_params_ms_p50"],
-        ]
-    ]
-    return (
+    rows, notes = [], []
+    for case in result["cases"]:
+        if "slider_to_image_ms_p50" not in case:
+            notes.append(f"{case['case']}: incomplete ({case.get('error', 'no result')})")
+            continue
+        rows.append(
+            [
+                case["case"],
+                case["scene_hz"],
+                case["images"],
+                case["image_fps_median"],
+                case["server_frames_per_s"],
+                case["display_draw_ms_median"],
+                case["sim_ticks_per_s"],
+                case["server_cpu_cores"],
+                case["browser_cpu_cores"],
+                case["slider_to_image_ms_p50"],
+                case["slider_to_image_ms_p95"],
+                case["slider_to_params_ms_p50"],
+            ]
+        )
+    text = (
         f"Studio in Chromium ({result['scenario']}, {result['size']}, all views, "
         f"{result['window_s']:g} s window):\n" + table(header, rows)
     )
+    return "\n".join([text, *notes])

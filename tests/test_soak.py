@@ -98,6 +98,12 @@ def live() -> Iterator[Live]:
         yield running
 
 
+def say(capfd: pytest.CaptureFixture[str], text: str) -> None:
+    """Print the measured numbers past the capture (the test reads stderr for tracebacks)."""
+    with capfd.disabled():
+        print(text, flush=True)
+
+
 def slider_ids(page: Any) -> list[str]:
     ids = [
         pump(page, lambda t=text, f=folder: page.evaluate(CONTROL_ID_JS, [t, f]))
@@ -149,10 +155,11 @@ def test_five_pages_moving_sliders_at_once_end_on_the_same_values(
                 disagreement = None
             except TimeoutError:
                 disagreement = f"server {server_values(studio)}, pages {final}"
-        print(
+        say(
+            capfd,
             f"\n{PAGES} pages pressed {sum(moves)} keys in {LOAD_S:.0f} s "
             f"({sum(moves) / LOAD_S:.0f}/s); the server saw {len(seen)} distinct (α, β); "
-            f"{studio.display.frames - ticks_before} frames drawn; final {final}"
+            f"{studio.display.frames - ticks_before} frames drawn; final {final}",
         )
         assert min(moves) >= MIN_PRESSES, moves  # they really moved
         assert len(seen) > 10
@@ -186,13 +193,14 @@ def test_one_page_for_a_minute_keeps_memory_and_frame_rate(
     finally:
         context.close()
     summary = summarize(samples, warmup_s=WARMUP_S, window_s=WINDOW_S)
-    print(
+    say(
+        capfd,
         f"\nsoak {SOAK_S:.0f} s: RSS {summary['rss_warm_mb']:.1f} MB after the {WARMUP_S:.0f} s "
         f"warm-up → {summary['rss_end_mb']:.1f} MB at the end (growth "
         f"{summary['rss_growth_mb']:+.1f} MB, max {summary['rss_max_mb']:.1f}); frames/s "
         f"{summary['fps_first']:.1f} in the first {WINDOW_S:.0f} s after warm-up, "
         f"{summary['fps_last']:.1f} in the last {WINDOW_S:.0f} s (ratio "
-        f"{summary['fps_ratio']:.2f}); {live.keeper.restarts} runs restarted so far"
+        f"{summary['fps_ratio']:.2f}); {live.keeper.restarts} runs restarted so far",
     )
     assert summary["errors"] == []
     assert summary["fps_first"] > 1.0, "the page received almost no frames"
@@ -260,10 +268,11 @@ def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
         workers_after = sum(map(_pool_worker, threading.enumerate()))
     finally:
         pump_context.close()
-    print(
+    say(
+        capfd,
         f"\nafter {VANISHING_PAGES} vanished clients: {len(after)} threads besides viser's pool "
         f"({len(before)} before), pool {workers_before} → {workers_after} workers, "
-        f"viser client state {state}"
+        f"viser client state {state}",
     )
     assert sorted(t.name for t in after - before) == []
     assert workers_after <= 32  # viser's pool is bounded (ThreadPoolExecutor(max_workers=32))

@@ -247,6 +247,15 @@ class WorldPanel:
         )
         self.on_params(params)
 
+    @property
+    def max_hz(self) -> float:
+        """The "3D view [Hz]" control's value (0: frozen while the sim runs)."""
+        return float(self._gui_rate.value)
+
+    @max_hz.setter
+    def max_hz(self, value: float) -> None:
+        self._gui_rate.value = float(min(max(value, 0.0), SCENE_HZ_LIMIT))
+
     # -- clients ---------------------------------------------------------------------------
 
     def on_connect(self, client: viser.ClientHandle) -> None:
@@ -290,7 +299,7 @@ class WorldPanel:
         new_run = run_key != self._run_key
         now = time.monotonic()
         # Throttle only while running; a paused sim's last state must be drawn.
-        max_hz = float(self._gui_rate.value)
+        max_hz = self.max_hz
         if (
             not new_run
             and status.playing

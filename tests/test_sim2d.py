@@ -3,18 +3,23 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+import pymunk
+import pymunk.batch
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
 from isp_studio import sim2d
 from isp_studio.isp.camera import PinholeCamera
 from isp_studio.isp.frame import Frame
-from isp_studio.isp.params import Params
+from isp_studio.isp.params import CameraParams, Params
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PARAMS = Params()
@@ -425,6 +430,319 @@ def test_trail_is_bounded() -> None:
     trail = world.snapshot().trail_xy
     assert trail.shape == (sim2d.TRAIL_MAX_POINTS, 2)
     assert trail[-1] == pytest.approx(world.ego_xy)
+
+
+# ----------------------------------------------------------------------------------------------
+# The vectorised ray caster and `true_ttc_s` against the pymunk code they replaced.
+
+#: Cameras compared: the two benchmark sizes and the widest field of view the studio allows.
+REFERENCE_CAMERAS = {
+    "320x240": dataclasses.replace(CAMERA, width_px=320, height_px=240),
+    "640x480": dataclasses.replace(CAMERA, width_px=640, height_px=480),
+    "320x240-170deg": dataclasses.replace(CAMERA, width_px=320, height_px=240, hfov_deg=170.0),
+}
+#: A column may differ from pymunk's only at a tie; at most this fraction of all columns.
+MAX_TIE_FRACTION = 1e-3
+
+
+def _pymunk_ray(world: sim2d.World, angle_rad: float, length_m: float) -> tuple[int, float]:
+    """(label, alpha) of pymunk's first hit along one ray from the ego centre; (0, inf) if none."""
+    ex, ey = world.ego_xy
+    end = (ex + length_m * math.cos(angle_rad), ey + length_m * math.sin(angle_rad))
+    hit = world._space.segment_query_first((ex, ey), end, 0.0, world._camera_filter)
+    if hit is None:
+        return 0, math.inf
+    return world._label_of_shape[hit.shape], hit.alpha
+
+
+def _pymunk_columns(world: sim2d.World, rig: sim2d._CameraRig) -> tuple[np.ndarray, np.ndarray]:
+    """The renderer's former ray loop: one `segment_query_first` per column (the reference)."""
+    ex, ey = world.ego_xy
+    angles = world._angle_rad + rig.bearings_rad
+    ends_x = (ex + rig.ray_length_m * np.cos(angles)).tolist()
+    ends_y = (ey + rig.ray_length_m * np.sin(angles)).tolist()
+    column_labels = [0] * len(ends_x)
+    column_alpha = [math.inf] * len(ends_x)
+    query = world._space.segment_query_first
+    for col in range(len(ends_x)):
+        hit = query((ex, ey), (ends_x[col], ends_y[col]), 0.0, world._camera_filter)
+        if hit is not None:
+            column_labels[col] = world._label_of_shape[hit.shape]
+            column_alpha[col] = hit.alpha
+    return np.asarray(column_labels, dtype=np.uint16), np.asarray(column_alpha)
+
+
+def _is_tie(world: sim2d.World, rig: sim2d._CameraRig, col: int, label: int, alpha: float) -> bool:
+    """Whether (label, alpha) is pymunk's answer for column `col` at a tie: another shape at the
+    same distance, or the answer for the ray turned by a hair (a ray grazing an outline)."""
+    ref_label, ref_alpha = _pymunk_ray(
+        world, world._angle_rad + rig.bearings_rad[col], rig.ray_length_m[col]
+    )
+    if label != ref_label and alpha == pytest.approx(ref_alpha, rel=1e-9, abs=1e-12):
+        return True
+    for turn_rad in (-1e-7, 1e-7):
+        near_label, near_alpha = _pymunk_ray(
+            world, world._angle_rad + rig.bearings_rad[col] + turn_rad, rig.ray_length_m[col]
+        )
+        if near_label == label and (
+            near_alpha == alpha or near_alpha == pytest.approx(alpha, rel=1e-4)
+        ):
+            return True
+    return False
+
+
+def _paint_like_before(
+    world: sim2d.World, camera: CameraParams, labels_col: np.ndarray, alpha_col: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, dict[int, float]]:
+    """The renderer's former painting of per-column hits: row centres compared as floats."""
+    cam = PinholeCamera.from_hfov(camera.width_px, camera.height_px, camera.hfov_deg)
+    heights = np.zeros(max(world.objects, default=0) + 1)
+    for label, info in world.objects.items():
+        heights[label] = info.height_m
+    hit = labels_col > 0
+    depth_col = np.maximum(alpha_col * camera.max_range_m, sim2d.MIN_DEPTH_M)
+    mount_m = camera.mount_height_m
+    v_top = np.where(
+        hit, cam.cy_px - cam.fx_px * (heights[labels_col] - mount_m) / depth_col, np.inf
+    )
+    v_bot = np.where(hit, cam.cy_px + cam.fx_px * mount_m / depth_col, -np.inf)
+    centres = (np.arange(cam.height_px) + 0.5)[:, None]
+    covered = (centres >= v_top) & (centres <= v_bot)
+    labels = np.where(covered, labels_col, 0).astype(np.uint16)
+    depth_m = np.where(covered, depth_col.astype(np.float32), np.float32(np.inf))
+    first_row, last_row = np.ceil(v_top - 0.5), np.floor(v_bot - 0.5)
+    visible = hit & (np.maximum(first_row, 0) <= np.minimum(last_row, cam.height_px - 1))
+    return labels, depth_m, world._true_tau(labels_col[visible], depth_col[visible])
+
+
+def _assert_render_matches_pymunk(world: sim2d.World, camera: CameraParams) -> tuple[int, int]:
+    """Compare `render(camera)` with the pymunk ray loop and the former painting.
+
+    Returns:
+        (columns compared, columns that differ at a tie). Every other column must have the same
+        label and an alpha within 1e-6 relative, and the images must agree there.
+    """
+    rig = world._camera_rig(camera)
+    labels_col, alpha_col = world._cast_columns(rig)
+    ref_labels_col, ref_alpha_col = _pymunk_columns(world, rig)
+    labels, depth_m, tau = world.render(camera)
+    ref_labels, ref_depth_m, ref_tau = _paint_like_before(
+        world, camera, ref_labels_col, ref_alpha_col
+    )
+    assert labels.dtype == np.uint16 and depth_m.dtype == np.float32
+
+    same = (labels_col == ref_labels_col) & (
+        (alpha_col == ref_alpha_col) | np.isclose(alpha_col, ref_alpha_col, rtol=1e-6, atol=0.0)
+    )
+    ties = np.flatnonzero(~same)
+    for col in ties.tolist():
+        assert _is_tie(world, rig, col, int(labels_col[col]), float(alpha_col[col])), (
+            f"column {col}: {labels_col[col]} at alpha {alpha_col[col]!r}, pymunk "
+            f"{ref_labels_col[col]} at {ref_alpha_col[col]!r}"
+        )
+    np.testing.assert_array_equal(labels[:, same], ref_labels[:, same])
+    np.testing.assert_allclose(depth_m[:, same], ref_depth_m[:, same], rtol=1e-6)
+    if ties.size == 0:
+        assert tau.keys() == ref_tau.keys()
+        for label, tau_s in tau.items():
+            assert tau_s == pytest.approx(ref_tau[label], rel=1e-6)
+    return labels_col.size, ties.size
+
+
+def _pymunk_true_ttc_s(world: sim2d.World) -> float:
+    """`World.true_ttc_s` as it was before its agents were read in one batch (the reference)."""
+    ex, ey = world.ego_xy
+    r_e = world.ego_radius_m
+    fx, fy = math.cos(world._angle_rad), math.sin(world._angle_rad)
+    vx, vy = world.speed_mps * fx, world.speed_mps * fy
+    horizon_s = sim2d.TTC_HORIZON_S
+    best_s = math.inf
+    if world.speed_mps > 0.0:
+        end = (ex + vx * horizon_s, ey + vy * horizon_s)
+        hit = world._space.segment_query_first((ex, ey), end, r_e, world._static_filter)
+        if hit is not None:
+            best_s = hit.alpha * horizon_s
+    if not world._agents:
+        return best_s
+    margin_m = (
+        sim2d.AGENT_SPEED_BOUND_FACTOR * world._max_agent_speed_mps * horizon_s
+        + world._max_agent_extent_m
+        + r_e
+    )
+    bb = pymunk.BB(
+        min(ex, ex + vx * horizon_s) - margin_m,
+        min(ey, ey + vy * horizon_s) - margin_m,
+        max(ex, ex + vx * horizon_s) + margin_m,
+        max(ey, ey + vy * horizon_s) + margin_m,
+    )
+    people_xy: list[tuple[float, float]] = []
+    people_vel: list[tuple[float, float]] = []
+    for shape in world._space.bb_query(bb, world._agent_filter):
+        agent = world._agent_of_shape[shape]
+        avx, avy = agent.body.velocity
+        if agent.kind == "person":
+            people_xy.append(tuple(agent.body.position))
+            people_vel.append((avx, avy))
+            continue
+        rel_end = (ex + (vx - avx) * horizon_s, ey + (vy - avy) * horizon_s)
+        hit = shape.segment_query((ex, ey), rel_end, r_e)
+        if hit is not None:
+            best_s = min(best_s, hit.alpha * horizon_s)
+    if people_xy:
+        rel_xy = np.asarray(people_xy) - (ex, ey)
+        rel_vel = np.asarray(people_vel) - (vx, vy)
+        t_s = sim2d._circle_contact_time_s(
+            rel_xy, rel_vel, np.full(len(people_xy), sim2d.PERSON_RADIUS_M + r_e)
+        )
+        t_min = float(t_s.min())
+        if t_min <= horizon_s:
+            best_s = min(best_s, t_min)
+    return best_s
+
+
+def _place_ego(world: sim2d.World, x_m: float, y_m: float, heading_rad: float) -> None:
+    """Move the ego's pose as the camera and `true_ttc_s` read it (the pymunk body stays)."""
+    world._x_m, world._y_m, world._angle_rad = x_m, y_m, heading_rad
+
+
+@pytest.mark.parametrize("camera_name", sorted(REFERENCE_CAMERAS))
+@pytest.mark.parametrize("scenario", sim2d.SCENARIOS)
+def test_render_matches_the_pymunk_ray_loop(scenario: str, camera_name: str) -> None:
+    camera = REFERENCE_CAMERAS[camera_name]
+    columns = ties = 0
+    for seed in (0, 1, 2):
+        world = sim2d.make_world(scenario, seed=seed, params=PARAMS)
+        rng = np.random.default_rng(seed)
+        for step in range(120):
+            # Random commands: the ego wanders (into obstacles too) and the agents move.
+            world.step(float(rng.uniform(-0.6, 0.6)), float(rng.uniform(-0.3, 1.0)))
+            if step % 12 == 0:
+                compared, tied = _assert_render_matches_pymunk(world, camera)
+                columns, ties = columns + compared, ties + tied
+    assert ties <= MAX_TIE_FRACTION * columns
+
+
+def test_render_matches_the_pymunk_ray_loop_among_1000_agents() -> None:
+    world = sim2d.make_world("crowd", seed=0, params=PARAMS, agents=1000)
+    rng = np.random.default_rng(0)
+    columns = ties = 0
+    for step in range(90):
+        world.step(float(rng.uniform(-0.4, 0.4)), 1.0)
+        if step % 15 == 0:
+            for camera in REFERENCE_CAMERAS.values():
+                compared, tied = _assert_render_matches_pymunk(world, camera)
+                columns, ties = columns + compared, ties + tied
+    # Far more agents than the camera can see: the culled ones must not matter.
+    assert ties <= MAX_TIE_FRACTION * columns
+
+
+def test_pair_blocks_hold_every_pair_once_and_stay_bounded() -> None:
+    start, stop = np.array([0, 5, 3, 0]), np.array([4, 5, 10, 2])
+    pairs = [pair for block in sim2d._pair_blocks(start, stop) for pair in zip(*block, strict=True)]
+    assert [(int(k), int(c)) for k, c in pairs] == [
+        (k, c) for k in range(4) for c in range(start[k], stop[k])
+    ]
+    start, stop = np.zeros(600, dtype=np.intp), np.full(600, 640)
+    blocks = list(sim2d._pair_blocks(start, stop))
+    assert len(blocks) > 1 and all(len(shape) <= sim2d._MAX_RAY_PAIRS for shape, _ in blocks)
+    shape = np.concatenate([shape for shape, _ in blocks])
+    column = np.concatenate([column for _, column in blocks])
+    np.testing.assert_array_equal(shape, np.repeat(np.arange(600), 640))
+    np.testing.assert_array_equal(column, np.tile(np.arange(640), 600))
+
+
+def test_render_matches_pymunk_when_the_pairs_fill_several_blocks() -> None:
+    # 300 walls across the whole view within range: 300 x 640 (wall, column) pairs.
+    world = sim2d.World.empty(PARAMS, 0)
+    for x_m in np.linspace(5.0, 59.0, 300).tolist():
+        world.add_wall((x_m, -500.0), (x_m, 500.0 + x_m))
+    world.add_agent((4.0, 1.0), kind="car", script="constant", speed_mps=0.0, heading_rad=0.3)
+    camera = REFERENCE_CAMERAS["640x480"]
+    assert 300 * camera.width_px > sim2d._MAX_RAY_PAIRS
+    _, tied = _assert_render_matches_pymunk(world, camera)
+    assert tied == 0
+
+
+def test_agent_states_follow_the_bodies_whatever_their_order_in_pymunk() -> None:
+    world = sim2d.make_world("crossing", seed=0, params=PARAMS)
+    _run(world, 60, accel=1.0)
+    first = world._agents[0]
+    world._space.remove(first.body, first.shape)
+    world._space.add(first.body, first.shape)
+    buffer = pymunk.batch.Buffer()
+    pymunk.batch.get_space_bodies(world._space, pymunk.batch.BodyFields.BODY_ID, buffer)
+    body_ids = np.frombuffer(buffer.int_buf(), dtype=np.uintp).tolist()
+    assert body_ids != [world._ego_body.id, *(a.body.id for a in world._agents)]
+    states = world._agent_states(world._camera_rig(CAMERA).shapes)
+    expected = [(*a.body.position, a.body.angle, *a.body.velocity) for a in world._agents]
+    np.testing.assert_array_equal(states, expected)
+
+
+@functools.cache
+def _posed_world(scenario: str) -> sim2d.World:
+    """A scenario world a few seconds in (agents moving), shared by the random-pose tests."""
+    world = sim2d.make_world(scenario, seed=5, params=PARAMS, agents=40)
+    for _ in range(90):
+        world.step(0.1, 1.0)
+    return world
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    scenario=st.sampled_from(["crossing", "slalom", "crowd", "cul_de_sac", "head_on"]),
+    x_m=st.floats(-5.0, 50.0),
+    y_m=st.floats(-12.0, 12.0),
+    heading_rad=st.floats(-math.pi, math.pi),
+    hfov_deg=st.floats(10.0, 170.0),
+    width_px=st.sampled_from([16, 320, 640]),
+)
+@example(scenario="slalom", x_m=12.0, y_m=0.0, heading_rad=0.3, hfov_deg=90.0, width_px=320)
+@example(scenario="cul_de_sac", x_m=28.0, y_m=0.0, heading_rad=0.0, hfov_deg=90.0, width_px=320)
+@example(scenario="cul_de_sac", x_m=28.05, y_m=4.0, heading_rad=2.0, hfov_deg=170.0, width_px=16)
+@example(scenario="cul_de_sac", x_m=10.0, y_m=4.05, heading_rad=0.0, hfov_deg=60.0, width_px=640)
+def test_render_matches_the_pymunk_ray_loop_at_random_poses(
+    scenario: str,
+    x_m: float,
+    y_m: float,
+    heading_rad: float,
+    hfov_deg: float,
+    width_px: int,
+) -> None:
+    world = _posed_world(scenario)
+    if scenario == "slalom" and (x_m, y_m) == (12.0, 0.0):
+        # Inside the first obstacle: every column sees it at once.
+        x_m, y_m = world.snapshot().circle_centers_xy[0]
+    _place_ego(world, x_m, y_m, heading_rad)
+    camera = dataclasses.replace(CAMERA, width_px=width_px, height_px=48, hfov_deg=hfov_deg)
+    compared, tied = _assert_render_matches_pymunk(world, camera)
+    assert tied <= max(1, MAX_TIE_FRACTION * compared)
+
+
+@pytest.mark.parametrize("scenario", sim2d.SCENARIOS)
+def test_true_ttc_matches_the_pymunk_implementation(scenario: str) -> None:
+    for seed in (0, 1, 2):
+        world = sim2d.make_world(scenario, seed=seed, params=PARAMS)
+        rng = np.random.default_rng(seed)
+        for _ in range(240):
+            world.step(float(rng.uniform(-0.6, 0.6)), float(rng.uniform(-0.3, 1.0)))
+            assert world.true_ttc_s() == _pymunk_true_ttc_s(world)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    scenario=st.sampled_from(["crossing", "crowd", "head_on"]),
+    x_m=st.floats(-5.0, 50.0),
+    y_m=st.floats(-12.0, 12.0),
+    heading_rad=st.floats(-math.pi, math.pi),
+    speed_mps=st.floats(0.0, 8.0),
+)
+def test_true_ttc_matches_the_pymunk_implementation_at_random_poses(
+    scenario: str, x_m: float, y_m: float, heading_rad: float, speed_mps: float
+) -> None:
+    world = _posed_world(scenario)
+    _place_ego(world, x_m, y_m, heading_rad)
+    world._speed_mps = speed_mps
+    assert world.true_ttc_s() == _pymunk_true_ttc_s(world)
 
 
 # ----------------------------------------------------------------------------------------------

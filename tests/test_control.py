@@ -27,17 +27,38 @@ ACCEL = ShapeParams(translation=0.0, range_min=-1.0, range_max=1.0, alpha=1.0, b
 SOFT = ShapeParams(translation=0.0, range_min=-50.0, range_max=50.0, alpha=0.2, beta=1.0)
 
 
-def decide(field: np.ndarray, *, theta_d: float = 0.0, a_d: float = 0.0, inertia: float = 0.0,
-           erosion_px: int = 1, control_set_gain: float = 0.0, k_p: float = 1.0,
-           guidance_gain: float = 1.0):
+def decide(
+    field: np.ndarray,
+    *,
+    theta_d: float = 0.0,
+    a_d: float = 0.0,
+    inertia: float = 0.0,
+    erosion_px: int = 1,
+    control_set_gain: float = 0.0,
+    k_p: float = 1.0,
+    guidance_gain: float = 1.0,
+):
     """Run both algorithms on a whole (H, W) field used as the band."""
     height, width = field.shape
     camera = PinholeCamera.from_hfov(width, height, 90.0)
-    cset = control_set(field, np.zeros_like(field), k_p=k_p, k_d=0.0, accel_shape=ACCEL,
-                       erosion_width_px=erosion_px)
-    decision = sd_control(cset, camera=camera, desired_bearing_rad=theta_d, desired_accel=a_d,
-                          soft_shape=SOFT, guidance_gain=guidance_gain,
-                          control_set_gain=control_set_gain, inertia=inertia)
+    cset = control_set(
+        field,
+        np.zeros_like(field),
+        k_p=k_p,
+        k_d=0.0,
+        accel_shape=ACCEL,
+        erosion_width_px=erosion_px,
+    )
+    decision = sd_control(
+        cset,
+        camera=camera,
+        desired_bearing_rad=theta_d,
+        desired_accel=a_d,
+        soft_shape=SOFT,
+        guidance_gain=guidance_gain,
+        control_set_gain=control_set_gain,
+        inertia=inertia,
+    )
     return camera, cset, decision
 
 
@@ -219,8 +240,12 @@ class TestWidenHazards:
 
         profile = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
         rate = np.array([0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
-        hazards = Hazards(potential=np.array([-2.0, NEG]), rate=np.array([0.25, 0.0]),
-                          first_col=np.array([1.0, 4.5]), last_col=np.array([2.0, 5.0]))
+        hazards = Hazards(
+            potential=np.array([-2.0, NEG]),
+            rate=np.array([0.25, 0.0]),
+            first_col=np.array([1.0, 4.5]),
+            last_col=np.array([2.0, 5.0]),
+        )
         p, r = widen_hazards(profile, rate, hazards)
         assert p.tolist() == [0.0, -2.0, -2.0, 0.0, 0.0, NEG]
         assert r.tolist() == [0.0, 0.25, 0.25, 0.0, 0.0, 0.0]
@@ -228,10 +253,15 @@ class TestWidenHazards:
     def test_weights_apply_to_the_painted_values(self):
         from isp_studio.isp.control import Hazards, widen_hazards
 
-        hazards = Hazards(potential=np.array([-2.0]), rate=np.array([1.0]),
-                          first_col=np.array([0.0]), last_col=np.array([1.0]))
-        p, r = widen_hazards(np.zeros(3), np.zeros(3), hazards,
-                             column_weights=np.array([0.5, 1.0, 2.0]))
+        hazards = Hazards(
+            potential=np.array([-2.0]),
+            rate=np.array([1.0]),
+            first_col=np.array([0.0]),
+            last_col=np.array([1.0]),
+        )
+        p, r = widen_hazards(
+            np.zeros(3), np.zeros(3), hazards, column_weights=np.array([0.5, 1.0, 2.0])
+        )
         assert p.tolist() == [-1.0, -2.0, 0.0]
         assert r.tolist() == [0.5, 1.0, 0.0]
 
@@ -241,3 +271,74 @@ class TestWidenHazards:
         empty = Hazards(np.empty(0), np.empty(0), np.empty(0), np.empty(0))
         p, r = widen_hazards(np.array([0.0, -1.0]), np.array([0.0, 1.0]), empty)
         assert p.tolist() == [0.0, -1.0] and r.tolist() == [0.0, 1.0]
+
+
+def dense_widen_hazards(potential, rate, hazards, column_weights=None):
+    """`widen_hazards` by its definition: an (N, W) table of painted values, argmin per column."""
+    cols = np.arange(potential.shape[0], dtype=np.float64)
+    covers = (cols >= hazards.first_col[:, None]) & (cols <= hazards.last_col[:, None])
+    painted = np.where(covers, hazards.potential[:, None], np.inf)
+    if column_weights is not None:
+        painted = painted * column_weights
+    source = np.argmin(painted, axis=0)
+    lowest = painted[source, np.arange(potential.shape[0])]
+    lower = lowest < potential
+    rates = hazards.rate[source]
+    if column_weights is not None:
+        rates = rates * column_weights
+    return (
+        np.where(lower, lowest, potential).astype(potential.dtype, copy=False),
+        np.where(lower, np.where(np.isneginf(lowest), 0.0, rates), rate).astype(
+            rate.dtype, copy=False
+        ),
+    )
+
+
+_HAZARD_VALUES = st.one_of(
+    st.sampled_from([NEG, np.inf, np.nan, 0.0, -0.0, -1.0, -2.0, -1e-300, -1e30]),
+    st.floats(-100.0, 0.0, width=32),
+)
+_COLUMN_ENDS = st.one_of(
+    st.sampled_from([np.nan, NEG, np.inf]),
+    st.floats(-5.0, 45.0),
+    st.integers(-5, 45).map(float),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data(), width=st.integers(1, 40), count=st.integers(1, 8))
+def test_widen_hazards_equals_the_dense_table(data, width, count):
+    """Bit for bit, ±0 and the first hazard on ties included, with and without weights."""
+    from isp_studio.isp.control import Hazards, widen_hazards
+
+    dtype = data.draw(st.sampled_from([np.float32, np.float64]))
+    profile = data.draw(
+        hnp.arrays(
+            dtype,
+            width,
+            elements=st.one_of(
+                st.sampled_from([NEG, 0.0, -0.0, -1.0]), st.floats(-50.0, 0.0, width=32)
+            ),
+        )
+    )
+    rate = data.draw(hnp.arrays(dtype, width, elements=st.floats(-5.0, 5.0, width=32)))
+    hazards = Hazards(
+        potential=data.draw(hnp.arrays(np.float64, count, elements=_HAZARD_VALUES)),
+        rate=data.draw(hnp.arrays(np.float64, count, elements=st.floats(-5.0, 5.0))),
+        first_col=data.draw(hnp.arrays(np.float64, count, elements=_COLUMN_ENDS)),
+        last_col=data.draw(hnp.arrays(np.float64, count, elements=_COLUMN_ENDS)),
+    )
+    weights = data.draw(
+        st.one_of(
+            st.none(),
+            hnp.arrays(np.float64, width, elements=st.floats(0.01, 1.0)),
+            st.just(np.full(width, 0.5)),
+        )
+    )
+    # A hazard below float32's range on a float32 profile overflows in the final cast, in both.
+    with np.errstate(over="ignore"):
+        expected = dense_widen_hazards(profile, rate, hazards, weights)
+        actual = widen_hazards(profile, rate, hazards, column_weights=weights)
+    for got, want in zip(actual, expected, strict=True):
+        assert got.dtype == want.dtype
+        assert got.tobytes() == want.tobytes(), (got, want)

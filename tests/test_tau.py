@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from isp_studio.isp.tau import (
@@ -465,3 +465,137 @@ def test_any_rectangle_measures_exactly(top, left, rows, cols):
     assert scales.width_px[1] == pytest.approx(cols, abs=1e-9)
     assert scales.touches_top[1] == (top == 0)
     assert scales.touches_left[1] == (left == 0)
+
+
+# The least-squares fit equals its masked-sum formulation bit for bit --------------------------
+
+
+def masked_sum_tau(s: np.ndarray, dt_s: float, degree) -> np.ndarray:
+    """`tau_from_scale_history` as first written: every sum a masked sum over the window, the
+    parabola's normal equations assembled entry by entry. The optimised fit must give the same
+    bits: the "auto" F statistic lands exactly on its threshold for pixel-quantised histories,
+    so any other rounding changes which model is used."""
+    from isp_studio.isp.tau import CURVATURE_F_CRITICAL, RECENT_FRAMES
+
+    n_frames, n_labels = s.shape
+    tau = np.full(n_labels, np.nan)
+    valid = ~np.isnan(s)
+    n_valid = valid.sum(axis=0)
+    fit = valid[-1] & (n_valid >= 2)
+    if n_frames < 2 or not fit.any():
+        return tau
+    valid = valid[:, fit]
+    n = n_valid[fit].astype(np.float64)
+    q = 1.0 / np.where(valid, s[:, fit], 1.0)
+    q_now = q[-1]
+    t = (np.arange(n_frames, dtype=np.float64) - (n_frames - 1))[:, np.newaxis]
+    t_mean = np.where(valid, t, 0.0).sum(axis=0) / n
+    t_dev = np.where(valid, t - t_mean, 0.0)
+    dq = np.where(valid, q - q_now, 0.0)
+    slope = (t_dev * dq).sum(axis=0) / (t_dev * t_dev).sum(axis=0)
+    intercept = q_now + (dq.sum(axis=0) / n - slope * t_mean)
+    changed = np.zeros(n.shape, dtype=bool)
+    quadratic = n >= (3 if degree == 2 else 4)
+    if degree in (2, "auto") and quadratic.any():
+        dq_q, valid_q = dq[:, quadratic], valid[:, quadratic]
+        w = valid_q.astype(np.float64)
+        powers = [np.where(valid_q, t**k, 0.0).sum(axis=0) for k in range(5)]
+        normal = np.empty((dq_q.shape[1], 3, 3))
+        for i in range(3):
+            for j in range(3):
+                normal[:, i, j] = powers[i + j]
+        rhs = np.stack([(w * t**k * dq_q).sum(axis=0) for k in range(3)], axis=1)
+        a2, b2, c2 = np.linalg.solve(normal, rhs[..., np.newaxis])[..., 0].T
+        use = np.ones(a2.shape, dtype=bool)
+        if degree == "auto":
+            a1 = intercept[quadratic] - q_now[quadratic]
+            rss1 = (np.where(valid_q, dq_q - a1 - slope[quadratic] * t, 0.0) ** 2).sum(0)
+            fit2 = a2 + b2 * t + c2 * t * t
+            rss2 = (np.where(valid_q, dq_q - fit2, 0.0) ** 2).sum(0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                f_stat = np.where(rss2 > 0, (rss1 - rss2) * (n[quadratic] - 3.0) / rss2, np.inf)
+            use = np.where(rss1 > 0, f_stat > CURVATURE_F_CRITICAL, False)
+        chosen = np.flatnonzero(quadratic)[use]
+        slope[chosen] = b2[use]
+        intercept[chosen] = q_now[chosen] + a2[use]
+        if degree == "auto":
+            r = np.where(valid_q, dq_q - np.where(use, fit2, a1 + slope[quadratic] * t), 0.0)
+            m = valid_q.sum(axis=0)
+            recent = valid_q & (t > -RECENT_FRAMES)
+            m_recent = recent.sum(axis=0)
+            dof = m - np.where(use, 3.0, 2.0)
+            ok = (m_recent >= 3) & (dof > 0) & (m > m_recent)
+            sigma = np.sqrt((r * r).sum(axis=0) / np.where(ok, dof, 1.0))
+            mean_recent = np.where(recent, r, 0.0).sum(axis=0) / np.maximum(m_recent, 1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                z = np.abs(mean_recent) * np.sqrt(m_recent) / sigma
+            changed[quadratic] = ok & (sigma > 0) & (z > 1.5)
+    tau_fit = np.full(slope.shape, np.inf)
+    with np.errstate(over="ignore"):
+        np.divide(-intercept * dt_s, slope, out=tau_fit, where=slope != 0.0)
+    tau_fit[(slope < 0.0) & (intercept <= 0.0)] = 0.0
+    if degree == "auto" and n_frames > RECENT_FRAMES and changed.any():
+        tau_fit[changed] = masked_sum_tau(s[-RECENT_FRAMES:, fit][:, changed], dt_s, 1)
+    tau[fit] = tau_fit
+    return tau
+
+
+@st.composite
+def scale_histories(draw):
+    """(K, L) windows: approaches, pixel-quantised steps (two levels), constant scales, huge or
+    tiny magnitudes, gaps, labels with only 2 or 3 samples."""
+    n_frames = draw(st.integers(2, 120))
+    columns = []
+    for _ in range(draw(st.integers(1, 6))):
+        kind = draw(st.sampled_from(["approach", "steps", "constant", "noise"]))
+        start = draw(st.sampled_from([1e-300, 1e-5, 3.0, 15.0, 1e5, 1e300]))
+        t = np.arange(n_frames, dtype=np.float64)
+        if kind == "approach":
+            rate = draw(st.floats(-0.02, 0.05)) / n_frames
+            accel = draw(st.floats(-0.5, 0.5)) / n_frames**2
+            column = start / np.maximum(1.0 - rate * t - accel * t * t, 1e-3)
+        elif kind == "steps":
+            split = draw(st.integers(0, n_frames))
+            column = np.where(t < split, start, start * draw(st.floats(1.0, 1.01)))
+        elif kind == "constant":
+            column = np.full(n_frames, start)
+        else:
+            seed = draw(st.integers(0, 2**32 - 1))
+            column = start * (1.0 + 0.01 * np.random.default_rng(seed).normal(size=n_frames))
+        column = np.clip(column, 1e-300, 1e300)
+        gaps = draw(st.sampled_from(["none", "random", "few"]))
+        if gaps == "random":
+            seed = draw(st.integers(0, 2**32 - 1))
+            column[np.random.default_rng(seed).random(n_frames) < 0.3] = np.nan
+        elif gaps == "few":  # only the newest 2 or 3 samples (or fewer frames)
+            column[: -draw(st.integers(2, 3))] = np.nan
+        if draw(st.booleans()):
+            column[-1] = abs(column[-1]) if np.isfinite(column[-1]) else start
+        columns.append(column)
+    return np.stack(columns, axis=1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(scales=scale_histories(), degree=st.sampled_from([1, 2, "auto"]))
+def test_tau_fit_equals_the_masked_sum_formulation(scales, degree):
+    # Scales near 1e-300 overflow the squared residuals of either formulation (a warning the
+    # fit does not yet suppress); the bits must still agree.
+    with np.errstate(over="ignore", invalid="ignore"):
+        expected = masked_sum_tau(scales, 0.05, degree)
+        actual = tau_from_scale_history(scales, 0.05, degree=degree)
+    assert actual.dtype == expected.dtype
+    assert actual.tobytes() == expected.tobytes(), (actual, expected)
+
+
+def test_tau_fit_reproduces_an_exact_f_statistic_tie():
+    """A two-level history (8 + 2 frames) whose F statistic is 10 up to rounding: the rounding
+    of the masked sums decides line (τ 329 s) or parabola (86 s), and must not change."""
+    steps = np.array([20.821900833603245] * 8 + [20.843654414782474] * 2)
+    scales = np.full((60, 3), np.nan)
+    scales[-10:, 0] = steps
+    scales[-10:, 1] = steps
+    scales[-10:, 2] = steps * 1.5
+    expected = masked_sum_tau(scales, 1.0 / 30.0, "auto")
+    assert tau_from_scale_history(scales, 1.0 / 30.0, degree="auto").tobytes() == (
+        expected.tobytes()
+    )

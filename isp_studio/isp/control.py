@@ -234,22 +234,45 @@ def widen_hazards(
     """The profile with every hazard painted over its columns, where it is lower (min).
 
     out[i] = min(potential[i], min over hazards h covering i of w_i·p_h), with the rate of
-    the value taken, so (p, ṗ) stay paired. Cost O(N·W) for N hazards, at most the number
-    of labels in the band.
+    the value taken (of the first such hazard on ties), so (p, ṗ) stay paired. Hazard h covers
+    the columns i with first_col[h] <= i <= last_col[h] (none where either is NaN).
+
+    Cost O(N + C) for N hazards covering C (hazard, column) pairs in all: a dense (N, W) table
+    cost O(N·W) and grew with the objects in view.
     """
     if hazards.potential.size == 0:
         return potential, rate
-    cols = np.arange(potential.shape[0], dtype=np.float64)
-    covers = (cols >= hazards.first_col[:, None]) & (cols <= hazards.last_col[:, None])
-    painted = np.where(covers, hazards.potential[:, None], np.inf)
+    width = potential.shape[0]
+    # The integer columns of each hazard, inside the image: ceil(first_col)..floor(last_col).
+    first = np.clip(np.ceil(hazards.first_col), 0, width)
+    last = np.clip(np.floor(hazards.last_col), -1, width - 1)
+    covering = np.flatnonzero(first <= last)  # NaN ends compare False: no columns
+    counts = (last[covering] - first[covering] + 1.0).astype(np.intp)
+    # One entry per (hazard, covered column), hazard after hazard, columns ascending.
+    hazard = np.repeat(covering, counts)
+    starts = np.cumsum(counts) - counts  # the first entry of each hazard
+    col = np.arange(hazard.size) + np.repeat(first[covering].astype(np.intp) - starts, counts)
+    painted = hazards.potential[hazard]
     if column_weights is not None:
-        painted = painted * column_weights  # inf·w and -inf·w keep their sign: w > 0
-    source = np.argmin(painted, axis=0)
-    lowest = painted[source, np.arange(potential.shape[0])]
-    lower = lowest < potential
-    rates = hazards.rate[source]
+        painted = painted * column_weights[col]  # inf·w and -inf·w keep their sign: w > 0
+    lowest = np.full(width, np.inf)
+    with np.errstate(invalid="ignore"):  # ufunc.at flags a NaN potential; the min keeps it
+        np.minimum.at(lowest, col, painted)
+    # The first hazard attaining each column's minimum (a dense argmin's rule) gives the value
+    # (of its sign, for ±0) and the rate. None where the minimum is NaN: the profile stays.
+    n_hazards = hazards.potential.size
+    source = np.full(width, n_hazards)
+    ties = painted == lowest[col]
+    np.minimum.at(source, col[ties], hazard[ties])
+    lowest = np.full(width, np.inf)
+    rates = np.zeros(width)
+    covered = source < n_hazards
+    lowest[covered] = hazards.potential[source[covered]]
+    rates[covered] = hazards.rate[source[covered]]
     if column_weights is not None:
+        lowest = lowest * column_weights
         rates = rates * column_weights
+    lower = lowest < potential
     return (
         np.where(lower, lowest, potential).astype(potential.dtype, copy=False),
         np.where(lower, np.where(np.isneginf(lowest), 0.0, rates), rate).astype(

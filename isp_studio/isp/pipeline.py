@@ -47,10 +47,10 @@ from .frame import Frame
 from .params import Params, ShapeSection
 from .tau import (
     LabelScales,
+    _fit_tau,
     _LabelRuns,
     _measure_label_runs,
     braking_adequate,
-    tau_from_scale_history,
     tau_rate,
 )
 from .transforms import ShapeParams, hard_constraint
@@ -196,7 +196,9 @@ def estimate_tau(
 
     history = np.concatenate([state.scale_history[1:], scale[None, :]], axis=0)
     tau = np.full(size, np.inf)
-    fitted = tau_from_scale_history(history[:, measured], dt_s, degree=degree)
+    # `tau_from_scale_history` without its input checks, which cost as much as the line fit:
+    # the history holds NaN or heights sqrt(12·var + 1) >= 1, and `_check_frame` checked dt_s.
+    fitted = _fit_tau(history[:, measured], float(dt_s), degree)
     tau[measured] = fitted
 
     first_seen = measured & np.isnan(tau)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
+from functools import lru_cache
 from typing import Literal
 
 import cv2
@@ -176,13 +177,17 @@ def tau_from_scale_history(
     if s.ndim != 2:
         raise ValueError(f"scales must be a (K, L) array, got shape {s.shape}")
     _check_scale("scales", s, allow_nan=True)
+    if s.shape[0] >= 2 and degree not in (1, 2, "auto"):
+        raise ValueError(f"degree must be 1, 2 or 'auto', got {degree!r}")
+    return _fit_tau(s, dt, degree)
+
+
+def _fit_tau(s: np.ndarray, dt: float, degree: Literal[1, 2, "auto"]) -> np.ndarray:
+    """`tau_from_scale_history` on checked inputs (its recursion skips the checks)."""
     n_frames, n_labels = s.shape
     tau = np.full(n_labels, np.nan)
     if n_frames < 2:
         return tau
-
-    if degree not in (1, 2, "auto"):
-        raise ValueError(f"degree must be 1, 2 or 'auto', got {degree!r}")
     valid = ~np.isnan(s)
     n_valid = valid.sum(axis=0)
     fit = valid[-1] & (n_valid >= 2)
@@ -190,13 +195,18 @@ def tau_from_scale_history(
         return tau
     # Work on the fittable labels only; every reduction below is a masked sum over axis 0.
     valid = valid[:, fit]
-    n = n_valid[fit].astype(np.float64)
     q = 1.0 / np.where(valid, s[:, fit], 1.0)
     q_now = q[-1]
     # Frame index relative to now (K-1 -> 0). Using frames, not seconds, keeps t integral so
     # the mean sample time is exact for gap-free windows; Δt rescales at the end.
-    t = (np.arange(n_frames, dtype=np.float64) - (n_frames - 1))[:, np.newaxis]
-    t_mean = np.where(valid, t, 0.0).sum(axis=0) / n
+    powers = _frame_powers(n_frames)
+    t = powers[1][:, np.newaxis]
+    # Σ t^k over each label's valid frames, k = 0..4, in one product. The terms are integers
+    # and so are their partial sums (below 2**53 for any window up to 120 frames), so these
+    # are exact in any order of summation: the same bits as masked sums.
+    moments = powers @ valid
+    n = moments[0]
+    t_mean = moments[1] / n
     t_dev = np.where(valid, t - t_mean, 0.0)
     dq = np.where(valid, q - q_now, 0.0)  # exactly 0 for an unchanged scale
     s_tt = (t_dev * t_dev).sum(axis=0)  # > 0: at least two distinct frames
@@ -208,7 +218,7 @@ def tau_from_scale_history(
         quadratic = n >= (3 if degree == 2 else 4)
         if quadratic.any():
             dq_q, valid_q = dq[:, quadratic], valid[:, quadratic]
-            a2, b2, c2 = _parabola(t, dq_q, valid_q)
+            a2, b2, c2 = _parabola(powers, moments[:, quadratic], dq_q)
             if degree == "auto":
                 # Keep the line unless the curvature is significant (F-test, one extra
                 # parameter): the parabola's extra freedom costs about 4x the noise.
@@ -228,7 +238,7 @@ def tau_from_scale_history(
             if degree == "auto":
                 fitted = np.where(use, fit2, a1 + slope[quadratic] * t)
                 changed[quadratic] = _regime_changed(
-                    dq_q - fitted, valid_q, t, params=np.where(use, 3.0, 2.0)
+                    dq_q - fitted, valid_q, n[quadratic], params=np.where(use, 3.0, 2.0)
                 )
 
     tau_fit = np.full(slope.shape, np.inf)
@@ -239,51 +249,65 @@ def tau_from_scale_history(
     if degree == "auto" and n_frames > RECENT_FRAMES and changed.any():
         # The newest samples left the fitted curve (the ego braked or set off): the window
         # mixes two regimes, so fit the line to the recent frames alone.
-        recent = tau_from_scale_history(s[-RECENT_FRAMES:, fit][:, changed], dt_s, degree=1)
-        tau_fit[changed] = recent
+        tau_fit[changed] = _fit_tau(s[-RECENT_FRAMES:, fit][:, changed], dt, 1)
     tau[fit] = tau_fit
     return tau
 
 
 def _regime_changed(
-    residual: np.ndarray, valid: np.ndarray, t: np.ndarray, *, params: np.ndarray
+    residual: np.ndarray, valid: np.ndarray, n: np.ndarray, *, params: np.ndarray
 ) -> np.ndarray:
     """Per column: do the newest RECENT_FRAMES residuals sit off the fit as a group?
 
-    z = |mean recent residual| · sqrt(count) / σ, σ from all residuals with `params`
-    parameters fitted; True where z > REGIME_Z_CRITICAL.
+    z = |mean recent residual| · sqrt(count) / σ, σ from all `n` valid residuals with
+    `params` parameters fitted; True where z > REGIME_Z_CRITICAL.
     """
     r = np.where(valid, residual, 0.0)
-    n = valid.sum(axis=0)
-    recent = valid & (t > -RECENT_FRAMES)
-    n_recent = recent.sum(axis=0)
+    n_recent = valid[-RECENT_FRAMES:].sum(axis=0)  # the newest rows: t > -RECENT_FRAMES
     dof = n - params
     ok = (n_recent >= 3) & (dof > 0) & (n > n_recent)
     sigma = np.sqrt((r * r).sum(axis=0) / np.where(ok, dof, 1.0))
-    mean_recent = np.where(recent, r, 0.0).sum(axis=0) / np.maximum(n_recent, 1)
+    mean_recent = r[-RECENT_FRAMES:].sum(axis=0) / np.maximum(n_recent, 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.abs(mean_recent) * np.sqrt(n_recent) / sigma
     return ok & (sigma > 0) & (z > REGIME_Z_CRITICAL)
 
 
+@lru_cache(maxsize=8)
+def _frame_powers(n_frames: int) -> np.ndarray:
+    """(5, K) t**k for k = 0..4, t the frame index relative to now (K-1 -> 0); read-only."""
+    t = np.arange(n_frames, dtype=np.float64) - (n_frames - 1)
+    powers = np.stack([t**k for k in range(5)])
+    powers.flags.writeable = False
+    return powers
+
+
 def _parabola(
-    t: np.ndarray, dq: np.ndarray, valid: np.ndarray
+    powers: np.ndarray, moments: np.ndarray, dq: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per column, the least-squares parabola dq = a + b·t + c·t² over the valid rows.
 
-    Returns (a, b, c); a is the value at t = 0 (now), b the slope there. Solved from the 3×3
-    normal equations of every label at once; t is in frames, 0 at the current frame.
+    `powers` is `_frame_powers(K)`, `moments` (5, L) the sums Σ t^k (k = 0..4) over each
+    column's valid frames, `dq` (K, L) the data, 0 where not valid. Returns (a, b, c); a is
+    the value at t = 0 (now), b the slope there. Solved from the 3×3 normal equations of every
+    label at once; t is in frames, 0 at the current frame.
+
+    Why not a closed form (Cramer's rule): the "auto" F statistic lands *exactly* on
+    CURVATURE_F_CRITICAL for common pixel-quantised histories (two scale levels, e.g. 8 + 2
+    frames), so the last bit of the fit decides line or parabola, and τ then differs by a
+    factor of 4. Any other rounding of the solve changes closed-loop runs; this keeps the
+    solve's inputs, hence its output, bit-identical to the masked-sum formulation and only
+    removes the bookkeeping around it.
     """
-    w = valid.astype(np.float64)
-    powers = [np.where(valid, t**k, 0.0).sum(axis=0) for k in range(5)]  # Σ t^k, k = 0..4
-    normal = np.empty((dq.shape[1], 3, 3))
-    for i in range(3):
-        for j in range(3):
-            normal[:, i, j] = powers[i + j]
-    rhs = np.stack([(w * t**k * dq).sum(axis=0) for k in range(3)], axis=1)
+    normal = moments[_HANKEL].transpose(2, 0, 1)  # N[i, j] = Σ t^(i+j), (L, 3, 3)
+    rhs = (powers[:3, :, np.newaxis] * dq).sum(axis=1)  # Σ t^k·dq, k = 0..2, (3, L)
     # Frames are distinct, so three valid samples make the system regular.
-    coeffs = np.linalg.solve(normal, rhs[..., np.newaxis])[..., 0]
+    coeffs = np.linalg.solve(normal, rhs.T[..., np.newaxis])[..., 0]
     return coeffs[:, 0], coeffs[:, 1], coeffs[:, 2]
+
+
+#: Indices of the parabola's normal matrix into the moments Σ t^k: entry (i, j) is k = i + j.
+_HANKEL = np.add.outer(np.arange(3), np.arange(3))
 
 
 def tau_rate(tau: ArrayLike, prev_tau: ArrayLike, dt_s: float) -> np.ndarray | np.float64:

@@ -299,7 +299,9 @@ def _broadcast(
     Scalars are computed as 1-element arrays (ufuncs would turn 0-d results into immutable
     scalars) and turned back into scalars by `_finish`.
     """
-    v, v_rate = np.broadcast_arrays(_as_float64(value, "value"), _finite_or_zero(rate))
+    v, v_rate = _as_float64(value, "value"), _finite_or_zero(rate)
+    if v.shape != v_rate.shape:  # broadcast_arrays costs more than C_h on the pipeline's labels
+        v, v_rate = np.broadcast_arrays(v, v_rate)
     if v.ndim == 0:
         return v.reshape(1), v_rate.reshape(1), True
     return v, v_rate, False

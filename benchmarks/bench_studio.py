@@ -9,10 +9,11 @@ a machine without a GPU. Two numbers each:
   MutationObserver over a fixed wall-clock window; the rate of each image (one per view tab)
   and their median are reported.
 - slider-to-image latency: the hard-constraint α slider is moved one step with the keyboard
-  (time t0, taken just before the key press); the server's display loop records the end of every
-  frame it draws and which α that frame's tick used; the latency is the time from t0 until the
-  page's first image update after the end of the first frame drawn with the new α. Python's
-  `time.time()` and the page's `Date.now()` read the same system clock.
+  (time t0: the page's `Date.now()` when its keydown listener sees the key); the server's
+  display loop records the end of every frame it draws and which α that frame's tick used; the
+  latency is the time from t0 until the page's first image update after the end of the first
+  frame drawn with the new α. Python's `time.time()` and the page's `Date.now()` read the same
+  system clock. Also reported: from t0 to the server accepting the new value.
 
 Never `playwright install`: /usr/bin/chromium is used (NOTES-stack.md). The browser is closed
 before the server stops (viser's stop() waits ~6 s while a client is connected).
@@ -220,12 +221,14 @@ def _latency(page: Any, studio: Any, draws: _DrawLog, steps: int) -> dict[str, A
         raise RuntimeError("no 'alpha' slider in the 'Hard constraint' folder")
     slider = page.locator(f"[id='{control_id}'] [role=slider]")
     slider.focus()
+    page.evaluate(_RECORD_KEYS_JS)
+    updates = _UpdateLog(studio.params)
     latencies, to_params = [], []
     rng = random.Random(0)
     for i in range(steps):
         page.wait_for_timeout(rng.uniform(100, 300))  # sample every phase of the 30 Hz loops
         params_s, image_s = _one_step(
-            page, studio, draws, "ArrowRight" if i % 2 == 0 else "ArrowLeft"
+            page, studio, draws, updates, "ArrowRight" if i % 2 == 0 else "ArrowLeft"
         )
         to_params.append(params_s)
         latencies.append(image_s)
@@ -239,8 +242,39 @@ def _latency(page: Any, studio: Any, draws: _DrawLog, steps: int) -> dict[str, A
     }
 
 
-def _one_step(page: Any, studio: Any, draws: _DrawLog, key: str) -> tuple[float, float]:
-    """Press `key` on the focused slider; (seconds to the params snapshot, to the image)."""
+# Records Date.now() of every key event as the page receives it (capture phase, before React).
+_RECORD_KEYS_JS = """
+() => {
+  window.__keyTimes = [];
+  document.addEventListener("keydown", () => window.__keyTimes.push(Date.now()), {capture: true});
+}
+"""
+
+
+class _UpdateLog:
+    """Wraps `studio.params.update` to log the wall time of every accepted parameter change."""
+
+    def __init__(self, slot: Any) -> None:
+        self.times: list[float] = []
+        update = slot.update
+
+        def logged(change: Any) -> Any:
+            result = update(change)
+            self.times.append(time.time())
+            return result
+
+        slot.update = logged  # instance attribute: the panels look it up per call
+
+
+def _one_step(
+    page: Any, studio: Any, draws: _DrawLog, updates: _UpdateLog, key: str
+) -> tuple[float, float]:
+    """Press `key` on the focused slider; (seconds to the params snapshot, to the image).
+
+    Both are counted from the moment the page receives the key event, not from Playwright's
+    `press` call: that round trip alone took ~54 ms here with nothing else running, and a
+    user's key press does not make it.
+    """
     from isp_studio.panels import Play, Reset
 
     status = studio.sim.status
@@ -250,10 +284,12 @@ def _one_step(page: Any, studio: Any, draws: _DrawLog, key: str) -> tuple[float,
         _wait(page, lambda: studio.sim.status.run_id > status.run_id and studio.sim.status.playing)
         page.wait_for_timeout(500)
     before = studio.params.get().hard.alpha
-    t0 = time.time()
+    keys_before = page.evaluate("() => window.__keyTimes.length")
+    updates_before = len(updates.times)
     page.keyboard.press(key)
     _wait(page, lambda: studio.params.get().hard.alpha != before)
-    to_params = time.time() - t0
+    t0 = page.evaluate(f"() => window.__keyTimes[{keys_before}]") / 1e3
+    to_params = _wait(page, lambda: updates.times[updates_before:])[0] - t0
     alpha = studio.params.get().hard.alpha
     drawn = _wait(
         page, lambda: next((t for t, a in list(draws.frames) if t >= t0 and a == alpha), None)

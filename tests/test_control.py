@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -342,3 +343,24 @@ def test_widen_hazards_equals_the_dense_table(data, width, count):
     for got, want in zip(actual, expected, strict=True):
         assert got.dtype == want.dtype
         assert got.tobytes() == want.tobytes(), (got, want)
+
+
+def test_a_hazard_below_float32s_range_paints_minus_inf_with_rate_zero() -> None:
+    from isp_studio.isp.control import Hazards, widen_hazards
+
+    # C_h reaches -1e40 for α = 500, β = 10 a hair inside the range: the float64 hazard must
+    # round like a field value (-inf, rate 0), not overflow with a warning and an inf rate.
+    profile = np.zeros(5, dtype=np.float32)
+    rate = np.zeros(5, dtype=np.float32)
+    hazards = Hazards(
+        potential=np.array([-1e40]),
+        rate=np.array([-3e41]),
+        first_col=np.array([1.0]),
+        last_col=np.array([2.0]),
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        painted, painted_rate = widen_hazards(profile, rate, hazards)
+    assert painted.tolist() == [0.0, -np.inf, -np.inf, 0.0, 0.0]
+    assert painted_rate.tolist() == [0.0, 0.0, 0.0, 0.0, 0.0]
+    assert painted.dtype == np.float32 and painted_rate.dtype == np.float32

@@ -273,9 +273,13 @@ def widen_hazards(
         lowest = lowest * column_weights
         rates = rates * column_weights
     lower = lowest < potential
+    # Hazard potentials come unrounded (float64): one below the profile dtype's range rounds to
+    # -inf, which is what a field holds there (transforms._finish's rule), and its rate is 0.
+    with np.errstate(over="ignore"):
+        out = np.where(lower, lowest, potential).astype(potential.dtype, copy=False)
     return (
-        np.where(lower, lowest, potential).astype(potential.dtype, copy=False),
-        np.where(lower, np.where(np.isneginf(lowest), 0.0, rates), rate).astype(
+        out,
+        np.where(lower, np.where(np.isneginf(out), 0.0, rates), rate).astype(
             rate.dtype, copy=False
         ),
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -578,10 +579,12 @@ def scale_histories(draw):
 @settings(max_examples=300, deadline=None)
 @given(scales=scale_histories(), degree=st.sampled_from([1, 2, "auto"]))
 def test_tau_fit_equals_the_masked_sum_formulation(scales, degree):
-    # Scales near 1e-300 overflow the squared residuals of either formulation (a warning the
-    # fit does not yet suppress); the bits must still agree.
+    # Scales near 1e-300 overflow the squared residuals of either formulation: the reference
+    # warns, the fit must not (the module promises no numpy warnings), and the bits agree.
     with np.errstate(over="ignore", invalid="ignore"):
         expected = masked_sum_tau(scales, 0.05, degree)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
         actual = tau_from_scale_history(scales, 0.05, degree=degree)
     assert actual.dtype == expected.dtype
     assert actual.tobytes() == expected.tobytes(), (actual, expected)

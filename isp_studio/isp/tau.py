@@ -223,11 +223,14 @@ def _fit_tau(s: np.ndarray, dt: float, degree: Literal[1, 2, "auto"]) -> np.ndar
                 # Keep the line unless the curvature is significant (F-test, one extra
                 # parameter): the parabola's extra freedom costs about 4x the noise.
                 a1 = intercept[quadratic] - q_now[quadratic]
-                rss1 = (np.where(valid_q, dq_q - a1 - slope[quadratic] * t, 0.0) ** 2).sum(0)
-                fit2 = a2 + b2 * t + c2 * t * t
-                rss2 = (np.where(valid_q, dq_q - fit2, 0.0) ** 2).sum(0)
-                dof = n[quadratic] - 3.0
-                with np.errstate(divide="ignore", invalid="ignore"):
+                # For scales near 1e-300 the squared residuals of 1/s overflow: the F statistic
+                # is then NaN and the line is kept, the change test sees σ = inf and no change.
+                with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+                    residual1 = np.where(valid_q, dq_q - a1 - slope[quadratic] * t, 0.0)
+                    rss1 = (residual1**2).sum(0)
+                    fit2 = a2 + b2 * t + c2 * t * t
+                    rss2 = (np.where(valid_q, dq_q - fit2, 0.0) ** 2).sum(0)
+                    dof = n[quadratic] - 3.0
                     f_stat = np.where(rss2 > 0, (rss1 - rss2) * dof / rss2, np.inf)
                 use = np.where(rss1 > 0, f_stat > CURVATURE_F_CRITICAL, False)
             else:
@@ -266,7 +269,8 @@ def _regime_changed(
     n_recent = valid[-RECENT_FRAMES:].sum(axis=0)  # the newest rows: t > -RECENT_FRAMES
     dof = n - params
     ok = (n_recent >= 3) & (dof > 0) & (n > n_recent)
-    sigma = np.sqrt((r * r).sum(axis=0) / np.where(ok, dof, 1.0))
+    with np.errstate(over="ignore"):  # huge 1/s: σ = inf, z = 0 (see the F-test above)
+        sigma = np.sqrt((r * r).sum(axis=0) / np.where(ok, dof, 1.0))
     mean_recent = r[-RECENT_FRAMES:].sum(axis=0) / np.maximum(n_recent, 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.abs(mean_recent) * np.sqrt(n_recent) / sigma

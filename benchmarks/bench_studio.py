@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from isp_studio.browser import CHROMIUM, CHROMIUM_ARGS, CONTROL_ID_JS, VIEWPORT
+from isp_studio.browser import CHROMIUM, CHROMIUM_ARGS, CONTROL_ID_JS, VIEWPORT, pump
 
 from .common import log, table
 
@@ -111,15 +111,8 @@ def _descendants_cpu_s(root_pid: int) -> float:
 
 
 def _wait(page: Any, predicate: Any, timeout_s: float = 30.0) -> Any:
-    """Poll `predicate` (pumping Playwright's connection) until truthy; raise after timeout."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise TimeoutError("studio benchmark: condition not reached in time")
-        page.wait_for_timeout(5)
+    """`pump` at 5 ms: fine enough for the latencies measured here."""
+    return pump(page, predicate, timeout_s, poll_ms=5.0)
 
 
 #: The cases measured: the studio as it starts, and with the 3-D view frozen (what the browser's

@@ -108,8 +108,11 @@ class ErrorRecords(logging.Handler):
         return [f"{r.name}: {r.getMessage()}" for r in self.records]
 
 
-def pump(page: Any, predicate: Callable[[], Any], timeout_s: float = 20.0) -> Any:
-    """Poll `predicate` while Playwright keeps the page's connection pumped."""
+def pump(
+    page: Any, predicate: Callable[[], Any], timeout_s: float = 20.0, *, poll_ms: float = 50.0
+) -> Any:
+    """Poll `predicate` every `poll_ms` while Playwright keeps the page's connection pumped;
+    return its first truthy value, raise TimeoutError after `timeout_s`."""
     deadline = time.monotonic() + timeout_s
     while True:
         value = predicate()
@@ -117,7 +120,7 @@ def pump(page: Any, predicate: Callable[[], Any], timeout_s: float = 20.0) -> An
             return value
         if time.monotonic() > deadline:
             raise TimeoutError("condition not reached in time")
-        page.wait_for_timeout(50)
+        page.wait_for_timeout(poll_ms)
 
 
 class Keeper:

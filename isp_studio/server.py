@@ -58,7 +58,7 @@ from .panels import (
     WorldPanel,
 )
 from .panels.commands import SPEED_MAX, SPEED_MIN
-from .presets import PRESETS_DIR, Preset
+from .presets import MAX_PRESET_BYTES, PRESETS_DIR, Preset
 from .runtime import Session, Tick
 
 logger = logging.getLogger(__name__)
@@ -519,6 +519,7 @@ class Studio:
         server.on_client_connect(self.world_panel.on_connect)
         # After every control exists: it watches all of them.
         self.echoes = viser_fixes.EchoReconciler(server)
+        viser_fixes.limit_uploads(server, MAX_PRESET_BYTES, self._on_upload_refused)
 
         self.display = DisplayLoop(
             server,
@@ -544,6 +545,11 @@ class Studio:
         # A loaded preset is the new baseline: its values become current and unchanged.
         self.params_panel.set_baseline(preset.params)
         self.params_panel.apply(preset.params)
+
+    def _on_upload_refused(self, client_id: int, filename: str, size_bytes: int) -> None:
+        # viser's event loop: only GUI assignments and a notification.
+        client = self.server.get_clients().get(client_id)
+        self.presets_panel.refuse_upload(filename, size_bytes, client)
 
     def _notify_all(self, title: str, body: str) -> None:
         for client in self.server.get_clients().values():

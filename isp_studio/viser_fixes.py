@@ -25,7 +25,13 @@
    `EchoReconciler` also re-sends every control nobody is moving every `SWEEP_S`: such a page
    falls back to the value in effect within two seconds.
 
-All three touch viser internals (`viser.infra`, the server's websocket interface), which is why
+4. **Unbounded uploads.** viser buffers every part of an upload in memory and hands the studio
+   the assembled file; it has no size limit, so a client could make the server hold any amount
+   before the studio's own size check runs. `limit_uploads()` refuses a transfer whose declared
+   size is over the limit when it starts, and drops one the moment its parts add up to more
+   (a client may lie about the size), keeping nothing of it.
+
+All four touch viser internals (`viser.infra`, the server's websocket interface), which is why
 pyproject.toml bounds viser below 1.2; `tests/test_reliability.py` checks that they still
 apply.
 """
@@ -36,10 +42,11 @@ import asyncio
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import viser
-from viser import _messages
+from viser import _gui_api, _messages
 from viser.infra import _async_message_buffer
 
 
@@ -73,11 +80,47 @@ def _init_with_safe_event(self: Any, *args: Any, **kwargs: Any) -> None:
 
 
 def install() -> None:
-    """Make every `AsyncMessageBuffer` created from now on use a `LoopSafeEvent` (idempotent).
+    """Apply fixes 1 and 4 to every viser server created from now on (idempotent).
 
-    Called when `isp_studio.server` is imported, i.e. before any studio's `ViserServer` exists.
+    Every `AsyncMessageBuffer` gets a `LoopSafeEvent`; the upload handlers check the limit set
+    by `limit_uploads`. Called when `isp_studio.server` is imported, i.e. before any studio's
+    `ViserServer` exists (viser binds its handlers when the server is built).
     """
     _async_message_buffer.AsyncMessageBuffer.__init__ = _init_with_safe_event  # type: ignore[method-assign]
+    _gui_api.GuiApi._handle_file_transfer_start = _limited_start  # type: ignore[method-assign]
+    _gui_api.GuiApi._handle_file_transfer_part = _limited_part  # type: ignore[method-assign]
+
+
+#: Called with (client id, file name, bytes declared or received) for a refused upload.
+UploadRefused = Callable[[int, str, int], None]
+
+_original_start = _gui_api.GuiApi._handle_file_transfer_start
+_original_part = _gui_api.GuiApi._handle_file_transfer_part
+
+
+def limit_uploads(server: viser.ViserServer, max_bytes: int, on_refused: UploadRefused) -> None:
+    """Refuse any upload to `server` over `max_bytes`, calling `on_refused` (see fix 4)."""
+    server.gui._isp_upload_limit = (max_bytes, on_refused)  # type: ignore[attr-defined]
+
+
+def _limited_start(self: Any, client_id: int, message: Any) -> None:
+    limit = getattr(self, "_isp_upload_limit", None)
+    if limit is not None and message.size_bytes > limit[0]:
+        limit[1](client_id, message.filename, message.size_bytes)
+        return
+    _original_start(self, client_id, message)
+
+
+def _limited_part(self: Any, client_id: int, message: Any) -> None:
+    limit = getattr(self, "_isp_upload_limit", None)
+    state = self._current_file_upload_states.get(message.transfer_uuid)
+    if limit is not None and state is not None:
+        received = state["transferred_bytes"] + len(message.content)
+        if received > limit[0]:
+            self._current_file_upload_states.pop(message.transfer_uuid, None)
+            limit[1](client_id, state["filename"], received)
+            return
+    _original_part(self, client_id, message)
 
 
 def installed_on(server: viser.ViserServer) -> bool:

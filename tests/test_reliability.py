@@ -665,9 +665,19 @@ class HostileClient:
     def click(self, button: Any) -> None:
         self.set(button, True)
 
-    def upload(self, button: Any, filename: str, content: bytes, part_bytes: int = 65536) -> None:
+    def upload(
+        self,
+        button: Any,
+        filename: str,
+        content: bytes,
+        part_bytes: int = 65536,
+        *,
+        declared_bytes: int | None = None,
+    ) -> None:
+        """Upload `content` in parts; `declared_bytes` is the size announced (default: true)."""
         transfer = str(uuid.uuid4())
         parts = [content[i : i + part_bytes] for i in range(0, len(content), part_bytes)]
+        declared = len(content) if declared_bytes is None else declared_bytes
 
         async def send() -> None:
             await self._send(
@@ -677,7 +687,7 @@ class HostileClient:
                     filename,
                     "application/x-yaml",
                     len(parts),
-                    len(content),
+                    declared,
                 )
             )
             for index, part in enumerate(parts):
@@ -894,6 +904,25 @@ def test_a_hostile_upload_is_refused_shown_and_keeps_the_state(
     assert studio.params.get() is before
     assert not UPLOAD_MARKER.exists()
     assert sorted(os.listdir(studio.presets_panel._presets_dir)) == ["default.yaml"]
+
+
+@pytest.mark.parametrize(
+    ("declared", "sent"),
+    [(100 * 2**20, 2**16), (200, 8 * MAX_PRESET_BYTES)],
+    ids=["declared-too-big", "lies-about-its-size"],
+)
+def test_an_oversized_upload_is_dropped_before_the_server_holds_it(
+    studio: Studio, hostile: HostileClient, declared: int, sent: int
+) -> None:
+    # viser buffers every part until the upload is complete; the studio drops a transfer over
+    # the limit as soon as its declared size or its received bytes say so.
+    before = studio.params.get()
+    upload = studio.presets_panel.controls["upload"]
+    hostile.upload(upload, "huge.yaml", b"#" * sent, declared_bytes=declared)
+    wait_until(lambda: "upload dropped" in studio.presets_panel.status_text)
+    assert "huge.yaml" in studio.presets_panel.status_text
+    assert studio.server.gui._current_file_upload_states == {}
+    assert studio.params.get() is before
 
 
 def test_an_exception_in_a_tick_is_logged_shown_and_the_studio_keeps_serving_and_resets(

@@ -184,6 +184,16 @@ class PresetsPanel:
         self._ok(f"saved **{preset.name}** to `{path}`")
         return path
 
+    def refuse_upload(
+        self, filename: str, size_bytes: int, client: viser.ClientHandle | None
+    ) -> None:
+        """Show that an upload over the size limit was dropped before it was received whole."""
+        self._error(
+            f"{filename}: {size_bytes} bytes is over the {MAX_PRESET_BYTES} byte limit of a "
+            "preset (upload dropped)",
+            client,
+        )
+
     def upload(self, filename: str, content: bytes) -> Preset | None:
         """Apply an uploaded preset file (validated; an error keeps the current state)."""
         if len(content) > MAX_PRESET_BYTES:

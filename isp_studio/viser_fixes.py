@@ -105,7 +105,11 @@ def limit_uploads(server: viser.ViserServer, max_bytes: int, on_refused: UploadR
 
 def _limited_start(self: Any, client_id: int, message: Any) -> None:
     limit = getattr(self, "_isp_upload_limit", None)
-    if limit is not None and message.size_bytes > limit[0]:
+    # More parts than bytes only comes from a hostile client (empty parts would each cost a
+    # buffer entry without counting towards the size).
+    if limit is not None and (
+        message.size_bytes > limit[0] or message.part_count > max(message.size_bytes, 1)
+    ):
         limit[1](client_id, message.filename, message.size_bytes)
         return
     _original_start(self, client_id, message)
@@ -124,9 +128,13 @@ def _limited_part(self: Any, client_id: int, message: Any) -> None:
 
 
 def installed_on(server: viser.ViserServer) -> bool:
-    """Whether `server`'s broadcast buffer has the fix (it was created after `install()`)."""
+    """Whether fixes 1 and 4 apply to `server` (it was created after `install()`)."""
     buffer = server._websock_server._broadcast_buffer
-    return isinstance(buffer.message_event, LoopSafeEvent)
+    handlers = server.gui._handle_file_transfer_start, server.gui._handle_file_transfer_part
+    return isinstance(buffer.message_event, LoopSafeEvent) and [h.__func__ for h in handlers] == [
+        _limited_start,
+        _limited_part,
+    ]
 
 
 def broadcast_value(handle: viser.GuiInputHandle[Any]) -> None:

@@ -673,10 +673,14 @@ class HostileClient:
         part_bytes: int = 65536,
         *,
         declared_bytes: int | None = None,
+        part_count: int | None = None,
     ) -> None:
-        """Upload `content` in parts; `declared_bytes` is the size announced (default: true)."""
+        """Upload `content` in parts; `declared_bytes` is the size announced (default: true);
+        `part_count` sends that many parts of `content` each instead."""
         transfer = str(uuid.uuid4())
         parts = [content[i : i + part_bytes] for i in range(0, len(content), part_bytes)]
+        if part_count is not None:
+            parts = [content] * part_count
         declared = len(content) if declared_bytes is None else declared_bytes
 
         async def send() -> None:
@@ -908,8 +912,8 @@ def test_a_hostile_upload_is_refused_shown_and_keeps_the_state(
 
 @pytest.mark.parametrize(
     ("declared", "sent"),
-    [(100 * 2**20, 2**16), (200, 8 * MAX_PRESET_BYTES)],
-    ids=["declared-too-big", "lies-about-its-size"],
+    [(100 * 2**20, 2**16), (200, 8 * MAX_PRESET_BYTES), (1000, 0)],
+    ids=["declared-too-big", "lies-about-its-size", "more-parts-than-bytes"],
 )
 def test_an_oversized_upload_is_dropped_before_the_server_holds_it(
     studio: Studio, hostile: HostileClient, declared: int, sent: int
@@ -918,7 +922,10 @@ def test_an_oversized_upload_is_dropped_before_the_server_holds_it(
     # the limit as soon as its declared size or its received bytes say so.
     before = studio.params.get()
     upload = studio.presets_panel.controls["upload"]
-    hostile.upload(upload, "huge.yaml", b"#" * sent, declared_bytes=declared)
+    if sent:
+        hostile.upload(upload, "huge.yaml", b"#" * sent, declared_bytes=declared)
+    else:  # 5000 empty parts announced for a 1000-byte file
+        hostile.upload(upload, "huge.yaml", b"", declared_bytes=declared, part_count=5000)
     wait_until(lambda: "upload dropped" in studio.presets_panel.status_text)
     assert "huge.yaml" in studio.presets_panel.status_text
     assert studio.server.gui._current_file_upload_states == {}

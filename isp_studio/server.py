@@ -331,7 +331,7 @@ class DisplayLoop:
         preparers: one per panel, called with each drawn `Published`, in order.
         params_watchers: called with the new parameters after every change.
         housekeeping: called every iteration (at most `max_hz` times a second, also while
-            nothing is drawn), outside atomic(); here the `EchoReconciler`.
+            nothing is drawn), outside atomic(): the `EchoReconciler` and the `MemoryTrimmer`.
         max_hz: the frame-rate cap.
     """
 

@@ -167,12 +167,12 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_diff(args: argparse.Namespace) -> int:
     """`isp-studio diff A B`: the changed keys, old → new."""
-    from .presets import diff_params, load_preset
+    from .presets import diff_params, format_value, load_preset
 
     a, b = load_preset(args.a), load_preset(args.b)
     changes = diff_params(a.params, b.params)
     for change in changes:
-        print(f"{change.path}: {_format_value(change.old)} → {_format_value(change.new)}")
+        print(f"{change.path}: {format_value(change.old)} → {format_value(change.new)}")
     if not changes:
         print(f"{a.name} and {b.name} have the same parameters")
     return EXIT_OK

@@ -985,6 +985,15 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def format_value(value: object) -> str:
+    """A parameter value as a diff shows it: floats exactly (the shortest text that reads back
+    as the same float, `.0` dropped), so two different values never print alike."""
+    if isinstance(value, float) and math.isfinite(value):
+        text = repr(value)
+        return text[:-2] if text.endswith(".0") else text
+    return str(value)
+
+
 def diff_params(a: Params, b: Params) -> list[Change]:
     """The leaves whose values differ between `a` and `b`, in declaration order."""
     return [

@@ -67,6 +67,15 @@ def test_diff_prints_the_changed_keys(tmp_path: Path, capsys: pytest.CaptureFixt
     assert capsys.readouterr().out == "a and a have the same parameters\n"
 
 
+def test_diff_prints_values_exactly_so_different_values_never_look_alike(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    save_preset(Preset(name="a", params=Params().replace("soft.alpha", 0.02)), tmp_path)
+    save_preset(Preset(name="b", params=Params().replace("soft.alpha", 0.0200001)), tmp_path)
+    assert cli.main(["diff", str(tmp_path / "a.yaml"), str(tmp_path / "b.yaml")]) == 0
+    assert capsys.readouterr().out.splitlines() == ["soft.alpha: 0.02 → 0.0200001"]
+
+
 def test_check_of_an_invalid_preset_exits_2_with_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

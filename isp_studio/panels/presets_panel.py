@@ -27,6 +27,7 @@ from ..presets import (
     check_name,
     diff_params,
     dump_preset,
+    format_value,
     list_presets,
     load_preset,
     preset_from_text,
@@ -40,11 +41,6 @@ logger = logging.getLogger(__name__)
 DIFF_MAX_LINES = 40
 
 _NO_PRESETS = "(no presets)"
-
-
-def format_value(value: object) -> str:
-    """A parameter value as the diff shows it (`4.5`, `min`, `True`)."""
-    return f"{value:.6g}" if isinstance(value, float) else str(value)
 
 
 def diff_lines(baseline: Params, current: Params) -> list[str]:

@@ -174,17 +174,17 @@ class EchoReconciler:
         self._quiet_s = quiet_s
         self._sweep_s = sweep_s
         self._lock = threading.Lock()
-        self._handles: list[viser.GuiInputHandle[Any]] = [
-            handle
-            for handle in list(server.gui._gui_input_handle_from_uuid.values())
+        self._handles: dict[str, viser.GuiInputHandle[Any]] = {
+            uuid: handle
+            for uuid, handle in list(server.gui._gui_input_handle_from_uuid.items())
             if not handle._impl.is_button
-        ]
+        }
         self._last_move_s: dict[str, float] = {}  # uuid → the clients' last update
         self._due: set[str] = set()  # moved and not re-sent since
         self._next_sweep_s = time.monotonic() + sweep_s
         self.sent = 0
         self.sweeps = 0
-        for handle in self._handles:
+        for handle in self._handles.values():
             handle.on_update(self._mark)
 
     def _mark(self, event: viser.GuiEvent) -> None:
@@ -208,15 +208,17 @@ class EchoReconciler:
         if sweep:
             self._next_sweep_s = now + self._sweep_s
             self.sweeps += 1
-        resend: list[viser.GuiInputHandle[Any]] = []
         with self._lock:
-            for handle in self._handles:
-                uuid = handle._impl.uuid
-                quiet = now - self._last_move_s.get(uuid, -math.inf) >= self._quiet_s
-                if quiet and (sweep or uuid in self._due):
-                    self._due.discard(uuid)
-                    resend.append(handle)
-        for handle in resend:
+            # Between sweeps only the moved controls are looked at (this runs ~30 times a second).
+            candidates = list(self._handles) if sweep else list(self._due)
+            resend = [
+                uuid
+                for uuid in candidates
+                if now - self._last_move_s.get(uuid, -math.inf) >= self._quiet_s
+            ]
+            self._due.difference_update(resend)
+        for uuid in resend:
+            handle = self._handles[uuid]
             if not handle._impl.removed:
                 broadcast_value(handle)
                 self.sent += 1

@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 import viser
+import waiting
 
 from isp_studio.browser import CHROMIUM, CHROMIUM_ARGS, CONTROL_ID_JS, COUNT_FRAMES_JS, VIEWPORT
 from isp_studio.isp.params import Params
@@ -56,19 +57,17 @@ _COMMAND_TEXT_JS = """
 _PAGE: list[Any] = []  # the live page, so that waiting keeps Playwright's connection pumped
 
 
+def _pause() -> None:
+    # Waiting must keep Playwright's connection pumped while a page is open.
+    if _PAGE:
+        _PAGE[0].wait_for_timeout(50)
+    else:
+        time.sleep(0.05)
+
+
 def wait_until(predicate: Callable[[], Any], timeout_s: float = 15.0) -> Any:
-    """Poll `predicate` until it is truthy and return its value; fail after `timeout_s`."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        if _PAGE:
-            _PAGE[0].wait_for_timeout(50)
-        else:
-            time.sleep(0.05)
+    """`waiting.wait_until`, pumping the live page between polls."""
+    return waiting.wait_until(predicate, timeout_s, pause=_pause)
 
 
 @pytest.fixture(scope="module")

@@ -33,7 +33,7 @@ import threading
 import time
 import urllib.request
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -42,6 +42,7 @@ import msgspec
 import pytest
 import viser
 from viser import _messages as viser_messages
+from waiting import wait_until
 
 from isp_studio import cli, server, viser_fixes
 from isp_studio.isp.params import Params, declarations
@@ -59,18 +60,6 @@ from isp_studio.presets import (
 from isp_studio.server import Studio, quiet_websockets
 
 ROS_DIR = Path(__file__).parent / "data" / "ros"
-
-
-def wait_until(predicate: Callable[[], Any], timeout_s: float = 10.0) -> Any:
-    """Poll `predicate` until it is truthy and return its value; fail after `timeout_s`."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        time.sleep(0.01)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -15,12 +15,13 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 import viser
+from waiting import wait_until
 
 from isp_studio.isp.params import Params, declarations
 from isp_studio.panels import Play, Reset, SetSpeed, Step, Switch, control_kind, render
@@ -29,15 +30,6 @@ from isp_studio.presets import Preset, load_preset, save_preset
 from isp_studio.server import Studio, quiet_websockets
 
 quiet_websockets()
-
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float = 10.0) -> None:
-    """Poll `predicate` until it holds; fail the test after `timeout_s`."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        time.sleep(0.01)
 
 
 @pytest.fixture

@@ -51,6 +51,10 @@ def diff_lines(baseline: Params, current: Params) -> list[str]:
     ]
 
 
+def _too_big(filename: str, size_bytes: int) -> str:
+    return f"{filename}: {size_bytes} bytes is over the {MAX_PRESET_BYTES} byte limit of a preset"
+
+
 class PresetsPanel:
     """Load, save, download and upload presets; show the diff of the current values.
 
@@ -184,20 +188,12 @@ class PresetsPanel:
         self, filename: str, size_bytes: int, client: viser.ClientHandle | None
     ) -> None:
         """Show that an upload over the size limit was dropped before it was received whole."""
-        self._error(
-            f"{filename}: {size_bytes} bytes is over the {MAX_PRESET_BYTES} byte limit of a "
-            "preset (upload dropped)",
-            client,
-        )
+        self._error(f"{_too_big(filename, size_bytes)} (upload dropped)", client)
 
     def upload(self, filename: str, content: bytes) -> Preset | None:
         """Apply an uploaded preset file (validated; an error keeps the current state)."""
         if len(content) > MAX_PRESET_BYTES:
-            self._error(
-                f"{filename}: {len(content)} bytes is over the {MAX_PRESET_BYTES} byte "
-                "limit of a preset",
-                None,
-            )
+            self._error(_too_big(filename, len(content)), None)
             return None
         try:
             preset = preset_from_text(content, source=filename or "<upload>")

@@ -31,7 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from isp_studio.browser import CHROMIUM, CHROMIUM_ARGS, CONTROL_ID_JS, VIEWPORT, pump
+from isp_studio.browser import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    CONTROL_ID_JS,
+    VIEWPORT,
+    pump,
+    wait_for_studio,
+)
 
 from .common import log, table
 
@@ -154,7 +161,7 @@ def _measure(scene_hz: float | None, window_s: float, steps: int) -> dict[str, A
             try:
                 page = browser.new_page(viewport=VIEWPORT)
                 page.goto(f"http://127.0.0.1:{server.get_port()}")
-                page.wait_for_selector("label", timeout=30_000)
+                wait_for_studio(page)
                 page.evaluate(_RECORD_IMAGES_JS)
                 try:
                     _wait(

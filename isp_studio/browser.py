@@ -108,11 +108,9 @@ class ErrorRecords(logging.Handler):
         return [f"{r.name}: {r.getMessage()}" for r in self.records]
 
 
-def pump(
-    page: Any, predicate: Callable[[], Any], timeout_s: float = 20.0, *, poll_ms: float = 50.0
-) -> Any:
-    """Poll `predicate` every `poll_ms` while Playwright keeps the page's connection pumped;
-    return its first truthy value, raise TimeoutError after `timeout_s`."""
+def poll(predicate: Callable[[], Any], timeout_s: float, pause: Callable[[], None]) -> Any:
+    """Call `predicate` until it is truthy, `pause()` between calls; return its value, raise
+    TimeoutError after `timeout_s`."""
     deadline = time.monotonic() + timeout_s
     while True:
         value = predicate()
@@ -120,7 +118,14 @@ def pump(
             return value
         if time.monotonic() > deadline:
             raise TimeoutError("condition not reached in time")
-        page.wait_for_timeout(poll_ms)
+        pause()
+
+
+def pump(
+    page: Any, predicate: Callable[[], Any], timeout_s: float = 20.0, *, poll_ms: float = 50.0
+) -> Any:
+    """`poll` every `poll_ms` while Playwright keeps the page's connection pumped."""
+    return poll(predicate, timeout_s, lambda: page.wait_for_timeout(poll_ms))
 
 
 class Keeper:
@@ -160,9 +165,17 @@ def open_pages(browser: Any, url: str, count: int = 1) -> list[tuple[Any, Any]]:
         page.goto(url, wait_until="commit")
         opened.append((context, page))
     for _, page in opened:
-        # Not wait_for_selector("label"): the first label in the DOM is a hidden one of viser's.
-        page.wait_for_function(CONTROL_ID_JS, arg=list(ALPHA), timeout=90_000)
+        wait_for_studio(page)
     return opened
+
+
+def wait_for_studio(page: Any, timeout_s: float = 90.0) -> None:
+    """Wait until `page` shows the studio's controls (the hard constraint's α slider).
+
+    Not `wait_for_selector("label")`: the first label in the DOM can be a hidden one of
+    viser's, and that wait then times out although the studio is up.
+    """
+    page.wait_for_function(CONTROL_ID_JS, arg=list(ALPHA), timeout=timeout_s * 1e3)
 
 
 def open_page(browser: Any, url: str) -> tuple[Any, Any]:

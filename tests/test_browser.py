@@ -17,7 +17,14 @@ import pytest
 import viser
 import waiting
 
-from isp_studio.browser import CHROMIUM, CHROMIUM_ARGS, CONTROL_ID_JS, COUNT_FRAMES_JS, VIEWPORT
+from isp_studio.browser import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    CONTROL_ID_JS,
+    COUNT_FRAMES_JS,
+    VIEWPORT,
+    wait_for_studio,
+)
 from isp_studio.isp.params import Params
 from isp_studio.panels import Step
 from isp_studio.presets import Preset, load_preset, save_preset
@@ -92,7 +99,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
         try:
             page = browser.new_page(viewport=VIEWPORT)
             page.goto(f"http://127.0.0.1:{server.get_port()}")
-            page.wait_for_selector("label", timeout=30_000)
+            wait_for_studio(page)
             _PAGE.append(page)
             yield {"page": page, "studio": studio, "presets_dir": presets_dir}
         finally:

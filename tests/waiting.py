@@ -6,6 +6,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from isp_studio.browser import poll
+
 
 def _sleep() -> None:
     time.sleep(0.01)
@@ -14,15 +16,9 @@ def _sleep() -> None:
 def wait_until(
     predicate: Callable[[], Any], timeout_s: float = 10.0, *, pause: Callable[[], None] = _sleep
 ) -> Any:
-    """Poll `predicate` until it is truthy and return its value; fail after `timeout_s`.
-
-    `pause` runs between polls (a browser test pumps Playwright's connection there).
-    """
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        pause()
+    """Poll `predicate` until it is truthy and return its value; fail the test after
+    `timeout_s`. `pause` runs between polls (a browser test pumps Playwright's connection)."""
+    try:
+        return poll(predicate, timeout_s, pause)
+    except TimeoutError:
+        raise AssertionError("condition not reached in time") from None

@@ -17,12 +17,14 @@ so that contacts can push the ego. Contacts do not change the unicycle's speed.
 
 Agents are dynamic bodies (people: circles, cars: boxes, both with infinite moment). Their
 velocity is set by their script only when the script changes it (a start time, a wandering
-heading change, yielding to the ego): a constant velocity costs nothing per step, and a tick does
-no Python work per agent. Scheduled changes sit in a heap keyed by step index. Agents are
-"polite" (the report's Problem 1 assumes that others avoid causing a collision): a moving agent
-whose forward corridor holds the ego within its stopping distance + `POLITE_MARGIN_M` brakes to a
-stop and resumes once the ego has left the corridor. Candidates come from a bounding-box query
-around the ego, never from a loop over all agents.
+heading change, a step of a lead car's braking or acceleration ramp, yielding to the ego): a
+constant velocity costs nothing per step, and a tick does no Python work per agent. Scheduled
+changes sit in a heap keyed by step index. Agents are "polite" (the report's Problem 1 assumes
+that others avoid causing a collision): a moving agent whose forward corridor holds the ego
+within its stopping distance + `POLITE_MARGIN_M` brakes to a stop and resumes once the ego has
+left the corridor. Candidates come from a bounding-box query around the ego, never from a loop
+over all agents. A "lead" car (the `follow` scenario) is the exception: it drives ahead of the
+ego on its own `LeadProfile` and never yields.
 
 The camera is "2.5-D": one ray per image column from the ego centre; the nearest hit in a column
 is drawn as a vertical run of pixels from the object's ground contact up to its top edge. Objects
@@ -60,6 +62,7 @@ __all__ = [
     "SUBSTEPS",
     "AgentKind",
     "AgentScript",
+    "LeadProfile",
     "ObjectInfo",
     "ObjectKind",
     "UnknownScenarioError",
@@ -170,17 +173,19 @@ SCENARIOS: tuple[str, ...] = (
     "slalom",
     "crowd",
     "cul_de_sac",
+    "follow",
 )
 
 ObjectKind = Literal["wall", "box", "pole", "person", "car"]
 AgentKind = Literal["person", "car"]
 #: "constant": constant velocity along `heading_rad`. "crossing": constant velocity
 #: perpendicular to the ego's route, toward it. "head_on": constant velocity toward the ego's
-#: position at creation. "wander": random heading changes at random times. Each starts at
-#: `start_s` (standing still before).
-AgentScript = Literal["constant", "crossing", "head_on", "wander"]
+#: position at creation. "wander": random heading changes at random times. "lead": along
+#: `heading_rad` with the speed of its `LeadProfile` over time (never yields to the ego). Each
+#: starts at `start_s` (standing still before).
+AgentScript = Literal["constant", "crossing", "head_on", "wander", "lead"]
 
-_AGENT_SCRIPTS = ("constant", "crossing", "head_on", "wander")
+_AGENT_SCRIPTS = ("constant", "crossing", "head_on", "wander", "lead")
 _AGENT_KINDS = ("person", "car")
 _MAX_LABEL = np.iinfo(np.uint16).max
 
@@ -262,6 +267,88 @@ class WorldSnapshot:
     circle_is_agent: np.ndarray
 
 
+@dataclass(frozen=True)
+class LeadProfile:
+    """Speed over simulation time of a "lead" agent, a car that brakes hard, stands, drives away.
+
+    With v0 the agent's `speed_mps`, its speed at simulation time t is piecewise:
+
+    - v0 for t < brake_at_s (cruise);
+    - v0 - brake_mps2·(t - brake_at_s) until it reaches 0 at stop_at_s = brake_at_s +
+      v0 / brake_mps2 (brake);
+    - 0 until go_at_s = stop_at_s + stand_s (stand);
+    - min(top_speed_mps, accel_mps2·(t - go_at_s)) from then on (accelerate, then keep the top
+      speed for ever).
+
+    The times are simulation times (`World.t_s`), not times since the agent's start; before its
+    `start_s` the agent stands still like every agent.
+
+    Attributes:
+        brake_at_s: when the braking starts [s], finite and >= 0.
+        brake_mps2: braking deceleration [m/s²], finite and > 0.
+        stand_s: how long it stands still after stopping [s], finite and >= 0.
+        accel_mps2: acceleration when it drives away [m/s²], finite and > 0.
+        top_speed_mps: the speed it accelerates to and keeps [m/s], finite and >= 0.
+
+    Raises:
+        ValueError: on construction, if a field breaks its rule above.
+    """
+
+    brake_at_s: float
+    brake_mps2: float
+    stand_s: float
+    accel_mps2: float
+    top_speed_mps: float
+
+    def __post_init__(self) -> None:
+        for name, positive in (
+            ("brake_at_s", False),
+            ("brake_mps2", True),
+            ("stand_s", False),
+            ("accel_mps2", True),
+            ("top_speed_mps", False),
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)):
+                rule = "> 0" if positive else ">= 0"
+                raise ValueError(f"{name} must be finite and {rule}, got {value!r}")
+
+    def _go_at_s(self, cruise_mps: float) -> float:
+        return self.brake_at_s + cruise_mps / self.brake_mps2 + self.stand_s
+
+    def speed_mps(self, t_s: float, cruise_mps: float) -> float:
+        """The profile's speed [m/s] at simulation time `t_s` for a cruise speed v0 = `cruise_mps`
+        (>= 0), per the class docstring; always in [0, max(v0, top_speed_mps)]."""
+        if t_s < self.brake_at_s:
+            return cruise_mps
+        braking_mps = cruise_mps - self.brake_mps2 * (t_s - self.brake_at_s)
+        if braking_mps > 0.0:
+            return braking_mps
+        go_at_s = self._go_at_s(cruise_mps)
+        if t_s < go_at_s:
+            return 0.0
+        return min(self.top_speed_mps, self.accel_mps2 * (t_s - go_at_s))
+
+    def next_change_s(self, t_s: float, cruise_mps: float) -> float:
+        """When the speed next differs from `speed_mps(t_s, cruise_mps)` [s].
+
+        Returns:
+            `t_s` itself inside a ramp (braking or accelerating: the speed changes
+            continuously), the start of the next ramp during the cruise or the stand, and +inf
+            once the top speed has been reached.
+        """
+        if t_s < self.brake_at_s:
+            return self.brake_at_s
+        if cruise_mps - self.brake_mps2 * (t_s - self.brake_at_s) > 0.0:
+            return t_s
+        go_at_s = self._go_at_s(cruise_mps)
+        if t_s < go_at_s:
+            return go_at_s
+        if self.accel_mps2 * (t_s - go_at_s) < self.top_speed_mps:
+            return t_s
+        return math.inf
+
+
 class _Agent:
     """Mutable state of one scripted agent (owned by its World)."""
 
@@ -274,6 +361,7 @@ class _Agent:
         "index",
         "kind",
         "label",
+        "profile",
         "script",
         "shape",
         "speed_mps",
@@ -293,6 +381,7 @@ class _Agent:
         heading_rad: float,
         half_length_m: float,
         half_width_m: float,
+        profile: LeadProfile | None = None,
     ) -> None:
         self.index = index
         self.label = label
@@ -304,6 +393,8 @@ class _Agent:
         self.heading_rad = heading_rad
         self.half_length_m = half_length_m
         self.half_width_m = half_width_m
+        # The speed profile of a "lead" agent (None for every other script).
+        self.profile = profile
         # Largest distance from the centre to the body's outline.
         self.extent_m = math.hypot(half_length_m, half_width_m) if kind == "car" else half_width_m
         self.started = False
@@ -1163,20 +1254,24 @@ class World:
         heading_rad: float | None = None,
         start_s: float = 0.0,
         height_m: float | None = None,
+        profile: LeadProfile | None = None,
     ) -> int:
         """Add a moving agent: a person (circle) or a car (box, length along its heading).
 
-        The heading comes from the script: "constant" needs `heading_rad`; "wander" uses it as
-        the initial heading or draws one from the world's generator; "head_on" drives toward
-        the ego's current position; "crossing" drives perpendicular to the ego's current
-        heading, toward the line the ego is on. The agent stands still until `start_s`.
+        The heading comes from the script: "constant" and "lead" need `heading_rad`; "wander"
+        uses it as the initial heading or draws one from the world's generator; "head_on" drives
+        toward the ego's current position; "crossing" drives perpendicular to the ego's current
+        heading, toward the line the ego is on. The agent stands still until `start_s`. A "lead"
+        agent then drives at `profile.speed_mps(t_s, speed_mps)` (its velocity is re-set at
+        every step of a ramp and at each ramp's start) and never yields to the ego.
 
         Returns:
             The agent's label id.
 
         Raises:
             ValueError: for an unknown kind or script, a non-finite or negative speed or start
-                time, or a missing heading for "constant".
+                time, a missing heading for "constant" or "lead", or a `profile` missing for
+                "lead" or given for another script.
         """
         if kind not in _AGENT_KINDS:
             raise ValueError(f"kind must be one of {', '.join(_AGENT_KINDS)}, got {kind!r}")
@@ -1186,6 +1281,8 @@ class World:
             raise ValueError(f"speed_mps must be finite and >= 0, got {speed_mps!r}")
         if not (math.isfinite(start_s) and start_s >= 0.0):
             raise ValueError(f"start_s must be finite and >= 0, got {start_s!r}")
+        if (script == "lead") != (profile is not None):
+            raise ValueError(f"a profile is required for script 'lead' only, got {profile!r}")
         ax, ay = float(center_xy[0]), float(center_xy[1])
         if script == "head_on":
             heading_rad = math.atan2(self._y_m - ay, self._x_m - ax)
@@ -1230,17 +1327,24 @@ class World:
             heading_rad=float(heading_rad),
             half_length_m=half_length_m,
             half_width_m=half_width_m,
+            profile=profile,
         )
         self._agents.append(agent)
         self._agent_of_label[label] = agent
         self._agent_of_shape[shape] = agent
         self._space.add(body, shape)
 
-        corridor_m = half_length_m + self._stopping_distance_m(agent) + POLITE_MARGIN_M
-        corridor_m += POLITE_RESUME_MARGIN_M
-        reach_m = math.hypot(corridor_m, half_width_m + POLITE_LATERAL_MARGIN_M)
-        self._polite_reach_m = max(self._polite_reach_m, reach_m)
-        self._max_agent_speed_mps = max(self._max_agent_speed_mps, agent.speed_mps)
+        if profile is None:
+            corridor_m = half_length_m + self._stopping_distance_m(agent) + POLITE_MARGIN_M
+            corridor_m += POLITE_RESUME_MARGIN_M
+            reach_m = math.hypot(corridor_m, half_width_m + POLITE_LATERAL_MARGIN_M)
+            self._polite_reach_m = max(self._polite_reach_m, reach_m)
+            top_speed_mps = agent.speed_mps
+        else:
+            # A lead never yields (no corridor); `true_ttc_s` bounds its search by the fastest
+            # speed the profile reaches.
+            top_speed_mps = max(agent.speed_mps, profile.top_speed_mps)
+        self._max_agent_speed_mps = max(self._max_agent_speed_mps, top_speed_mps)
         self._max_agent_extent_m = max(self._max_agent_extent_m, agent.extent_m)
 
         start_step = math.ceil(start_s / DT_S - 1e-9)
@@ -1276,8 +1380,24 @@ class World:
         delay_steps = max(1, round(self._rng.exponential(WANDER_MEAN_INTERVAL_S) / DT_S))
         heapq.heappush(self._events, (self._step_count + delay_steps, agent.index))
 
+    def _drive_lead(self, agent: _Agent) -> None:
+        """Set a lead's velocity from its profile at this step's time and schedule the step at
+        which it next changes (the next step inside a ramp; none once at the top speed)."""
+        profile = agent.profile
+        if profile is None:
+            raise RuntimeError(f"agent {agent.label} is not a lead")
+        t_s = self.t_s
+        self._set_agent_velocity(agent, profile.speed_mps(t_s, agent.speed_mps))
+        next_s = profile.next_change_s(t_s, agent.speed_mps)
+        if math.isfinite(next_s):
+            next_step = max(self._step_count + 1, math.ceil(next_s / DT_S - 1e-9))
+            heapq.heappush(self._events, (next_step, agent.index))
+
     def _start_agent(self, agent: _Agent) -> None:
         agent.started = True
+        if agent.script == "lead":
+            self._drive_lead(agent)
+            return
         self._set_agent_velocity(agent, self._yielding.get(agent.index, agent.speed_mps))
         if agent.script == "wander":
             self._schedule_wander(agent)
@@ -1291,7 +1411,10 @@ class World:
             if not agent.started:
                 self._start_agent(agent)
                 continue
-            # Only wanderers have events after their start.
+            if agent.script == "lead":
+                self._drive_lead(agent)
+                continue
+            # Only wanderers and leads have events after their start.
             self._sync_wander_heading(agent)
             agent.heading_rad += float(self._rng.normal(0.0, WANDER_TURN_STD_RAD))
             self._set_agent_velocity(agent, self._yielding.get(index, agent.speed_mps))
@@ -1301,7 +1424,8 @@ class World:
         """Polite agents: brake for the ego in their forward corridor, resume once it has left.
 
         Candidates are the agents found by a bounding-box query around the ego plus those
-        already yielding, never all agents.
+        already yielding, never all agents. "lead" agents are left alone: they drive ahead of
+        the ego on their own profile (the ego is the one that must not hit them).
         """
         if not self._agents:
             return
@@ -1314,7 +1438,7 @@ class World:
         candidates.update(self._yielding)
         for index in sorted(candidates):  # sorted: a fixed order keeps runs deterministic
             agent = self._agents[index]
-            if not agent.started or agent.speed_mps <= 0.0:
+            if not agent.started or agent.speed_mps <= 0.0 or agent.script == "lead":
                 continue
             if agent.script == "wander" and index not in self._yielding:
                 self._sync_wander_heading(agent)
@@ -1887,6 +2011,8 @@ _TIME_LIMITS_S = {
     "crossing": 60.0,
     "slalom": 60.0,
     "cul_de_sac": 40.0,
+    # A follower at 2-2.5 m/s behind the lead covers the 95 m in 38-48 s, plus the stand.
+    "follow": 60.0,
 }
 #: Crowd arena: side = max(CROWD_MIN_SIDE_M, sqrt(N)·CROWD_SIDE_PER_SQRT_AGENT_M), so the density
 #: stays at most one person per 36 m² (walkable) whatever N.
@@ -1899,6 +2025,24 @@ CROWD_SPAWN_CLEARANCE_M = 4.0
 #: People spawn one per cell of a grid with this pitch [m], jittered inside the cell, so they
 #: never overlap each other or a wall at the start.
 CROWD_CELL_M = 2.0
+#: follow: the lead car's centre starts this far ahead on the ego's line [m] (uniform), so its
+#: rear is 10-14 m ahead of the ego's centre.
+FOLLOW_LEAD_X_RANGE_M = (12.0, 16.0)
+#: Its speed until it brakes [m/s] (uniform): clearly below the nominal cruise (4 m/s), so an
+#: ego that keeps its cruise catches up within a few seconds.
+FOLLOW_LEAD_SPEED_RANGE_MPS = (2.0, 2.8)
+#: When it brakes [s] (uniform): by then the ego, at cruise from ~2 s on, has caught up and is
+#: following.
+FOLLOW_BRAKE_AT_RANGE_S = (6.0, 10.0)
+#: How hard it brakes [m/s²] (uniform): hard, yet below the ego's default max_decel_mps2 (6), so
+#: a follower at a safe distance can stop behind it.
+FOLLOW_BRAKE_RANGE_MPS2 = (4.0, 5.0)
+#: How long it stands after stopping [s] (uniform).
+FOLLOW_STAND_RANGE_S = (1.0, 2.0)
+#: Then it accelerates at this rate [m/s²] to this speed [m/s] and keeps it: well above the
+#: nominal cruise, so it pulls away, passes the goal and drives on.
+FOLLOW_ACCEL_MPS2 = 1.5
+FOLLOW_TOP_SPEED_MPS = 7.0
 
 
 def _build_open_road(world: World, agents: int | None) -> None:
@@ -2017,6 +2161,29 @@ def _build_cul_de_sac(world: World, agents: int | None) -> None:
     world.add_wall((mouth_m, -half_width_m), (back_m, -half_width_m))
 
 
+def _build_follow(world: World, agents: int | None) -> None:
+    del agents
+    rng = world.rng
+    # The lead drives along +x on the ego's line (the ego starts at the origin heading +x).
+    x_m = float(rng.uniform(*FOLLOW_LEAD_X_RANGE_M))
+    speed_mps = float(rng.uniform(*FOLLOW_LEAD_SPEED_RANGE_MPS))
+    profile = LeadProfile(
+        brake_at_s=float(rng.uniform(*FOLLOW_BRAKE_AT_RANGE_S)),
+        brake_mps2=float(rng.uniform(*FOLLOW_BRAKE_RANGE_MPS2)),
+        stand_s=float(rng.uniform(*FOLLOW_STAND_RANGE_S)),
+        accel_mps2=FOLLOW_ACCEL_MPS2,
+        top_speed_mps=FOLLOW_TOP_SPEED_MPS,
+    )
+    world.add_agent(
+        (x_m, 0.0),
+        kind="car",
+        script="lead",
+        speed_mps=speed_mps,
+        heading_rad=0.0,
+        profile=profile,
+    )
+
+
 _BUILDERS = {
     "open_road": _build_open_road,
     "head_on": _build_head_on,
@@ -2024,6 +2191,7 @@ _BUILDERS = {
     "slalom": _build_slalom,
     "crowd": _build_crowd,
     "cul_de_sac": _build_cul_de_sac,
+    "follow": _build_follow,
 }
 
 _GOALS_XY = {
@@ -2032,11 +2200,20 @@ _GOALS_XY = {
     "crossing": (60.0, 0.0),
     "slalom": (60.0, 0.0),
     "cul_de_sac": (31.0, 0.0),
+    # Far enough that the ego, once the lead has pulled away, is back at cruise well before it.
+    "follow": (95.0, 0.0),
 }
 
 
 def make_world(scenario: str, *, seed: int, params: Params, agents: int | None = None) -> World:
     """Build a scenario's world; the ego starts at the origin, heading +x, at rest.
+
+    The scenarios: "open_road" (nothing on the road), "head_on" (a car drives at the ego),
+    "crossing" (people and cars cross the route), "slalom" (poles and a box on alternating
+    sides), "crowd" (wandering people in a walled arena), "cul_de_sac" (the goal lies behind a
+    U-shaped trap: stopping short is right) and "follow" (a slower lead car ahead on the ego's
+    line brakes hard to a stop at a seeded time, stands, then drives away faster than the
+    cruise: follow it without contact, then speed up again; it drives on past the goal).
 
     Args:
         scenario: one of `SCENARIOS`.

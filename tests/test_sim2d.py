@@ -361,6 +361,119 @@ def test_scenario_layouts() -> None:
     assert trap.goal_xy[0] - trap.goal_radius_m > back_x  # the goal is behind the back wall
 
 
+def _lead(world: sim2d.World):
+    """The follow scenario's one agent (its `_Agent`)."""
+    (agent,) = world._agents
+    return agent
+
+
+def test_follow_has_a_slower_lead_car_ahead_on_the_ego_line() -> None:
+    for seed in (0, 1):
+        world = sim2d.make_world("follow", seed=seed, params=PARAMS)
+        (info,) = world.objects.values()
+        assert (info.kind, info.script) == ("car", "lead")
+        snap = world.snapshot()
+        x_m, y_m = snap.box_centers_xy[0]
+        assert 12.0 <= x_m <= 16.0 and y_m == 0.0 and snap.box_angles_rad[0] == 0.0
+        assert world.goal_xy[1] == 0.0 and world.goal_xy[0] > x_m + 50.0
+        assert 0.0 < _lead(world).speed_mps < VEHICLE.cruise_speed_mps
+
+
+def test_follow_lead_brakes_stands_and_drives_away() -> None:
+    world = sim2d.make_world("follow", seed=0, params=PARAMS)
+    lead = _lead(world)
+    profile, cruise_mps = lead.profile, lead.speed_mps
+    stop_at_s = profile.brake_at_s + cruise_mps / profile.brake_mps2
+    go_at_s = stop_at_s + profile.stand_s
+    top_at_s = go_at_s + profile.top_speed_mps / profile.accel_mps2
+
+    def speed_at(t_s: float) -> float:
+        """The lead's speed after stepping (the ego standing still) up to `t_s`."""
+        while world.t_s < t_s:
+            world.step(0.0, -1.0)
+        vx, vy = lead.body.velocity
+        assert vy == 0.0
+        return vx
+
+    assert speed_at(profile.brake_at_s - 0.5) == cruise_mps < VEHICLE.cruise_speed_mps
+    mid_brake_s = (profile.brake_at_s + stop_at_s) / 2
+    assert speed_at(mid_brake_s) == pytest.approx(cruise_mps / 2, abs=profile.brake_mps2 * 0.05)
+    assert speed_at((stop_at_s + go_at_s) / 2) == 0.0
+    assert speed_at(top_at_s + 1.0) == profile.top_speed_mps > VEHICLE.cruise_speed_mps
+    assert not world._events  # nothing left to schedule at the top speed
+    assert world.collisions == 0
+
+
+def test_follow_lead_profile_is_seeded() -> None:
+    def speeds(seed: int) -> list[float]:
+        world = sim2d.make_world("follow", seed=seed, params=PARAMS)
+        trace = []
+        for _ in range(round(11.0 / sim2d.DT_S)):
+            world.step(0.0, -1.0)
+            trace.append(_lead(world).body.velocity.x)
+        return trace
+
+    def brake_step(trace: list[float]) -> int:
+        return next(i for i, v in enumerate(trace) if v < trace[0])
+
+    assert speeds(3) == speeds(3)
+    assert len({brake_step(speeds(seed)) for seed in (0, 1, 2)}) == 3
+
+
+def test_lead_never_yields_to_the_ego() -> None:
+    world = sim2d.World.empty(PARAMS, 0)
+    profile = sim2d.LeadProfile(
+        brake_at_s=100.0, brake_mps2=4.0, stand_s=1.0, accel_mps2=1.5, top_speed_mps=7.0
+    )
+    # The ego stands 2 m ahead of the lead's nose: a polite car would brake. A polite car far
+    # away (driving away) widens the world's yielding search to cover the lead.
+    world.add_agent(
+        (-4.5, 0.0), kind="car", script="lead", speed_mps=2.0, heading_rad=0.0, profile=profile
+    )
+    world.add_agent(
+        (0.0, 40.0), kind="car", script="constant", speed_mps=4.0, heading_rad=math.pi / 2
+    )
+    _run(world, 20)  # the nose comes to 0.67 m from the ego
+    assert world.collisions == 0
+    assert world._agents[0].body.velocity.x == 2.0
+    assert not world._yielding
+
+
+def test_lead_profile_is_required_for_lead_only() -> None:
+    world = sim2d.World.empty(PARAMS, 0)
+    profile = sim2d.LeadProfile(
+        brake_at_s=1.0, brake_mps2=4.0, stand_s=1.0, accel_mps2=1.5, top_speed_mps=7.0
+    )
+    with pytest.raises(ValueError, match="profile"):
+        world.add_agent((5.0, 0.0), kind="car", script="lead", speed_mps=2.0, heading_rad=0.0)
+    with pytest.raises(ValueError, match="profile"):
+        world.add_agent(
+            (5.0, 0.0),
+            kind="car",
+            script="constant",
+            speed_mps=2.0,
+            heading_rad=0.0,
+            profile=profile,
+        )
+    with pytest.raises(ValueError, match="brake_mps2"):
+        dataclasses.replace(profile, brake_mps2=0.0)
+
+
+def test_follow_ground_truth_sees_the_lead() -> None:
+    world = sim2d.make_world("follow", seed=0, params=PARAMS)
+    lead = _lead(world)
+    (label,) = world.objects
+    assert world.true_ttc_s() == math.inf  # the ego stands still
+    _run(world, 60, accel=1.0)  # 2 s at max_accel_mps2: 4 m/s, faster than the lead
+    closing_mps = world.speed_mps - lead.body.velocity.x
+    assert closing_mps > 0.0
+    gap_m = lead.body.position.x - sim2d.CAR_LENGTH_M / 2 - world.ego_xy[0] - VEHICLE.radius_m
+    assert world.true_ttc_s() == pytest.approx(gap_m / closing_mps, rel=1e-6)
+    depth_m = gap_m + VEHICLE.radius_m  # the camera sits at the ego's centre
+    assert world.frame().true_tau_s[label] == pytest.approx(depth_m / closing_mps, rel=1e-6)
+    assert world.clearance_m() == pytest.approx(gap_m, rel=1e-6)
+
+
 def test_crowd_spawns_clear_of_start_goal_and_each_other() -> None:
     world = sim2d.make_world("crowd", seed=3, params=PARAMS, agents=200)
     snap = world.snapshot()

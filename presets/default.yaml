@@ -45,8 +45,9 @@ control:
     alpha: 0.8
     beta: 1.0
 perception:
-  estimator: least_squares_auto
-  window_frames: 60
+  estimator: odometry
+  window_frames: 90
+  memory_s: 1.0
   first_seen: block
   min_scale_px: 3.0
 camera:

@@ -181,6 +181,14 @@ def reference_label_scales(labels: np.ndarray) -> dict[str, np.ndarray]:
         flags[0] = False
         return flags
 
+    def center() -> np.ndarray:
+        # Mean of the pixel centres c + 0.5, summed from the image's centre column.
+        total = np.bincount(flat, weights=cols, minlength=n_labels)
+        out = np.full(n_labels, np.nan)
+        present = area > 0
+        out[present] = total[present] / area[present] + (width // 2 + 0.5)
+        return out
+
     return {
         "area_px": area,
         "height_px": extent(rows),
@@ -189,6 +197,7 @@ def reference_label_scales(labels: np.ndarray) -> dict[str, np.ndarray]:
         "touches_right": touches(labels[:, -1]),
         "touches_top": touches(labels[0, :]),
         "touches_bottom": touches(labels[-1, :]),
+        "center_col_px": center(),
     }
 
 
@@ -198,7 +207,11 @@ def reference_field(labels: np.ndarray, tau: np.ndarray, rate: np.ndarray, hard:
     The rounding is the field's overflow rule (module docstring of `isp.field`): a finite
     potential below float32's range becomes -inf (rate 0), a rate beyond it saturates.
     """
-    potential64, rate64 = hard_constraint(tau[labels], hard, rate[labels])
+    # τ < 0 (receding) costs no potential: C_h of +inf, rate 0 (the pipeline's rule).
+    receding = tau < 0.0
+    contact_tau = np.where(receding, np.inf, tau)
+    contact_rate = np.where(receding, 0.0, rate)
+    potential64, rate64 = hard_constraint(contact_tau[labels], hard, contact_rate[labels])
     big = np.finfo(np.float32).max
     with np.errstate(over="ignore"):
         potential = potential64.astype(np.float32)
@@ -309,7 +322,12 @@ def assert_same_outputs(fast, plain) -> None:
     assert fast.command == plain.command
     for spec in dataclasses.fields(fast.state):
         a, b = getattr(fast.state, spec.name), getattr(plain.state, spec.name)
-        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        if spec.name == "odometry" and a is not None and b is not None:
+            for part in dataclasses.fields(a):
+                assert_identical(
+                    getattr(a, part.name), getattr(b, part.name), f"state.odometry.{part.name}"
+                )
+        elif isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
             assert_identical(a, b, f"state.{spec.name}")
         else:
             assert a == b, f"state.{spec.name}"
@@ -386,8 +404,8 @@ def test_fields_and_control_equal_the_per_pixel_computation(seed, monkeypatch):
     estimate = pipeline_module.estimate_tau
     injected: dict[str, np.ndarray] = {}
 
-    def random_estimate(scales, state, params, *, dt_s):
-        _, _, next_state = estimate(scales, state, params, dt_s=dt_s)
+    def random_estimate(scales, state, params, *, dt_s, **odometry):
+        _, _, next_state = estimate(scales, state, params, dt_s=dt_s, **odometry)
         size = next_state.tau_s.shape[0]
         if "tau" not in injected:
             injected["tau"] = random_tau(rng, size, params.hard.shape())

@@ -18,9 +18,10 @@ class Frame:
         dt_s: time since the previous frame (> 0).
         desired_bearing_rad: θ_d, bearing of the goal, positive to the left.
         desired_accel: a_d, normalised acceleration the guidance asks for.
-        speed_mps: the ego's forward speed (for display and metrics only).
+        speed_mps: the ego's forward speed from odometry: the speed driven since the previous
+            frame. The "odometry" τ estimator integrates it into the ego's travel.
         heading_rad: the ego's heading from odometry; the pipeline uses it only to take the
-            ego's own rotation out of the image motion of objects.
+            ego's own rotation out of the image motion (bearings and scales) of objects.
         true_tau_s: ground-truth τ [s] per label id (depth / closing speed along the optical
             axis), for labels in view; only metrics read it, never the pipeline.
     """

@@ -21,7 +21,9 @@ from .transforms import ShapeParams
 BandReduce = Literal["min", "mean"]
 EdgePolicy = Literal["open", "blocked"]
 FirstSeenPolicy = Literal["block", "ignore"]
-TauEstimator = Literal["two_frame", "least_squares", "least_squares_accel", "least_squares_auto"]
+TauEstimator = Literal[
+    "two_frame", "least_squares", "least_squares_accel", "least_squares_auto", "odometry"
+]
 
 
 @dataclass(frozen=True)
@@ -297,15 +299,23 @@ class PerceptionParams(_Section):
     """τ from the change of scale of segmented objects."""
 
     estimator: str = param(
-        "least_squares_auto",
+        "odometry",
         Spec("τ estimator: two-frame s/ṡ − Δt; a least-squares line through 1/s (constant "
-             "closing speed); a parabola (constant closing acceleration); or auto: the "
-             "parabola only where its curvature is significant, else the line",
-             choices=("two_frame", "least_squares", "least_squares_accel", "least_squares_auto")),
+             "closing speed); a parabola (constant closing acceleration); auto: the parabola "
+             "only where its curvature is significant, else the line; or odometry: 1/s fitted "
+             "with the ego's own travel and rotation taken out (the object's velocity constant "
+             "over the memory), no model choice",
+             choices=("two_frame", "least_squares", "least_squares_accel", "least_squares_auto",
+                      "odometry")),
     )
     window_frames: int = param(
-        60, Spec("frames in the least-squares window (2 s at 30 Hz: pixel quantisation of a "
+        90, Spec("frames in the least-squares window (3 s at 30 Hz: pixel quantisation of a "
                  "15 px object averages out)", lo=2, hi=120, step=1)
+    )
+    memory_s: float = param(
+        1.0, Spec("odometry estimator: samples are weighted by exp(−age/memory_s), so the "
+                  "object's own velocity may change on this time scale", unit="s", lo=0.05,
+                  hi=10.0, step=0.05)
     )
     first_seen: str = param(
         "block", Spec("τ of a label seen for the first time: block it (τ = 0, fail safe) or "

@@ -48,6 +48,7 @@ from .params import Params, ShapeSection
 from .tau import (
     LabelScales,
     _fit_tau,
+    _fit_tau_odometry,
     _LabelRuns,
     _measure_label_runs,
     braking_adequate,
@@ -77,6 +78,8 @@ class PipelineState:
             +1 right, 0 neither).
         edge_hold_s: (left, right) time the steering stays off that side because a near
             object left the image there (`control.edge_memory_s`).
+        odometry: the ego's recent poses and the labels' camera bearings, for the "odometry"
+            τ estimator (None until it first runs).
     """
 
     scale_history: np.ndarray
@@ -85,6 +88,27 @@ class PipelineState:
     bearing_history: np.ndarray | None = None
     edge_side: np.ndarray | None = None
     edge_hold_s: tuple[float, float] = (0.0, 0.0)
+    odometry: Odometry | None = None
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """The ego's motion over the τ window, dead-reckoned from the frames' speed and heading.
+
+    Attributes:
+        xy_m: (K, 2) ego position per frame in a frame fixed at the start of the run, oldest
+            first, NaN before the first frame. Frame k's `speed_mps` is the speed driven since
+            frame k−1 (what odometry reports), so p_k = p_{k−1} + v_k·Δt·(cos, sin) of the mean
+            of the two headings.
+        heading_rad: (K,) ego heading per frame (unwrapped: consecutive values differ by less
+            than π), NaN before the first frame.
+        bearing_rad: (K, L) camera bearing of each label's mean pixel column per frame, NaN
+            where the label was not seen.
+    """
+
+    xy_m: np.ndarray
+    heading_rad: np.ndarray
+    bearing_rad: np.ndarray
 
 
 def initial_state(window_frames: int = 12, labels: int = _INITIAL_LABELS) -> PipelineState:
@@ -157,7 +181,19 @@ def _grown(state: PipelineState, labels: int, window: int) -> PipelineState:
         bearings = np.concatenate(
             [bearings, np.full((bearings.shape[0], size - bearings.shape[1]), np.nan)], axis=1
         )
-    return PipelineState(history, tau, state.frames, bearings)
+    odometry = state.odometry
+    if odometry is not None and odometry.bearing_rad.shape != (window, size):
+        old = odometry.bearing_rad[-window:, : min(size, odometry.bearing_rad.shape[1])]
+        bearing = np.full((window, size), np.nan)
+        bearing[window - old.shape[0] :, : old.shape[1]] = old
+        xy = np.full((window, 2), np.nan)
+        xy[window - min(window, odometry.xy_m.shape[0]) :] = odometry.xy_m[-window:]
+        heading = np.full(window, np.nan)
+        heading[window - min(window, odometry.heading_rad.shape[0]) :] = odometry.heading_rad[
+            -window:
+        ]
+        odometry = Odometry(xy, heading, bearing)
+    return PipelineState(history, tau, state.frames, bearings, odometry=odometry)
 
 
 def estimate_tau(
@@ -166,6 +202,9 @@ def estimate_tau(
     params: Params,
     *,
     dt_s: float,
+    camera: PinholeCamera | None = None,
+    speed_mps: float = 0.0,
+    heading_rad: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, PipelineState]:
     """τ and τ̇ per label from this frame's scales and the history in `state`.
 
@@ -176,6 +215,10 @@ def estimate_tau(
     A label cut by the top or bottom edge is blocked (τ = 0): with a level camera that only
     happens when it is nearer than fx·mount_height/(H/2) (1.3 m for the default camera), and
     its scale then says nothing about its motion.
+
+    The "odometry" estimator also needs the camera and the frame's odometry (`speed_mps`,
+    `heading_rad`): earlier scales are first expressed in the current camera orientation
+    (`stabilised_scales`), then `tau.tau_from_scale_odometry` takes the ego's travel out.
     """
     perception = params.perception
     window = 2 if perception.estimator == "two_frame" else perception.window_frames
@@ -196,9 +239,23 @@ def estimate_tau(
 
     history = np.concatenate([state.scale_history[1:], scale[None, :]], axis=0)
     tau = np.full(size, np.inf)
-    # `tau_from_scale_history` without its input checks, which cost as much as the line fit:
-    # the history holds NaN or heights sqrt(12·var + 1) >= 1, and `_check_frame` checked dt_s.
-    fitted = _fit_tau(history[:, measured], float(dt_s), degree)
+    odometry = None
+    if perception.estimator == "odometry":
+        if camera is None:
+            raise ValueError("the odometry estimator needs the camera")
+        odometry = _next_odometry(
+            state.odometry, scales, camera, window, size, dt_s, speed_mps, heading_rad
+        )
+        stable = stabilised_scales(history[:, measured], odometry, measured)
+        travel = _travel_m(odometry)
+        fitted = _fit_tau_odometry(
+            stable, float(dt_s), travel, float(speed_mps), perception.memory_s
+        )
+    else:
+        # `tau_from_scale_history` without its input checks, which cost as much as the line
+        # fit: the history holds NaN or heights sqrt(12·var + 1) >= 1, and `_check_frame`
+        # checked dt_s.
+        fitted = _fit_tau(history[:, measured], float(dt_s), degree)
     tau[measured] = fitted
 
     first_seen = measured & np.isnan(tau)
@@ -210,7 +267,84 @@ def estimate_tau(
     rate = tau_rate(tau, prev, dt_s)
     rate[first_seen] = 0.0
     remembered = np.where(visible, tau, np.nan)
-    return tau, rate, PipelineState(history, remembered, state.frames + 1, state.bearing_history)
+    return (
+        tau,
+        rate,
+        PipelineState(
+            history, remembered, state.frames + 1, state.bearing_history, odometry=odometry
+        ),
+    )
+
+
+#: A past sample whose direction is this close to 90° off the current optical axis (cos below
+#: this) is dropped: its depth along the axis is near 0 and the rotation correction explodes.
+_MIN_AXIS_COS = 0.1
+
+
+def _next_odometry(
+    previous: Odometry | None,
+    scales: LabelScales,
+    camera: PinholeCamera,
+    window: int,
+    size: int,
+    dt_s: float,
+    speed_mps: float,
+    heading_rad: float,
+) -> Odometry:
+    """`previous` (sized `window` × `size`) advanced by this frame's pose and bearings."""
+    if previous is None:
+        previous = Odometry(
+            np.full((window, 2), np.nan), np.full(window, np.nan), np.full((window, size), np.nan)
+        )
+    last_xy, last_heading = previous.xy_m[-1], previous.heading_rad[-1]
+    if np.isnan(last_heading):
+        xy, heading = np.zeros(2), float(heading_rad)
+    else:
+        # Unwrapped: the heading changes by far less than π per frame.
+        heading = float(last_heading) + math.remainder(heading_rad - float(last_heading), math.tau)
+        mid = 0.5 * (heading + float(last_heading))
+        step = float(speed_mps) * float(dt_s)
+        xy = last_xy + step * np.array([math.cos(mid), math.sin(mid)])
+    bearing = np.full(size, np.nan)
+    count = scales.center_col_px.shape[0]
+    bearing[:count] = np.arctan2(camera.cx_px - scales.center_col_px, camera.fx_px)
+    return Odometry(
+        np.concatenate([previous.xy_m[1:], xy[None, :]]),
+        np.concatenate([previous.heading_rad[1:], [heading]]),
+        np.concatenate([previous.bearing_rad[1:], bearing[None, :]]),
+    )
+
+
+def stabilised_scales(scales: np.ndarray, odometry: Odometry, labels: np.ndarray) -> np.ndarray:
+    """Past scales expressed in the current camera orientation.
+
+    s ∝ 1/Z with Z = R·cos θ the depth along the optical axis of an object at range R and
+    bearing θ. Had the camera already pointed as it does now at frame j, the object's bearing
+    would have been θ_j + ψ_j − ψ_now, so its scale s_j·cos θ_j / cos(θ_j + ψ_j − ψ_now). Only
+    the ego's rotation is taken out; its translation is the estimator's business. A sample
+    whose corrected direction is nearly perpendicular to the axis is dropped (NaN).
+
+    Args:
+        scales: (K, M) scales of the labels selected by `labels`, NaN where not measured.
+        odometry: the window's poses and bearings (K rows).
+        labels: (L,) bool mask selecting the M columns of `odometry.bearing_rad`.
+    """
+    bearing = odometry.bearing_rad[:, labels]
+    turned = (odometry.heading_rad - odometry.heading_rad[-1])[:, np.newaxis]
+    # NaN bearings or headings (not seen, before the first frame) give NaN, as missing.
+    with np.errstate(invalid="ignore"):
+        now = np.cos(bearing + turned)
+        ratio = np.cos(bearing) / now
+        return np.where(now >= _MIN_AXIS_COS, scales * ratio, np.nan)
+
+
+def _travel_m(odometry: Odometry) -> np.ndarray:
+    """D_j: the ego's displacement from frame j to now along the current optical axis [m]."""
+    heading = odometry.heading_rad[-1]
+    axis = np.array([math.cos(heading), math.sin(heading)])
+    travel = (odometry.xy_m[-1] - odometry.xy_m) @ axis
+    # Frames before the first one have no pose; their scales are NaN anyway.
+    return np.nan_to_num(travel, nan=0.0)
 
 
 def run_pipeline(
@@ -229,7 +363,8 @@ def run_pipeline(
 
     Raises:
         ValueError: naming the field, if `frame.dt_s` is not finite and >= MIN_DT_S or
-            `frame.desired_bearing_rad`, `frame.desired_accel` or `frame.heading_rad` is not
+            `frame.desired_bearing_rad`, `frame.desired_accel`, `frame.heading_rad` or
+            `frame.speed_mps` is not
             finite (a NaN accel would reach the command; an infinite heading would NaN the
             bearing history). A finite θ_d is used wrapped into [-pi, pi].
     """
@@ -247,12 +382,25 @@ def run_pipeline(
     )
 
     scales, runs = _measure_label_runs(labels)
-    tau, rate, next_state = estimate_tau(scales, state, params, dt_s=frame.dt_s)
+    tau, rate, next_state = estimate_tau(
+        scales,
+        state,
+        params,
+        dt_s=frame.dt_s,
+        camera=camera,
+        speed_mps=frame.speed_mps,
+        heading_rad=frame.heading_rad,
+    )
     lap = time.perf_counter()
     timings["perception"] = (lap - start) * 1e3
 
-    # C_h once per label; the images are lookups of these tables.
-    hard_potential, hard_rate = hard_constraint(tau, _shape(params.hard), rate)
+    # C_h once per label; the images are lookups of these tables. τ < 0 is a receding object:
+    # no contact, so it costs no potential (as τ = +inf), unlike C_h of a negative τ, which
+    # would brake for an object pulling away (docs/conventions.md).
+    receding = tau < 0.0
+    hard_potential, hard_rate = hard_constraint(
+        np.where(receding, np.inf, tau), _shape(params.hard), np.where(receding, 0.0, rate)
+    )
     # Rounded to float32 by the field's own overflow rule (a potential below float32's range is
     # -inf with rate 0, a rate beyond it saturates), so that every table entry, and hence every
     # gathered pixel, is a valid field value. A bare astype would turn such a rate into inf.
@@ -354,7 +502,7 @@ def _check_frame(frame: Frame) -> None:
     dt_s = float(frame.dt_s)
     if not (math.isfinite(dt_s) and dt_s >= MIN_DT_S):
         raise ValueError(f"frame.dt_s must be finite and >= {MIN_DT_S:g} s, got {dt_s!r}")
-    for name in ("desired_bearing_rad", "desired_accel", "heading_rad"):
+    for name in ("desired_bearing_rad", "desired_accel", "heading_rad", "speed_mps"):
         value = float(getattr(frame, name))
         if not math.isfinite(value):
             raise ValueError(f"frame.{name} must be finite, got {value!r}")
@@ -481,7 +629,7 @@ def _edge_memory(
         tau = np.full(previous.shape[0], np.nan)
         m = min(previous.shape[0], state.tau_s.shape[0])
         tau[:m] = state.tau_s[:m]
-        near = np.isfinite(tau) & (tau < EDGE_MEMORY_TAU_S)
+        near = np.isfinite(tau) & (tau >= 0.0) & (tau < EDGE_MEMORY_TAU_S)  # receding: not near
         left_now = gone & near & (previous == -1)
         right_now = gone & near & (previous == 1)
         left = memory_s if left_now.any() else left

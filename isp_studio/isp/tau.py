@@ -36,6 +36,7 @@ __all__ = [
     "measure_label_scales",
     "tau_from_scale",
     "tau_from_scale_history",
+    "tau_from_scale_odometry",
     "tau_rate",
 ]
 
@@ -180,6 +181,128 @@ def tau_from_scale_history(
     if s.shape[0] >= 2 and degree not in (1, 2, "auto"):
         raise ValueError(f"degree must be 1, 2 or 'auto', got {degree!r}")
     return _fit_tau(s, dt, degree)
+
+
+#: Ego-speed deviations below this [m] are too small to tell the ego's closing motion from the
+#: object's own: the odometry fit's coefficient of the travel deviation is held toward 0 by a
+#: ridge penalty of this size (see `tau_from_scale_odometry`). 5 cm is a tenth of a pixel of
+#: scale change for a 1.5 m object at 10 m.
+TRAVEL_FLOOR_M = 0.05
+
+
+def tau_from_scale_odometry(
+    scales: ArrayLike,
+    dt_s: float,
+    *,
+    travel_m: ArrayLike,
+    speed_mps: float,
+    memory_s: float,
+) -> np.ndarray:
+    """τ [s] per label from a window of scales and the ego's own motion (odometry).
+
+    Model. For a face at depth Z along the current optical axis, q = 1/s = Z/c (c = f·S, see
+    the module docstring). Between frame j and now the depth changes by what the ego drove,
+    D_j (known from odometry), and by what the object drove toward the camera, w·t_j, with w
+    its own closing speed, constant over the window:
+
+        Z_j = Z_now + D_j + w·t_j,      t_j = time from frame j to now (>= 0).
+
+    With E_j = D_j − v·t_j (v the ego's speed now) the inverse scale is linear in three
+    unknowns, q_j = a + g·t_j + b·E_j, with a = Z_now/c, b = 1/c and g = (v + w)/c, so that
+
+        τ = Z_now / (v + w) = a / g.
+
+    E_j is what the ego drove beyond a constant speed v: braking, setting off, stopping.
+    A plain line through 1/s (b = 0) reads such changes as changes of τ; this model takes
+    them out, which is exact for any ego speed profile and an object of constant velocity.
+    When the ego's speed was constant, E = 0 and b is undetermined but irrelevant (τ = a/g
+    either way): a ridge penalty Σw·TRAVEL_FLOOR_M² on b makes the solve regular and
+    continuous in the data (no model choice, no threshold: the same inputs to the last bit
+    give the same τ, and neighbouring inputs neighbouring τ).
+
+    Samples are weighted by exp(−t_j/memory_s) (recursive least squares with exponential
+    forgetting): the object's velocity may change slowly, and older, smaller scales carry
+    more relative pixel noise.
+
+    Args:
+        scales: (K, L) scales, oldest first (row K−1 is now), NaN where not measured; every
+            other value finite and > 0. Scales of earlier frames must already be expressed in
+            the current camera orientation (see `pipeline`: the ego's rotation changes the
+            depth along the axis without any approach).
+        dt_s: Δt between consecutive frames [s], finite and > 0.
+        travel_m: (K,) D_j, the ego's displacement from frame j to now projected on the current
+            optical axis [m] (0 for the last row; positive when it drove forward).
+        speed_mps: v, the ego's forward speed now [m/s], finite.
+        memory_s: the forgetting time constant [s], finite and > 0.
+
+    Returns:
+        (L,) float64 τ [s]: NaN where the current sample is missing or fewer than 2 samples
+        are valid; +inf where g = 0 exactly; negative where g < 0 (receding); 0.0 (contact,
+        fail safe) where g > 0 but the fitted inverse scale now a <= 0.
+
+    Raises:
+        ValueError: for a `scales` that is not 2-D or holds an invalid value, a `travel_m`
+            that is not (K,) and finite, a non-finite `speed_mps`, or a bad `dt_s` or
+            `memory_s`.
+
+    Reference: eq. (7), with the ego's motion taken out.
+    """
+    dt = _check_dt(dt_s)
+    s = np.asarray(scales, dtype=np.float64)
+    if s.ndim != 2:
+        raise ValueError(f"scales must be a (K, L) array, got shape {s.shape}")
+    _check_scale("scales", s, allow_nan=True)
+    travel = np.asarray(travel_m, dtype=np.float64)
+    if travel.shape != (s.shape[0],) or not np.isfinite(travel).all():
+        raise ValueError(f"travel_m must be ({s.shape[0]},) and finite, got shape {travel.shape}")
+    if not math.isfinite(float(speed_mps)):
+        raise ValueError(f"speed_mps must be finite, got {speed_mps!r}")
+    memory = float(memory_s)
+    if not (math.isfinite(memory) and memory > 0.0):
+        raise ValueError(f"memory_s must be finite and > 0, got {memory_s!r}")
+    return _fit_tau_odometry(s, dt, travel, float(speed_mps), memory)
+
+
+def _fit_tau_odometry(
+    s: np.ndarray, dt: float, travel: np.ndarray, speed: float, memory_s: float
+) -> np.ndarray:
+    """`tau_from_scale_odometry` on checked inputs."""
+    n_frames, n_labels = s.shape
+    tau = np.full(n_labels, np.nan)
+    if n_frames < 2:
+        return tau
+    valid = ~np.isnan(s)
+    fit = valid[-1] & (valid.sum(axis=0) >= 2)
+    if not fit.any():
+        return tau
+    valid = valid[:, fit]
+    q = 1.0 / np.where(valid, s[:, fit], 1.0)
+    q_now = q[-1]
+    # Centred on the current sample: unchanged scales give dq = 0 exactly, hence g = 0, τ = inf.
+    dq = np.where(valid, q - q_now, 0.0)
+    t_s = dt * (n_frames - 1 - np.arange(n_frames, dtype=np.float64))
+    deviation_m = travel - speed * t_s
+    weight = np.exp(-t_s / memory_s)
+    w = np.where(valid, weight[:, np.newaxis], 0.0)
+    # Weighted normal equations of dq = a' + g·t + b·E per label (a' = a − q_now), every label
+    # at once: regressors (K, 3), moments (L, 3, 3).
+    regressors = np.stack([np.ones(n_frames), t_s, deviation_m], axis=1)
+    outer = regressors[:, :, np.newaxis] * regressors[:, np.newaxis, :]  # (K, 3, 3)
+    normal = np.einsum("kl,kij->lij", w, outer)
+    normal[:, 2, 2] += normal[:, 0, 0] * TRAVEL_FLOOR_M**2
+    rhs = np.einsum("kl,ki->li", w * dq, regressors)
+    # Two distinct frames make [1, t] regular; the ridge term makes b's row regular.
+    coeffs = np.linalg.solve(normal, rhs[..., np.newaxis])[..., 0]
+    intercept = q_now + coeffs[:, 0]
+    # q_j = a + g·t_j: q grows into the past for an approaching object, so g > 0 approaches.
+    closing = coeffs[:, 1]
+    tau_fit = np.full(closing.shape, np.inf)
+    moving = closing != 0.0
+    with np.errstate(over="ignore"):  # g of ~1e-300 gives ±inf, its limit
+        np.divide(intercept, closing, out=tau_fit, where=moving)
+    tau_fit[(closing > 0.0) & (intercept <= 0.0)] = 0.0
+    tau[fit] = tau_fit
+    return tau
 
 
 def _fit_tau(s: np.ndarray, dt: float, degree: Literal[1, 2, "auto"]) -> np.ndarray:
@@ -402,6 +525,9 @@ class LabelScales:
         touches_right: bool, the label has a pixel in the last column.
         touches_top: bool, the label has a pixel in row 0.
         touches_bottom: bool, the label has a pixel in the last row.
+        center_col_px: float64 mean column of the label's pixel centres (column c has its
+            centre at c + 0.5, the camera's convention); NaN if the label is absent. The
+            pipeline turns it into the label's bearing.
     """
 
     area_px: np.ndarray
@@ -411,6 +537,7 @@ class LabelScales:
     touches_right: np.ndarray
     touches_top: np.ndarray
     touches_bottom: np.ndarray
+    center_col_px: np.ndarray
 
     def __post_init__(self) -> None:
         n_labels = np.shape(self.area_px)
@@ -543,8 +670,10 @@ def _label_runs(image: np.ndarray) -> _LabelRuns:
     return _LabelRuns((height_px, width_px), rows, cols, lengths, flat[first])
 
 
-def _run_extents(runs: _LabelRuns, n_labels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Area, height and width per label (see `LabelScales`) from the runs.
+def _run_extents(
+    runs: _LabelRuns, n_labels: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Area, height, width and mean column centre per label (see `LabelScales`) from the runs.
 
     The per-run counts, sums and sums of squares of the pixel coordinates are integers (closed
     forms of arithmetic series), taken from the integer image centre like the per-pixel
@@ -576,8 +705,17 @@ def _run_extents(runs: _LabelRuns, n_labels: int) -> tuple[np.ndarray, np.ndarra
 
     area = per_label(n).astype(np.int64)
     height = _extent_px(area, per_label(row_sum), per_label(row_sq_sum))
-    width = _extent_px(area, per_label(col_sum), per_label(col_sq_sum))
-    return area, height, width
+    col_total = per_label(col_sum)
+    width = _extent_px(area, col_total, per_label(col_sq_sum))
+    return area, height, width, _center_px(area, col_total, width_px // 2)
+
+
+def _center_px(area: np.ndarray, total: np.ndarray, origin: int) -> np.ndarray:
+    """Mean pixel centre per label from counts and coordinate sums taken from `origin`."""
+    center = np.full(area.shape, np.nan)
+    present = area > 0
+    center[present] = total[present] / area[present] + (origin + 0.5)
+    return center
 
 
 def measure_label_scales(labels: ArrayLike, *, max_label: int | None = None) -> LabelScales:
@@ -632,7 +770,7 @@ def _measure_label_runs(
             # bincount and indexing take intp (uint64 does not cast safely); the values were
             # checked to be small and non-negative above.
             runs = replace(runs, labels=runs.labels.astype(np.intp))
-        area, height, width = _run_extents(runs, n_labels)
+        area, height, width, center = _run_extents(runs, n_labels)
         touches = [
             _edge_flags(image[:, 0], n_labels),
             _edge_flags(image[:, -1], n_labels),
@@ -644,8 +782,9 @@ def _measure_label_runs(
         height = np.full(n_labels, np.nan)
         width = np.full(n_labels, np.nan)
         touches = [np.zeros(n_labels, dtype=bool) for _ in range(4)]
+        center = np.full(n_labels, np.nan)
 
-    arrays = [area, height, width, *touches]
+    arrays = [area, height, width, *touches, center]
     for array in arrays:
         array.flags.writeable = False
     return LabelScales(*arrays), runs

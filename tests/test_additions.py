@@ -1,0 +1,747 @@
+"""The additions to the report's Algorithms 1 and 2, each on tiny cases worked out by hand.
+
+Hazard margins (`control.Hazards`, `control_set(hazards=...)`, `pipeline._collision_course`),
+the collision-course test and its acceleration cap (`course`, `pipeline._course_accel_cap`) and
+the edge memory (`pipeline._edge_memory`, `pipeline._block_sides`). Every expected value below
+is derived in the comments from the rule in the docstring, never copied from a run. Each test
+says which rule it pins and how breaking that rule would make it fail.
+
+`tests/test_control.py` already covers `widen_hazards` on its own (painting, weights, the dense
+equivalence) and `tests/test_course.py` the miss ratio of three geometric cases; here the same
+rules are exercised where the pipeline uses them, with the parts those files leave out.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from isp_studio.isp.camera import PinholeCamera
+from isp_studio.isp.control import Hazards, control_set, sd_control
+from isp_studio.isp.course import band_centroids, bearing_rate, miss_ratio, on_collision_course
+from isp_studio.isp.frame import Frame
+from isp_studio.isp.params import Params
+from isp_studio.isp.pipeline import (
+    EDGE_MEMORY_TAU_S,
+    PipelineState,
+    _block_sides,
+    _collision_course,
+    _course_accel_cap,
+    _edge_memory,
+    initial_state,
+    run_pipeline,
+)
+from isp_studio.isp.tau import _measure_label_runs, measure_label_scales
+from isp_studio.isp.transforms import ShapeParams, soft_constraint
+
+NEG = -np.inf
+# Γ_u centred on 0 with α = β = 1: C_s(u) = -1 + 2/(1 + e^-u) = tanh(u/2).
+ACCEL = ShapeParams(translation=0.0, range_min=-1.0, range_max=1.0, alpha=1.0, beta=1.0)
+# An asymmetric Γ_u, so that "full brake" is a_min = -0.7 and not a hard-coded -1.
+ASYM = ShapeParams(translation=0.0, range_min=-0.7, range_max=0.6, alpha=1.0, beta=1.0)
+DT_S = 0.1
+
+
+def cs(u: float) -> float:
+    """C_s(u) of ACCEL by hand."""
+    return math.tanh(u / 2.0)
+
+
+def label_image(width: int, height: int, cols: range, rows: range, label: int = 1) -> np.ndarray:
+    labels = np.zeros((height, width), dtype=np.uint16)
+    labels[rows.start : rows.stop, cols.start : cols.stop] = label
+    return labels
+
+
+def frame_of(labels: np.ndarray, **kwargs) -> Frame:
+    depth = np.where(labels > 0, 5.0, np.inf).astype(np.float32)
+    return Frame(labels=labels, depth_m=depth, t_s=0.0, dt_s=kwargs.pop("dt_s", DT_S), **kwargs)
+
+
+def course_of(
+    labels: np.ndarray,
+    potential: np.ndarray,
+    rate: np.ndarray,
+    params: Params,
+    *,
+    band: slice,
+    tau: np.ndarray | None = None,
+    state: PipelineState | None = None,
+    runs: bool = False,
+    heading_rad: float = 0.0,
+):
+    """`_collision_course` on one label image, as `run_pipeline` calls it."""
+    size = potential.shape[0]
+    scales, label_runs = _measure_label_runs(labels, max_label=size - 1)
+    height, width = labels.shape
+    camera = PinholeCamera.from_hfov(width, height, 90.0)
+    band_labels = label_runs.band(band) if runs else labels[band]
+    return _collision_course(
+        band_labels,
+        np.full(size, np.inf) if tau is None else tau,
+        initial_state(labels=size) if state is None else state,
+        params,
+        camera=camera,
+        frame=frame_of(labels, heading_rad=heading_rad),
+        scales=scales,
+        potential=potential,
+        rate=rate,
+    )
+
+
+# 1. Hazard margins -----------------------------------------------------------------------------
+
+
+class TestHazardMargins:
+    def test_a_hazard_paints_exactly_its_columns_with_its_own_rate(self):
+        # Rule (control_set + widen_hazards): hazard h covers the integer columns
+        # ceil(first_col)..floor(last_col) and paints them with min(profile, p_h), taking the
+        # rate of whichever value was taken, so u = k_p·p + k_d·ṗ uses a paired (p, ṗ).
+        # first_col = 1.5, last_col = 3.2 → columns 2 and 3 (a round() or an inclusive 1.5
+        # would also paint column 1; a missing floor would paint column 4 as well).
+        band = np.array([[0.0, 0.0, 0.0, -5.0, 0.0, 0.0]])
+        band_rate = np.array([[0.0, 0.0, 0.0, -1.0, 0.0, 0.0]])
+        hazards = Hazards(
+            potential=np.array([-2.0]),
+            rate=np.array([0.5]),
+            first_col=np.array([1.5]),
+            last_col=np.array([3.2]),
+        )
+        cset = control_set(band, band_rate, k_p=1.0, k_d=2.0, accel_shape=ACCEL, hazards=hazards)
+        # Column 2 takes the hazard (-2 < 0) with its rate 0.5; column 3 keeps its own -5
+        # (lower than -2) with its own rate -1.
+        assert cset.band_potential.tolist() == [0.0, 0.0, -2.0, -5.0, 0.0, 0.0]
+        assert cset.band_rate.tolist() == [0.0, 0.0, 0.5, -1.0, 0.0, 0.0]
+        assert cset.eroded_potential.tolist() == cset.band_potential.tolist()
+        # u = -2 + 2·0.5 = -1 in column 2, -5 + 2·(-1) = -7 in column 3, 0 elsewhere. A rate
+        # left unpaired (0 in column 2) would give tanh(-1) there instead of tanh(-0.5).
+        expected = [0.0, 0.0, cs(-1.0), cs(-7.0), 0.0, 0.0]
+        assert cset.a_max == pytest.approx(expected, abs=1e-12)
+
+    def test_a_minus_inf_hazard_makes_its_columns_full_brake_with_rate_zero(self):
+        # Rule: a -inf hazard paints -inf (a hard constraint) with rate 0, whatever rate it
+        # carries, and a -inf column allows only a_min. Columns 1..2 (first 0.9, last 2.0).
+        hazards = Hazards(
+            potential=np.array([NEG]),
+            rate=np.array([3.0]),
+            first_col=np.array([0.9]),
+            last_col=np.array([2.0]),
+        )
+        cset = control_set(
+            np.zeros((1, 5)),
+            np.zeros((1, 5)),
+            k_p=1.0,
+            k_d=1.0,
+            accel_shape=ASYM,
+            hazards=hazards,
+        )
+        assert cset.band_potential.tolist() == [0.0, NEG, NEG, 0.0, 0.0]
+        assert cset.band_rate.tolist() == [0.0, 0.0, 0.0, 0.0, 0.0]
+        # ASYM: c_mid = -0.05, so C_s(0) = -0.7 + 1.3/(1 + e^-0.05): z = -(0 - c_mid) = -0.05.
+        free = -0.7 + 1.3 / (1.0 + math.exp(-1.0 * (0.0 - 0.0 - (-0.05))))
+        assert cset.a_max == pytest.approx([free, -0.7, -0.7, free, free], abs=1e-12)
+
+    def test_hazards_are_widened_before_the_erosion(self):
+        # Rule (control_set docstring): the hazards are painted *before* the erosion w_θ, so
+        # the erosion widens the painted hazard too. Hazard on columns 2..3, erosion 3
+        # columns (k = 1): -inf on columns 1..4. Painting after the erosion would leave -inf
+        # on 2..3 only.
+        hazards = Hazards(np.array([NEG]), np.array([0.0]), np.array([2.0]), np.array([3.0]))
+        cset = control_set(
+            np.zeros((1, 7)),
+            np.zeros((1, 7)),
+            k_p=1.0,
+            k_d=0.0,
+            accel_shape=ACCEL,
+            erosion_width_px=3,
+            hazards=hazards,
+        )
+        assert np.isneginf(cset.band_potential).tolist() == [c in (2, 3) for c in range(7)]
+        assert np.isneginf(cset.eroded_potential).tolist() == [1 <= c <= 4 for c in range(7)]
+
+    # Label 1 on columns 3..4 of an 8x4 image, seen in band row 2. band_centroids gives its
+    # centre column 3.5 and its width 2 px, so _collision_course's hazard spans
+    # first_col = 3.5 - 1 + 0.5 - m = 3 - m and last_col = 3.5 + 1 - 0.5 + m = 4 + m, with
+    # m = margin_height_frac·(image height of the label). Covered: ceil(3 - m)..floor(4 + m).
+    @pytest.mark.parametrize(
+        ("rows", "frac", "covered"),
+        [
+            (range(1, 3), 0.4, range(3, 5)),  # h = 2, m = 0.8: [2.2, 4.8] → 3..4 (no widening)
+            (range(1, 3), 0.6, range(2, 6)),  # h = 2, m = 1.2: [1.8, 5.2] → 2..5
+            (range(1, 3), 1.1, range(1, 7)),  # h = 2, m = 2.2: [0.8, 6.2] → 1..6
+            (range(0, 4), 0.4, range(2, 6)),  # h = 4, m = 1.6: [1.4, 5.6] → 2..5
+            (range(0, 4), 0.6, range(1, 7)),  # h = 4, m = 2.4: [0.6, 6.4] → 1..6
+        ],
+    )
+    @pytest.mark.parametrize("runs", [False, True], ids=["pixels", "runs"])
+    def test_margin_is_the_fraction_of_the_objects_image_height(self, rows, frac, covered, runs):
+        # Rule (_collision_course): an object's hazard is its band columns widened on both
+        # sides by margin_height_frac × its image height (not its width: both objects are 2
+        # px wide, yet h = 4 widens twice as much as h = 2). The hazard carries the object's
+        # own (p, ṗ), so the painted columns are paired with its rate.
+        labels = label_image(8, 4, range(3, 5), rows)
+        potential = np.array([0.0, -3.0])
+        rate = np.array([0.0, 0.25])
+        params = Params().replace("control.margin_height_frac", frac)
+        _, hazards, _ = course_of(labels, potential, rate, params, band=slice(2, 3), runs=runs)
+        assert hazards is not None
+        margin = frac * len(rows)
+        assert hazards.first_col == pytest.approx([3.0 - margin], abs=1e-9)
+        assert hazards.last_col == pytest.approx([4.0 + margin], abs=1e-9)
+        assert hazards.potential.tolist() == [-3.0]
+        assert hazards.rate.tolist() == [0.25]
+        # The band as the pipeline gathers it: the label's own columns already hold its C_h.
+        band_labels = labels[2:3]
+        cset = control_set(
+            potential[band_labels],
+            rate[band_labels],
+            k_p=1.0,
+            k_d=2.0,
+            accel_shape=ACCEL,
+            hazards=hazards,
+        )
+        inside = [c in covered for c in range(8)]
+        assert cset.band_potential.tolist() == [-3.0 if i else 0.0 for i in inside]
+        assert cset.band_rate.tolist() == [0.25 if i else 0.0 for i in inside]
+        # u = -3 + 2·0.25 = -2.5 on the hazard, 0 beside it.
+        assert cset.a_max == pytest.approx([cs(-2.5) if i else 0.0 for i in inside], abs=1e-12)
+
+    def test_a_hard_constrained_object_is_minus_inf_over_its_widened_columns(self):
+        # Rule: the hazard of an object inside the hard range is -inf over its whole widened
+        # span (rate 0, even if a rate is passed), and those columns allow only a_min.
+        # Label 1 on columns 3..4, h = 2, frac 0.6: columns 2..5 (see above).
+        labels = label_image(8, 4, range(3, 5), range(1, 3))
+        potential = np.array([0.0, NEG])
+        rate = np.array([0.0, 0.7])
+        params = Params().replace("control.margin_height_frac", 0.6)
+        _, hazards, _ = course_of(labels, potential, rate, params, band=slice(2, 3))
+        band_labels = labels[2:3]
+        cset = control_set(
+            potential[band_labels],
+            np.zeros((1, 8)),
+            k_p=1.0,
+            k_d=1.0,
+            accel_shape=ASYM,
+            hazards=hazards,
+        )
+        inside = [2 <= c <= 5 for c in range(8)]
+        assert np.isneginf(cset.band_potential).tolist() == inside
+        assert cset.band_rate.tolist() == [0.0] * 8
+        assert [a == -0.7 for a in cset.a_max] == inside
+
+    def test_only_objects_in_the_band_with_a_negative_potential_are_hazards(self):
+        # Rule: "each object in the band with a negative potential is a hazard"; margin 0 is
+        # off. Label 1 (p = -3) is in band row 2; label 2 (p = -3) only in row 0; label 3 is
+        # in the band but free (p = 0, e.g. τ = +inf).
+        labels = np.zeros((4, 8), dtype=np.uint16)
+        labels[1:3, 0:2] = 1
+        labels[0:1, 3:5] = 2
+        labels[1:3, 6:8] = 3
+        potential = np.array([0.0, -3.0, -3.0, 0.0])
+        rate = np.array([0.0, 0.1, 0.2, 0.3])
+        params = Params().replace("control.margin_height_frac", 0.5)
+        _, hazards, _ = course_of(labels, potential, rate, params, band=slice(2, 3))
+        assert hazards is not None
+        # Only label 1 (rate 0.1): columns 0..1 widened by 0.5·2 = 1 → [-1, 2].
+        assert hazards.rate.tolist() == [0.1]
+        assert hazards.first_col == pytest.approx([-1.0], abs=1e-9)
+        assert hazards.last_col == pytest.approx([2.0], abs=1e-9)
+        off = Params().replace("control.margin_height_frac", 0.0)
+        assert course_of(labels, potential, rate, off, band=slice(2, 3))[1] is None
+
+
+_POTENTIALS = st.one_of(st.just(NEG), st.floats(-50.0, 0.0, width=32))
+_ENDS = st.floats(-3.0, 15.0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    data=st.data(),
+    rows=st.integers(1, 3),
+    width=st.integers(2, 12),
+    count=st.integers(1, 4),
+    erosion=st.sampled_from([1, 3, 5]),
+    dtype=st.sampled_from([np.float32, np.float64]),
+)
+def test_widening_never_raises_a_potential_or_the_allowed_acceleration(
+    data, rows, width, count, erosion, dtype
+):
+    # Rule: widening paints min(profile, hazard), so with k_d = 0 (every shipped preset)
+    # no column's potential, eroded potential or a_max rises. A widen that overwrote with
+    # the hazard instead of taking the min would raise columns lower than the hazard.
+    band = data.draw(hnp.arrays(dtype, (rows, width), elements=_POTENTIALS))
+    band_rate = data.draw(hnp.arrays(dtype, (rows, width), elements=st.floats(-5.0, 5.0, width=32)))
+    hazards = Hazards(
+        potential=data.draw(hnp.arrays(np.float64, count, elements=_POTENTIALS)),
+        rate=data.draw(hnp.arrays(np.float64, count, elements=st.floats(-5.0, 5.0))),
+        first_col=data.draw(hnp.arrays(np.float64, count, elements=_ENDS)),
+        last_col=data.draw(hnp.arrays(np.float64, count, elements=_ENDS)),
+    )
+    weights = data.draw(
+        st.one_of(st.none(), hnp.arrays(np.float64, width, elements=st.floats(0.5, 1.0)))
+    )
+    kwargs = {
+        "k_p": 1.0,
+        "k_d": 0.0,
+        "accel_shape": ACCEL,
+        "erosion_width_px": erosion,
+        "column_weights": weights,
+    }
+    plain = control_set(band, band_rate, **kwargs)
+    widened = control_set(band, band_rate, hazards=hazards, **kwargs)
+    assert np.all(widened.band_potential <= plain.band_potential)
+    assert np.all(widened.eroded_potential <= plain.eroded_potential)
+    assert np.all(widened.a_max <= plain.a_max)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    first=st.integers(0, 15),
+    length=st.integers(1, 16),
+    top=st.integers(0, 4),
+    bottom=st.integers(4, 7),
+    fracs=st.lists(st.floats(0.0, 5.0), min_size=2, max_size=2).map(sorted),
+    p=_POTENTIALS.filter(lambda v: v < 0),
+)
+def test_a_wider_margin_never_allows_more_acceleration(first, length, top, bottom, fracs, p):
+    # Rule: the margin only adds columns to an object's hazard, so a larger
+    # margin_height_frac paints a superset of columns and (k_d = 0) never raises a_max.
+    # A margin that shrank the span, or a sign error on one side, would break the superset.
+    cols = range(first, min(first + length, 16))
+    labels = label_image(16, 8, cols, range(top, bottom + 1))
+    potential, rate = np.array([0.0, p]), np.array([0.0, 0.0])
+    band_labels = labels[4:5]  # the default band of an 8-row image
+    a_max, painted = [], []
+    for frac in fracs:
+        params = Params().replace("control.margin_height_frac", frac)
+        _, hazards, _ = course_of(labels, potential, rate, params, band=slice(4, 5))
+        cset = control_set(
+            potential[band_labels],
+            rate[band_labels],
+            k_p=1.0,
+            k_d=0.0,
+            accel_shape=ACCEL,
+            hazards=hazards,
+        )
+        a_max.append(cset.a_max)
+        painted.append(cset.band_potential == p)
+    assert np.all(a_max[1] <= a_max[0])
+    assert np.all(painted[1] >= painted[0])  # the narrower span is inside the wider one
+    assert np.all(painted[0][cols.start : cols.stop])  # the object's own columns, always
+
+
+# 2. The collision-course test and its cap ------------------------------------------------------
+
+# Label 1 on columns 0..1 of an 8-column band, camera fx = 4, cx = 4: its centre column is 0.5,
+# the continuous coordinate 1.0, so u = (4 - 1)/4 = 0.75 and its width is 2 px, a = 2/(2·4) =
+# 0.25. Its offset in its own half-widths is u/a = 3. With τ = 2 s the miss ratio is
+# m = τ·(1 + u²)·φ̇/a = 2·1.5625·φ̇/0.25 = 12.5·φ̇.
+CAMERA_8 = PinholeCamera.from_hfov(8, 4, 90.0)
+U, A, TAU, M_PER_RATE = 0.75, 0.25, 2.0, 12.5
+
+
+def left_object_band() -> np.ndarray:
+    band = np.zeros((1, 8), dtype=np.uint16)
+    band[0, 0:2] = 1
+    return band
+
+
+def history_of(rate_rad_s: float, frames: int = 5) -> np.ndarray:
+    """(frames, 2) bearing history of label 1 moving at `rate_rad_s` (label 0 absent)."""
+    t = (np.arange(frames) - (frames - 1)) * DT_S
+    history = np.full((frames, 2), np.nan)
+    history[:, 1] = math.atan(U) + rate_rad_s * t
+    return history
+
+
+class TestCollisionCourse:
+    def test_band_centroid_of_the_left_object(self):
+        # Rule (band_centroids): u = tan(bearing) of the centre, a = width / (2 fx).
+        u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
+        assert u[1] == pytest.approx(U, abs=1e-12)
+        assert a[1] == pytest.approx(A, abs=1e-12)
+
+    def test_band_width_is_the_second_moment_extent_of_a_ragged_label(self):
+        # Rule: width = sqrt(12·var + 1) of the label's band columns (exact only for a solid
+        # run). Columns {2, 3, 4, 5} in row 0 and {3, 4} in row 1: mean 3.5, var =
+        # (4·0.25 + 2·2.25)/6 = 5.5/6, width = sqrt(11 + 1) = sqrt(12) (the bounding extent
+        # would be 4, the mean run length 3).
+        band = np.zeros((2, 8), dtype=np.uint16)
+        band[0, 2:6] = 1
+        band[1, 3:5] = 1
+        u, a = band_centroids(band, labels=2, camera=CAMERA_8)
+        assert a[1] == pytest.approx(math.sqrt(12.0) / 8.0, abs=1e-12)
+        assert u[1] == pytest.approx((4.0 - 4.0) / 4.0, abs=1e-12)
+
+    @pytest.mark.parametrize(
+        ("rate_rad_s", "miss", "on_course"),
+        [
+            (0.0, 0.0, True),  # constant bearing: it reaches the path exactly at contact
+            (-0.12, -1.5, True),  # drifts inwards, hits 1.5 half-widths right of centre
+            (0.24, 3.0, False),  # u̇ = u/τ: a static object beside the path, passes at u/a
+            (0.4, 5.0, False),  # drifts outwards fast: passes 5 half-widths to the left
+            (-0.4, -5.0, False),  # drifts inwards fast: crosses ahead, passes on the right
+        ],
+    )
+    def test_miss_at_contact_from_the_bearing_history(self, rate_rad_s, miss, on_course):
+        # Rules (course): φ̇ is the least-squares slope of the bearing history, the miss ratio
+        # m = τ·(1 + u²)·φ̇/a, on course iff |m| < margin and |u/a| >= margin (margin 2).
+        # A miss ratio without the (1 + u²) factor would give 8·φ̇ (-0.96, not -1.5, and 2.56
+        # instead of 5 for the fast drift: on course); a signed m < margin test would call the
+        # fast inward drift (-5) on course.
+        u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
+        rate = bearing_rate(history_of(rate_rad_s), DT_S)
+        assert rate[1] == pytest.approx(rate_rad_s, abs=1e-12)
+        assert np.isnan(rate[0])
+        tau = np.array([np.inf, TAU])
+        assert miss_ratio(tau, u, a, rate)[1] == pytest.approx(miss, abs=1e-9)
+        assert miss == pytest.approx(M_PER_RATE * rate_rad_s)
+        assert on_collision_course(tau, u, a, rate, margin=2.0).tolist() == [False, on_course]
+
+    def test_margin_boundary_on_both_sides(self):
+        # Rule: |m| < margin (contact) and |u/a| >= margin (outside the path now). Values
+        # clearly either side of each boundary: |m| = 1.5 and u/a = 3.
+        u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
+        tau = np.array([np.inf, TAU])
+        inward = bearing_rate(history_of(-0.12), DT_S)  # m = -1.5
+        assert on_collision_course(tau, u, a, inward, margin=1.6)[1]
+        assert not on_collision_course(tau, u, a, inward, margin=1.4)[1]
+        steady = bearing_rate(history_of(0.0), DT_S)  # m = 0
+        assert on_collision_course(tau, u, a, steady, margin=2.9)[1]
+        # margin 3.1 > u/a = 3: the object counts as already in the path, left to the field.
+        assert not on_collision_course(tau, u, a, steady, margin=3.1)[1]
+
+    @pytest.mark.parametrize("tau_s", [-2.0, np.inf, np.nan])
+    def test_only_approaching_objects_are_on_course(self, tau_s):
+        # Rule: only 0 < τ < inf gets a miss ratio. A receding object (τ < 0) on a constant
+        # bearing would have m = 0 under the formula alone, and be braked for.
+        u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
+        steady = bearing_rate(history_of(0.0), DT_S)
+        assert not on_collision_course(np.array([np.inf, tau_s]), u, a, steady, margin=2.0)[1]
+
+    def test_an_object_absent_now_has_no_rate_and_is_not_on_course(self):
+        # Rule (bearing_rate): NaN where the newest sample is missing, even with a history.
+        history = history_of(0.0)
+        history[-1, 1] = np.nan
+        rate = bearing_rate(history, DT_S)
+        assert np.isnan(rate[1])
+        u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
+        assert not on_collision_course(np.array([np.inf, TAU]), u, a, rate, margin=2.0)[1]
+
+    @pytest.mark.parametrize(("turn_rad_s", "on_course"), [(0.0, True), (0.4, False)])
+    def test_the_pipeline_takes_the_egos_rotation_out_of_the_bearing(self, turn_rad_s, on_course):
+        # Rule (_collision_course): the bearing fitted is atan(u) + heading, heading-
+        # stabilised. The object stays on columns 0..1 while the ego turns at ω: in the
+        # stabilised frame its bearing moves at ω, m = 12.5·ω = 5 for ω = 0.4 (passes). A
+        # pipeline that fitted the image bearing alone would see a constant bearing and call
+        # both on course; one that subtracted the heading would store atan(u) - heading.
+        labels = label_image(8, 4, range(0, 2), range(1, 3))
+        potential, rate = np.array([0.0, -3.0]), np.array([0.0, 0.0])
+        tau = np.array([np.inf, TAU])
+        params = Params()  # course_margin 2
+        state = initial_state(labels=2)
+        for k in range(5):
+            heading = turn_rad_s * k * DT_S
+            on, _, state = course_of(
+                labels,
+                potential,
+                rate,
+                params,
+                band=slice(2, 3),
+                tau=tau,
+                state=state,
+                heading_rad=heading,
+            )
+            assert state.bearing_history[-1, 1] == pytest.approx(math.atan(U) + heading)
+        assert on.tolist() == [False, on_course]
+
+
+def cap_params(**leaves) -> Params:
+    params = Params()
+    for path, value in leaves.items():
+        params = params.replace(path.replace("__", "."), value)
+    return params
+
+
+class TestCourseAccelCap:
+    @pytest.mark.parametrize(
+        ("shape", "lo", "hi"),
+        [
+            ({}, -1.0, 1.0),
+            (
+                {"control__accel_shape__range_min": -0.5, "control__accel_shape__range_max": 0.8},
+                -0.5,
+                0.8,
+            ),
+        ],
+    )
+    def test_hard_caps_nothing_until_a_hazard_is_minus_inf(self, shape, lo, hi):
+        # Rule (course_cap "hard"): a finite potential caps nothing (a_max ≤ range_max is no
+        # cap), one -inf among the objects on course gives full brake (range_min) in every
+        # column; both ends are Γ_u's, not ±1.
+        params = cap_params(control__course_cap="hard", **shape)
+        assert _course_accel_cap(np.array([-40.0, -0.5]), np.array([3.0, -3.0]), params) == hi
+        assert _course_accel_cap(np.array([-0.5, NEG]), np.array([0.0, 0.0]), params) == lo
+
+    def test_all_caps_by_the_soft_transform_of_the_most_urgent_object(self):
+        # Rule (course_cap "all"): cap = min over the objects of C_s(k_p·p + k_d·ṗ; Γ_u).
+        # Default Γ_u: t = -6, [-1, 1], α = 0.8, β = 1, so z = -0.8(u + 6), g = 1/(1 + e^z)
+        # and C_s = -1 + 2g = tanh(0.4(u + 6)). k_p = 1, k_d = 0.5; p = (-4, -10),
+        # ṗ = (-2, 1): u = (-5, -9.5), caps (tanh 0.4, tanh -1.4); the min is tanh(-1.4).
+        # Ignoring ṗ would give tanh(-1.6); a max, tanh(0.4).
+        params = cap_params(control__k_d=0.5)
+        cap = _course_accel_cap(np.array([-4.0, -10.0]), np.array([-2.0, 1.0]), params)
+        assert cap == pytest.approx(math.tanh(-1.4), abs=1e-12)
+        shape = params.control.accel_shape.shape()
+        assert cap == pytest.approx(float(soft_constraint(-9.5, shape)[0]), abs=1e-12)
+        # One -inf object among them: full brake, as with "hard".
+        assert _course_accel_cap(np.array([-4.0, NEG]), np.array([0.0, 0.0]), params) == -1.0
+
+    def test_all_uses_every_parameter_of_the_accel_shape(self):
+        # The same rule on Γ_u = <t -2, [-0.5, 0.8], α 1, β 2> with k_p = 2: p = -1.5 gives
+        # u = -3, z = -(u - t - c_mid) = -(-3 + 2 - 0.15) = 1.15, g = (1 + e^1.15)^(-1/2),
+        # cap = -0.5·(1 - g) + 0.8·g.
+        params = cap_params(
+            control__k_p=2.0,
+            control__accel_shape__translation=-2.0,
+            control__accel_shape__range_min=-0.5,
+            control__accel_shape__range_max=0.8,
+            control__accel_shape__alpha=1.0,
+            control__accel_shape__beta=2.0,
+        )
+        g = (1.0 + math.exp(1.15)) ** -0.5
+        expected = -0.5 * (1.0 - g) + 0.8 * g
+        cap = _course_accel_cap(np.array([-1.5]), np.array([0.0]), params)
+        assert cap == pytest.approx(expected, abs=1e-12)
+        shape = params.control.accel_shape.shape()
+        assert cap == pytest.approx(float(soft_constraint(-3.0, shape)[0]), abs=1e-12)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    potential=hnp.arrays(np.float64, st.integers(1, 4), elements=_POTENTIALS),
+    drop=st.floats(0.0, 20.0),
+    which=st.integers(0, 3),
+)
+def test_the_cap_is_monotone_and_all_is_never_looser_than_hard(potential, drop, which):
+    # Rules: C_s is increasing, so (k_d = 0) lowering any object's potential never raises the
+    # "all" cap; "all" adds a cap to "hard" and so never allows more; both stay in Γ_u's range.
+    rate = np.zeros_like(potential)
+    soft = cap_params(control__course_cap="all")
+    hard = cap_params(control__course_cap="hard")
+    cap = _course_accel_cap(potential, rate, soft)
+    assert -1.0 <= cap <= _course_accel_cap(potential, rate, hard) <= 1.0
+    lower = potential.copy()
+    lower[which % lower.size] -= drop
+    assert _course_accel_cap(lower, rate, soft) <= cap
+
+
+# 3. Edge memory --------------------------------------------------------------------------------
+
+MEMORY_S = 0.8
+EDGE_PARAMS = Params().replace("control.edge_memory_s", MEMORY_S)
+
+
+def previous_state(side: list[int], tau: list[float], hold=(0.0, 0.0)) -> PipelineState:
+    return PipelineState(
+        scale_history=np.full((2, len(side)), np.nan),
+        tau_s=np.array(tau, dtype=np.float64),
+        edge_side=np.array(side, dtype=np.int8),
+        edge_hold_s=hold,
+    )
+
+
+EMPTY_NOW = measure_label_scales(np.zeros((4, 8), np.uint16), max_label=1)
+
+
+class TestEdgeMemory:
+    @pytest.mark.parametrize(
+        ("side", "tau", "hold"),
+        [
+            (-1, EDGE_MEMORY_TAU_S - 1.0, (MEMORY_S, 0.0)),  # near, left the left edge
+            (1, EDGE_MEMORY_TAU_S - 1.0, (0.0, MEMORY_S)),  # near, left the right edge
+            (-1, 0.0, (MEMORY_S, 0.0)),  # τ = 0 (blocked, e.g. cut by the image) is near
+            (-1, EDGE_MEMORY_TAU_S + 2.0, (0.0, 0.0)),  # far: it does not count
+            (-1, np.nan, (0.0, 0.0)),  # unknown τ: not near
+            (-1, -1.0, (0.0, 0.0)),  # receding (τ < 0): no contact, not near
+            (0, EDGE_MEMORY_TAU_S - 1.0, (0.0, 0.0)),  # near but not at an edge
+        ],
+    )
+    def test_a_near_object_leaving_at_a_side_holds_that_side(self, side, tau, hold):
+        # Rule (_edge_memory): a label with τ < EDGE_MEMORY_TAU_S in the previous frame that
+        # touched the left (right) edge then and is gone now sets the left (right) hold to
+        # edge_memory_s; anything else leaves both at 0. A receding object (τ < 0) is not
+        # near. Swapping the sides, dropping the τ test or the edge test each breaks a row.
+        state = previous_state([0, side], [np.nan, tau])
+        got, now = _edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        assert got == hold
+        assert now.tolist() == [0, 0]
+
+    def test_an_object_still_in_view_sets_no_hold(self):
+        # Rule: only a label *gone* now counts; one that moved in from the left edge is still
+        # visible (columns 3..4) and sets nothing. Its current side is 0 (no edge).
+        now = measure_label_scales(label_image(8, 4, range(3, 5), range(1, 3)), max_label=1)
+        state = previous_state([0, -1], [np.nan, 1.0])
+        got, side = _edge_memory(now, state, EDGE_PARAMS, dt_s=DT_S)
+        assert got == (0.0, 0.0)
+        assert side.tolist() == [0, 0]
+
+    def test_the_sides_touched_now_are_remembered(self):
+        # Rule: the returned side is -1 for a label in column 0, +1 in the last column and 0
+        # for labels at neither edge and for label 0 ("nothing", here at every edge).
+        labels = np.zeros((4, 8), dtype=np.uint16)
+        labels[1:3, 0:2] = 1
+        labels[1:3, 6:8] = 2
+        labels[1:3, 3:5] = 3
+        now = measure_label_scales(labels, max_label=3)
+        _, side = _edge_memory(now, initial_state(labels=4), EDGE_PARAMS, dt_s=DT_S)
+        assert side.tolist() == [0, -1, 1, 0]
+
+    def test_a_label_beyond_the_current_images_labels_is_gone(self):
+        # Rule: labels beyond this image's largest label count as gone. Label 2 touched the
+        # right edge with τ = 1 s; the image now holds only labels up to 1.
+        state = previous_state([0, 0, 1], [np.nan, np.nan, 1.0])
+        got, _ = _edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        assert got == (0.0, MEMORY_S)
+
+    def test_the_hold_counts_down_by_dt_and_stops_at_zero(self):
+        # Rule: each frame the holds fall by dt, never below 0, and a new departure resets
+        # the side to edge_memory_s (not adds to it).
+        state = previous_state([0, 0], [np.nan, np.nan], hold=(0.5, 0.25))
+        got, _ = _edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        assert got == pytest.approx((0.4, 0.15), abs=1e-12)
+        got, _ = _edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=0.3)
+        assert got[0] == pytest.approx(0.2, abs=1e-12)
+        assert got[1] == 0.0
+        again = previous_state([0, -1], [np.nan, 1.0], hold=(0.3, 0.25))
+        got, _ = _edge_memory(EMPTY_NOW, again, EDGE_PARAMS, dt_s=DT_S)
+        assert got[0] == MEMORY_S
+        assert got[1] == pytest.approx(0.15, abs=1e-12)
+
+    def test_zero_memory_sets_no_hold(self):
+        # Rule: edge_memory_s = 0 is off: a near object leaving sets nothing.
+        off = Params().replace("control.edge_memory_s", 0.0)
+        state = previous_state([0, -1], [np.nan, 1.0])
+        assert _edge_memory(EMPTY_NOW, state, off, dt_s=DT_S)[0] == (0.0, 0.0)
+
+
+def profile_cset(width: int) -> object:
+    band = -np.arange(1.0, width + 1.0)[None, :]  # -1, -2, ...: every column distinct
+    rate = 0.1 * np.arange(1.0, width + 1.0)[None, :]
+    return control_set(band, rate, k_p=1.0, k_d=1.0, accel_shape=ASYM)
+
+
+class TestBlockSides:
+    # A 5-column camera: cx = 2.5, so column 2's centre has bearing exactly 0 (neither side);
+    # columns 0, 1 have bearing > 0 (left) and 3, 4 bearing < 0 (right).
+    CAMERA_5 = PinholeCamera.from_hfov(5, 4, 90.0)
+
+    @pytest.mark.parametrize(
+        ("hold", "blocked"),
+        [
+            ((0.5, 0.0), {0, 1}),
+            ((0.0, 0.5), {3, 4}),
+            ((0.5, 0.5), {0, 1, 3, 4}),  # the straight-ahead column stays open
+            ((0.0, 0.0), set()),
+        ],
+    )
+    def test_exactly_the_held_half_is_a_hard_constraint(self, hold, blocked):
+        # Rule (_block_sides): a left hold makes the columns with bearing > 0 -inf (rate 0,
+        # a_max = a_min); a right hold those with bearing < 0; every other column and the
+        # band profile are untouched. `>=` instead of `>` would also block column 2.
+        assert self.CAMERA_5.bearings()[2] == 0.0
+        cset = profile_cset(5)
+        out = _block_sides(cset, hold, self.CAMERA_5)
+        for c in range(5):
+            if c in blocked:
+                assert out.eroded_potential[c] == NEG
+                assert out.eroded_rate[c] == 0.0
+                assert out.a_max[c] == cset.a_min == -0.7
+            else:
+                assert out.eroded_potential[c] == cset.eroded_potential[c]
+                assert out.eroded_rate[c] == cset.eroded_rate[c]
+                assert out.a_max[c] == cset.a_max[c]
+        assert out.band_potential.tolist() == cset.band_potential.tolist()
+        assert out.band_rate.tolist() == cset.band_rate.tolist()
+
+    def test_on_an_even_image_the_hold_is_the_half_from_edge_to_centre(self):
+        # W = 8, cx = 4: columns 0..3 are left (bearing > 0), 4..7 right.
+        out = _block_sides(profile_cset(8), (1.0, 0.0), CAMERA_8)
+        assert np.isneginf(out.eroded_potential).tolist() == [c < 4 for c in range(8)]
+        out = _block_sides(profile_cset(8), (0.0, 1.0), CAMERA_8)
+        assert np.isneginf(out.eroded_potential).tolist() == [c >= 4 for c in range(8)]
+
+    def test_the_steering_stays_off_the_held_side(self):
+        # Algorithm 2 on a held profile: a goal at column 1 (left) with the left half held
+        # is reached through the nearest open column, 4 (bearing < 0), never a held one.
+        cset = control_set(np.zeros((1, 8)), np.zeros((1, 8)), k_p=1.0, k_d=0.0, accel_shape=ACCEL)
+        theta_d = float(CAMERA_8.column_bearing(1))
+        soft = ShapeParams(translation=0.0, range_min=-50.0, range_max=50.0, alpha=0.2, beta=1.0)
+        kwargs = {
+            "camera": CAMERA_8,
+            "desired_bearing_rad": theta_d,
+            "desired_accel": 0.5,
+            "soft_shape": soft,
+            "guidance_gain": 1.0,
+            "control_set_gain": 0.0,
+            "inertia": 0.0,
+        }
+        assert sd_control(cset, **kwargs).command.column == 1
+        held = sd_control(_block_sides(cset, (0.3, 0.0), CAMERA_8), **kwargs).command
+        assert held.column == 4
+        assert held.steer_rad == pytest.approx(float(CAMERA_8.column_bearing(4)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    band=hnp.arrays(
+        np.float64, st.tuples(st.integers(1, 3), st.integers(1, 12)), elements=_POTENTIALS
+    ),
+    hold=st.tuples(st.sampled_from([0.0, 0.5]), st.sampled_from([0.0, 0.5])),
+)
+def test_blocking_a_side_never_allows_more_and_touches_only_that_side(band, hold):
+    # Rule: _block_sides only lowers: a_max and the eroded profile never rise, and columns
+    # outside the held half keep their values bit for bit.
+    camera = PinholeCamera.from_hfov(band.shape[1], 4, 90.0)
+    cset = control_set(band, np.zeros_like(band), k_p=1.0, k_d=0.0, accel_shape=ACCEL)
+    out = _block_sides(cset, hold, camera)
+    bearings = camera.bearings()
+    held = ((bearings > 0) & (hold[0] > 0)) | ((bearings < 0) & (hold[1] > 0))
+    assert np.all(out.a_max <= cset.a_max)
+    assert np.all(out.a_max[held] == cset.a_min)
+    assert np.all(np.isneginf(out.eroded_potential[held]))
+    assert out.a_max[~held].tobytes() == cset.a_max[~held].tobytes()
+    assert out.eroded_potential[~held].tobytes() == cset.eroded_potential[~held].tobytes()
+
+
+def test_run_pipeline_holds_the_side_a_near_object_left_by():
+    # The wiring in run_pipeline: frame 1 has label 1 at the left edge, cut by the top edge
+    # (estimate_tau's rule: τ = 0, blocked, so it is near); in frame 2 it is gone. The left
+    # hold becomes edge_memory_s (default 1 s), the left half of the 8-column image (columns
+    # 0..3) allows only full brake, and a goal at column 1 is steered to through column 4. In
+    # frame 3 the hold has counted down by dt. Without the object, the goal column is chosen.
+    params = Params()
+    theta_d = float(CAMERA_8.column_bearing(1))
+    empty = np.zeros((8, 8), dtype=np.uint16)
+    for at_edge, held in [(True, True), (False, False)]:
+        first = label_image(8, 8, range(0, 2) if at_edge else range(3, 5), range(0, 4))
+        state = initial_state()
+        outs = []
+        for labels in (first, empty, empty):
+            out = run_pipeline(frame_of(labels, desired_bearing_rad=theta_d), params, state)
+            state = out.state
+            outs.append(out)
+        if held:
+            assert outs[1].state.edge_hold_s == (1.0, 0.0)
+            assert outs[2].state.edge_hold_s == pytest.approx((1.0 - DT_S, 0.0), abs=1e-12)
+            for out in outs[1:]:
+                assert out.control_set.a_max[:4].tolist() == [-1.0] * 4
+                assert out.command.column == 4
+        else:
+            assert outs[1].state.edge_hold_s == (0.0, 0.0)
+            assert outs[1].command.column == 1

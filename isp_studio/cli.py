@@ -1,7 +1,8 @@
-"""`isp-studio serve | run | check | diff | import-ros`.
+"""`isp-studio serve | run | sweep | check | diff | import-ros`.
 
-Exit codes: 0 ok, 1 a regression expectation failed, 2 bad input (invalid preset, unknown
-scenario, bad flag), always with one line on stderr naming the problem and never a traceback.
+Exit codes: 0 ok, 1 a regression expectation failed (or a sweep's run raised), 2 bad input
+(invalid preset, unknown scenario, bad flag or seed range), always with one line on stderr
+naming the problem and never a traceback.
 """
 
 from __future__ import annotations
@@ -37,6 +38,31 @@ def _non_negative_int(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
+
+
+def _positive_int(text: str) -> int:
+    value = _non_negative_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _seed_range(text: str) -> range:
+    from .tuning.sweep import parse_seed_range
+
+    try:
+        return parse_seed_range(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _scenario_list(text: str) -> tuple[str, ...]:
+    from .tuning.sweep import parse_scenarios
+
+    try:
+        return parse_scenarios(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _positive_float(text: str) -> float:
@@ -77,8 +103,67 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration-s", type=_positive_float, default=None)
     run.add_argument("--json", action="store_true", help="print one JSON object")
 
+    sweep = sub.add_parser(
+        "sweep", help="run a preset over scenarios × seeds in parallel and print a table"
+    )
+    sweep.add_argument("--preset", default="default", help="preset name in presets/ or a path")
+    sweep.add_argument(
+        "--scenarios",
+        type=_scenario_list,
+        default=None,
+        metavar="S,S,...",
+        help="comma-separated scenarios (default: all)",
+    )
+    sweep.add_argument(
+        "--seeds",
+        type=_seed_range,
+        required=True,
+        metavar="A-B",
+        help="seeds A to B inclusive, or one seed",
+    )
+    sweep.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="worker processes (default: one per core)",
+    )
+    sweep.add_argument(
+        "--agents",
+        type=_non_negative_int,
+        default=None,
+        metavar="N",
+        help="agent count for scenarios that take one (default: the scenario's, crowd 50)",
+    )
+    sweep.add_argument(
+        "--duration-s",
+        type=_positive_float,
+        default=None,
+        metavar="T",
+        help="stop each run after T s of simulated time (default: at its goal or time limit)",
+    )
+    sweep.add_argument(
+        "--json", action="store_true", help="one metrics object per run per line, no table"
+    )
+    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+
     check = sub.add_parser("check", help="replay the regression blocks of presets")
     check.add_argument("presets", nargs="*", metavar="PRESET")
+    check.add_argument(
+        "--perturb",
+        type=_non_negative_int,
+        default=0,
+        metavar="K",
+        help="also replay each entry under K seeded perturbations (<= 1 mm, 0.05°, 1 ms); "
+        "an entry passes only if every replay passes (default 0)",
+    )
+    check.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="worker processes (default: one per core)",
+    )
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     diff = sub.add_parser("diff", help="the parameters that differ between two presets")
@@ -158,11 +243,64 @@ def cmd_serve(args: argparse.Namespace) -> int:
     )
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """`isp-studio sweep`: a table per scenario (or JSON lines); 1 if a run raised."""
+    import time
+
+    from . import sim2d
+    from .presets import load_preset
+    from .tuning.sweep import format_table, make_jobs, run_sweep, summarise
+    from .tuning.workers import default_workers
+
+    if args.agents is not None and args.agents > sim2d.MAX_AGENTS:
+        raise UsageError(f"argument --agents: must be <= {sim2d.MAX_AGENTS}, got {args.agents}")
+    preset = load_preset(args.preset)
+    scenarios = sim2d.SCENARIOS if args.scenarios is None else args.scenarios
+    seeds: range = args.seeds
+    jobs = make_jobs(
+        preset.params,
+        preset.name,
+        scenarios,
+        seeds,
+        agents=args.agents,
+        duration_s=args.duration_s,
+    )
+    workers = default_workers() if args.workers is None else args.workers
+
+    def emit(result) -> None:
+        if result.error is None:
+            print(json.dumps(json_safe(result.metrics), allow_nan=False), flush=True)
+
+    started = time.perf_counter()
+    results = run_sweep(
+        jobs,
+        workers=workers,
+        progress=not args.no_progress,
+        on_result=emit if args.json else None,
+    )
+    elapsed_s = time.perf_counter() - started
+    errors = [result for result in results if result.error is not None]
+    if args.json:
+        for result in errors:
+            print(f"isp-studio: {result.job.label()}: {result.error}", file=sys.stderr)
+    else:
+        seed_text = str(seeds.start) if len(seeds) == 1 else f"{seeds.start}-{seeds[-1]}"
+        print(f"preset {preset.name}, seeds {seed_text}:")
+        print(format_table(summarise(results)))
+        print(f"{len(results)} runs in {elapsed_s:.1f} s ({min(workers, len(jobs))} workers)")
+    return EXIT_FAILED if errors else EXIT_OK
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     """`isp-studio check`: replay regression blocks; 1 if any expectation failed."""
     from .check import run_check
 
-    return run_check(args.presets, progress=not args.no_progress)
+    return run_check(
+        args.presets,
+        perturb=args.perturb,
+        workers=args.workers,
+        progress=not args.no_progress,
+    )
 
 
 def cmd_diff(args: argparse.Namespace) -> int:
@@ -193,6 +331,7 @@ def cmd_import_ros(args: argparse.Namespace) -> int:
 COMMANDS = {
     "serve": cmd_serve,
     "run": cmd_run,
+    "sweep": cmd_sweep,
     "check": cmd_check,
     "diff": cmd_diff,
     "import-ros": cmd_import_ros,

@@ -112,6 +112,8 @@ EXPECTABLE_METRICS: Mapping[str, type] = types.MappingProxyType(
         "pipeline_ms_median": float,
         "pipeline_ms_p95": float,
         "tau_rel_error_median": float,
+        "tau_rel_error_p90": float,
+        "stopped_short": bool,
     }
 )
 

@@ -20,8 +20,12 @@ from .isp.frame import Frame
 from .isp.params import Params
 from .isp.pipeline import PipelineOutput, PipelineState, initial_state, run_pipeline
 
-#: τ_true window over which `tau_rel_error_median` is taken (DESIGN.md: 0 < τ_true <= 10 s).
+#: τ_true window over which `tau_rel_error_median` and `tau_rel_error_p90` are taken
+#: (DESIGN.md: 0 < τ_true <= 10 s).
 TAU_ERROR_MAX_S = 10.0
+
+#: Below this speed [m/s] the ego counts as at rest for `stopped_short`.
+STOPPED_SPEED_MPS = 0.05
 
 #: Metric keys of `Metrics.to_dict`, in the order `isp-studio run --json` prints them.
 METRIC_KEYS = (
@@ -41,6 +45,8 @@ METRIC_KEYS = (
     "pipeline_ms_median",
     "pipeline_ms_p95",
     "tau_rel_error_median",
+    "tau_rel_error_p90",
+    "stopped_short",
 )
 
 
@@ -64,11 +70,48 @@ class Metrics:
     pipeline_ms: list[float] = field(default_factory=list)
     #: (τ_true, τ_est) of every visible approaching object with 0 < τ_true <= 10 s, per frame.
     tau_pairs: list[tuple[float, float]] = field(default_factory=list)
+    #: The ego's speed after the last tick [m/s] (0 before the first).
+    speed_mps: float = 0.0
+
+    def tau_rel_errors(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> list[float]:
+        """|τ_est − τ_true|/τ_true of every pair with lo_s < τ_true <= hi_s, in frame order.
+
+        An infinite estimate gives an infinite error; the list is empty when no pair is in the
+        window.
+        """
+        return [abs(est - true) / true for true, est in self.tau_pairs if lo_s < true <= hi_s]
 
     def tau_rel_error_median(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> float:
-        """Median of |τ_est − τ_true|/τ_true over the pairs with lo_s < τ_true <= hi_s."""
-        errors = [abs(est - true) / true for true, est in self.tau_pairs if lo_s < true <= hi_s]
+        """Median of `tau_rel_errors(lo_s, hi_s)`; NaN when there are none."""
+        errors = self.tau_rel_errors(lo_s, hi_s)
         return float(np.median(errors)) if errors else math.nan
+
+    def tau_rel_error_p90(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> float:
+        """90th percentile of `tau_rel_errors(lo_s, hi_s)`; NaN when there are none.
+
+        The percentile is the smallest error that at least 90 % of the errors do not exceed
+        (numpy's "inverted_cdf": always one of the errors, never an interpolation, so an
+        infinite error gives +inf and never NaN).
+        """
+        errors = self.tau_rel_errors(lo_s, hi_s)
+        if not errors:
+            return math.nan
+        return float(np.percentile(errors, 90, method="inverted_cdf"))
+
+    @property
+    def stopped_short(self) -> bool:
+        """The run so far ended at rest short of the goal without touching anything.
+
+        True when at least one tick ran, there was no collision, the goal was not reached and
+        the ego's speed after the last tick is below `STOPPED_SPEED_MPS` (what a cul-de-sac
+        promises: it stops in front of the trap rather than driving into it).
+        """
+        return (
+            self.frames > 0
+            and self.collisions == 0
+            and not self.reached_goal
+            and self.speed_mps < STOPPED_SPEED_MPS
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The metrics with the keys of METRIC_KEYS (non-finite numbers stay floats)."""
@@ -90,6 +133,8 @@ class Metrics:
             "pipeline_ms_median": float(np.median(ms)),
             "pipeline_ms_p95": float(np.percentile(ms, 95)),
             "tau_rel_error_median": self.tau_rel_error_median(),
+            "tau_rel_error_p90": self.tau_rel_error_p90(),
+            "stopped_short": self.stopped_short,
         }
 
 
@@ -114,6 +159,9 @@ class Session:
         agents: agent count for scenarios that take one (crowd).
         preset: the preset name, for the metrics only.
         full: build the full-frame fields every tick (the studio) or only the band (headless).
+        perturbation: a negligible change to the world's initial state, applied after the
+            scenario is built (`isp-studio check --perturb`); None leaves the world exactly as
+            the scenario and seed make it, so the run is bit-identical to one without it.
 
     Raises:
         sim2d.UnknownScenarioError: for an unknown scenario.
@@ -128,13 +176,17 @@ class Session:
         agents: int | None = None,
         preset: str = "default",
         full: bool = False,
+        perturbation: sim2d.Perturbation | None = None,
     ) -> None:
         self.scenario = scenario
         self.seed = seed
         self.agents = agents
         self.full = full
+        self.perturbation = perturbation
         self._params = params
-        self.world = sim2d.make_world(scenario, seed=seed, params=params, agents=agents)
+        self.world = sim2d.make_world(
+            scenario, seed=seed, params=params, agents=agents, perturbation=perturbation
+        )
         self._state: PipelineState = initial_state(params.perception.window_frames)
         self.metrics = Metrics(scenario=scenario, preset=preset, seed=seed, agents=agents)
         self.last: Tick | None = None
@@ -188,6 +240,7 @@ class Session:
         m.sim_time_s = world.t_s
         m.collisions = world.collisions
         m.path_length_m = world.path_length_m
+        m.speed_mps = world.speed_mps
         m.pipeline_ms.append(output.timings_ms["total"])
         m.min_ttc_s = min(m.min_ttc_s, world.true_ttc_s())
         m.min_clearance_m = min(m.min_clearance_m, world.clearance_m())

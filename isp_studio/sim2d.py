@@ -65,6 +65,7 @@ __all__ = [
     "LeadProfile",
     "ObjectInfo",
     "ObjectKind",
+    "Perturbation",
     "UnknownScenarioError",
     "World",
     "WorldSnapshot",
@@ -901,6 +902,30 @@ def _cast_rays(
     return hits.result()
 
 
+@dataclass(frozen=True)
+class Perturbation:
+    """A small change to a built world's initial state: same scenario, slightly other start.
+
+    `isp-studio check --perturb K` replays a regression entry under K of these (each at most
+    1 mm, 0.05° and 1 ms), so an expectation that holds only for one trajectory bit for bit
+    fails there rather than on another CPU. `World.apply_perturbation` applies one.
+
+    Attributes:
+        dx_m: added to the ego's initial x [m] (world frame).
+        dy_m: added to the ego's initial y [m] (world frame).
+        dheading_rad: added to the ego's initial heading [rad].
+        start_delay_s: every agent runs this much later [s] (negative: earlier). Agent events
+            sit on the `DT_S` step grid, so the delay is applied as its equivalent phase: each
+            agent starts from its position moved back along its scripted velocity by
+            speed·start_delay_s. An agent with speed 0 is left where it is.
+    """
+
+    dx_m: float = 0.0
+    dy_m: float = 0.0
+    dheading_rad: float = 0.0
+    start_delay_s: float = 0.0
+
+
 class World:
     """A pymunk world with the ego vehicle, obstacles, agents, a goal and a time limit.
 
@@ -1139,6 +1164,46 @@ class World:
         if radius_m != self._ego_radius_m:
             self._ego_shape.unsafe_set_radius(radius_m)
             self._ego_radius_m = radius_m
+
+    def apply_perturbation(self, perturbation: Perturbation) -> None:
+        """Shift the ego's initial pose and every agent's phase (see `Perturbation`).
+
+        Draws nothing from the world's generator, so everything the scenario draws later
+        (wandering turns) is drawn as without the perturbation.
+
+        Raises:
+            ValueError: if a field is not finite, or the world has already stepped.
+        """
+        values = (
+            perturbation.dx_m,
+            perturbation.dy_m,
+            perturbation.dheading_rad,
+            perturbation.start_delay_s,
+        )
+        if not all(math.isfinite(value) for value in values):
+            raise ValueError(f"perturbation must be finite, got {perturbation!r}")
+        if self._step_count:
+            raise ValueError("a perturbation applies to the initial state, before the first step")
+        body = self._ego_body
+        self._x_m += float(perturbation.dx_m)
+        self._y_m += float(perturbation.dy_m)
+        self._angle_rad += float(perturbation.dheading_rad)
+        body.position = (self._x_m, self._y_m)
+        body.angle = self._angle_rad
+        self._space.reindex_shapes_for_body(body)
+        self._trail.clear()
+        self._trail.append((self._x_m, self._y_m))
+        for agent in self._agents:
+            back_m = agent.speed_mps * float(perturbation.start_delay_s)
+            if back_m == 0.0:
+                continue
+            ax, ay = agent.body.position
+            agent.body.position = (
+                ax - back_m * math.cos(agent.heading_rad),
+                ay - back_m * math.sin(agent.heading_rad),
+            )
+            self._space.reindex_shapes_for_body(agent.body)
+        self._check_goal()
 
     # ------------------------------------------------------------------------------------------
     # Building the world.
@@ -2205,7 +2270,14 @@ _GOALS_XY = {
 }
 
 
-def make_world(scenario: str, *, seed: int, params: Params, agents: int | None = None) -> World:
+def make_world(
+    scenario: str,
+    *,
+    seed: int,
+    params: Params,
+    agents: int | None = None,
+    perturbation: Perturbation | None = None,
+) -> World:
     """Build a scenario's world; the ego starts at the origin, heading +x, at rest.
 
     The scenarios: "open_road" (nothing on the road), "head_on" (a car drives at the ego),
@@ -2221,6 +2293,8 @@ def make_world(scenario: str, *, seed: int, params: Params, agents: int | None =
         params: parameter snapshot (vehicle and camera sections).
         agents: number of agents for "crowd" (default 50) and "crossing" (default 5); the other
             scenarios ignore it. Must be an integer in [0, MAX_AGENTS] when given.
+        perturbation: applied after the scenario is built (`World.apply_perturbation`); None
+            changes nothing.
 
     Raises:
         UnknownScenarioError: for an unknown scenario (the message lists the valid ones).
@@ -2246,4 +2320,6 @@ def make_world(scenario: str, *, seed: int, params: Params, agents: int | None =
         time_limit_s = _TIME_LIMITS_S[scenario]
     world = World(params, seed=seed, scenario=scenario, goal_xy=goal_xy, time_limit_s=time_limit_s)
     _BUILDERS[scenario](world, agents)
+    if perturbation is not None:
+        world.apply_perturbation(perturbation)
     return world

@@ -127,6 +127,9 @@ def test_check_stops_before_replaying_anything_if_one_preset_is_invalid(
         (["run", "--scenario", "head_on", "--preset", "no_such_preset"], "no preset named"),
         (["check", "not a preset"], "not a preset name"),
         (["diff", "default"], "the following arguments are required: B"),
+        (["check", "--perturb", "-1"], "argument --perturb: must be >= 0"),
+        (["check", "--perturb", "two"], "argument --perturb: expected an integer"),
+        (["check", "--workers", "0"], "argument --workers: must be >= 1"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(
@@ -183,16 +186,22 @@ def test_import_ros_with_a_broken_file_exits_2(
 # run_check with a stand-in replay (fast) and with the real one
 
 
-def fake_replay(preset: Preset, regression_entry: RegressionEntry) -> EntryResult:
-    """Pretends every run had one collision and a minimum TTC of 2.5 s."""
+def fake_replay(
+    preset: Preset, regression_entry: RegressionEntry, perturbation=None
+) -> EntryResult:
+    """Pretends every run had one collision and a minimum TTC of 2.5 s (2.5 - |dx| mm when
+    perturbed, and 0.5 s for a perturbed slalom)."""
     if regression_entry.scenario == "crowd":
         raise RuntimeError("the simulator fell over")
-    metrics = {"collisions": 1, "min_ttc_s": 2.5}
+    ttc_s = 2.5 if perturbation is None else 2.5 - abs(perturbation.dx_m) * 1e3
+    if perturbation is not None and regression_entry.scenario == "slalom":
+        ttc_s = 0.5
+    metrics = {"collisions": 1, "min_ttc_s": ttc_s}
     outcomes = tuple(
         Outcome(metric, expectation, metrics[metric], expectation.check(metrics[metric]))
         for metric, expectation in regression_entry.expect.items()
     )
-    return EntryResult(preset.name, regression_entry, metrics, outcomes)
+    return EntryResult(preset.name, regression_entry, metrics, outcomes, perturbation=perturbation)
 
 
 def test_run_check_prints_a_table_and_a_summary(
@@ -250,7 +259,12 @@ def test_run_check_with_nothing_to_check_is_bad_input(tmp_path: Path) -> None:
         run_check([], presets_dir=tmp_path, progress=False, stream=io.StringIO())
 
 
-def test_progress_goes_to_the_progress_stream(
+class Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_goes_to_the_progress_stream_and_only_on_a_terminal(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(check, "replay", fake_replay)
@@ -259,13 +273,148 @@ def test_progress_goes_to_the_progress_stream(
         entry("slalom", 2, collisions=Expectation("==", 1)),
     )
     save_preset(Preset(name="p", regression=regression), tmp_path)
-    out, err = io.StringIO(), io.StringIO()
+    out, err = io.StringIO(), Terminal()
     assert run_check(["p"], presets_dir=tmp_path, stream=out, progress_stream=err) == 0
-    lines = err.getvalue().splitlines()
-    assert lines[0] == "[" + " " * 24 + "] 0/2 p head_on seed 0"
-    assert lines[1] == "[" + "#" * 12 + " " * 12 + "] 1/2 p slalom seed 2"
-    assert lines[2] == "[" + "#" * 24 + "] 2/2 done"
+    assert "0/2 [" in err.getvalue()  # tqdm's bar, redrawn in place
     assert "[" not in out.getvalue().splitlines()[0]
+    quiet = io.StringIO()  # not a terminal: no bar at all
+    assert run_check(["p"], presets_dir=tmp_path, stream=io.StringIO(), progress_stream=quiet) == 0
+    assert quiet.getvalue() == ""
+
+
+def test_perturbed_replays_print_min_median_max_and_fail_if_one_fails(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls: list = []
+
+    def recording(preset, regression_entry, perturbation=None):
+        calls.append((regression_entry.scenario, perturbation))
+        return fake_replay(preset, regression_entry, perturbation)
+
+    monkeypatch.setattr(check, "replay", recording)
+    regression = (
+        entry("head_on", 0, collisions=Expectation("==", 1), min_ttc_s=Expectation(">=", 1.0)),
+        entry("slalom", 1, min_ttc_s=Expectation(">=", 1.0)),
+    )
+    save_preset(Preset(name="p", regression=regression), tmp_path)
+    out = io.StringIO()
+    code = run_check(["p"], perturb=2, presets_dir=tmp_path, progress=False, stream=out)
+    assert code == 1
+    # 1 native + 2 perturbed replays per entry, the native one first, the draws per entry.
+    assert [scenario for scenario, _ in calls] == ["head_on"] * 3 + ["slalom"] * 3
+    assert [p is None for _, p in calls] == [True, False, False] * 2
+    head_on = regression[0]
+    assert calls[1][1] == check.perturbation_for(head_on, 1)
+    assert calls[2][1] == check.perturbation_for(head_on, 2)
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("Each entry: 1 native + 2 perturbed replays")
+    assert lines[1].split() == [
+        "preset",
+        "scenario",
+        "seed",
+        "agents",
+        "status",
+        "replays",
+        "passed",
+    ]
+    assert lines[2].split() == ["p", "head_on", "0", "-", "PASS", "3/3"]
+    assert lines[3].split() == ["collisions", "(1)", "min", "1", "median", "1", "max", "1"]
+    ttcs = sorted(2.5 - abs(p.dx_m) * 1e3 if p else 2.5 for _, p in calls[:3])
+    expected = ["min_ttc_s", "(>=1)", "min", f"{ttcs[0]:.4g}", "median", f"{ttcs[1]:.4g}"]
+    assert lines[4].split() == [*expected, "max", "2.5"]
+    assert lines[5].split() == ["p", "slalom", "1", "-", "FAIL", "1/3"]
+    assert lines[6].split() == [
+        "min_ttc_s",
+        "(>=1)",
+        "min",
+        "0.5",
+        "median",
+        "0.5",
+        "max",
+        "2.5",
+        "✗",
+        "2/3",
+    ]
+    assert lines[-1].startswith("1 passed, 1 failed in ")
+
+
+def test_perturbed_replay_errors_are_listed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(check, "replay", fake_replay)
+    save_preset(
+        Preset(name="p", regression=(entry("crowd", 1, collisions=Expectation("==", 1)),)), tmp_path
+    )
+    out = io.StringIO()
+    assert run_check(["p"], perturb=1, presets_dir=tmp_path, progress=False, stream=out) == 1
+    text = out.getvalue()
+    assert re.search(r"^p +crowd +1 +- +ERROR +0/2$", text, re.M)
+    assert "    replay 0: RuntimeError: the simulator fell over" in text
+    assert "    replay 1: RuntimeError: the simulator fell over" in text
+    assert "collisions  (1)  min n/a" in text
+
+
+def test_run_check_refuses_bad_counts(tmp_path: Path) -> None:
+    save_preset(Preset(name="p", regression=(entry(collisions=Expectation("==", 0)),)), tmp_path)
+    with pytest.raises(ValueError, match="perturb must be >= 0"):
+        run_check(["p"], perturb=-1, presets_dir=tmp_path, progress=False)
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        run_check(["p"], workers=0, presets_dir=tmp_path, progress=False)
+
+
+TINY = """schema_version: 1
+description: two 1 s runs, for the tests
+regression:
+- {scenario: open_road, seed: 0, duration_s: 1, expect: {collisions: 0, path_length_m: '>=1'}}
+- {scenario: head_on, seed: 2, duration_s: 1, expect: {collisions: 0, reached_goal: false}}
+"""
+
+
+def test_check_with_one_perturbation_on_a_tiny_preset(tmp_path: Path) -> None:
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    out = io.StringIO()
+    code = run_check(["tiny"], perturb=1, presets_dir=tmp_path, progress=False, stream=out)
+    assert code == 0, out.getvalue()
+    lines = out.getvalue().splitlines()
+    assert lines[2].split() == ["tiny", "open_road", "0", "-", "PASS", "2/2"]
+    low, median, high = (float(x) for x in lines[4].split()[3:8:2])
+    assert lines[4].split()[:2] == ["path_length_m", "(>=1)"]
+    assert 1.0 <= low <= median <= high
+    assert lines[-1].startswith("2 passed, 0 failed in ")
+    # A bound between the native value and its neighbours' would fail: the values differ.
+    native = replay(load_preset("tiny", tmp_path), load_preset("tiny", tmp_path).regression[0])
+    item = load_preset("tiny", tmp_path).regression[0]
+    perturbed = replay(Preset(name="tiny"), item, perturbation=check.perturbation_for(item, 1))
+    assert perturbed.perturbation == check.perturbation_for(item, 1)
+    assert perturbed.metrics["path_length_m"] != native.metrics["path_length_m"]
+    assert perturbed.metrics["path_length_m"] == pytest.approx(
+        native.metrics["path_length_m"], abs=2e-3
+    )
+
+
+@pytest.mark.slow
+def test_check_in_worker_processes_gives_the_same_table(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    path = str(tmp_path / "tiny.yaml")
+    assert cli.main(["check", path, "--perturb", "1", "--workers", "2"]) == 0
+    parallel = capsys.readouterr().out.splitlines()
+    assert cli.main(["check", path, "--perturb", "1", "--workers", "1"]) == 0
+    serial = capsys.readouterr().out.splitlines()
+    assert parallel[:-1] == serial[:-1]  # all but the time
+    assert parallel[-1].startswith("2 passed, 0 failed in ")
+
+
+def test_check_exits_1_when_an_expectation_fails(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    failing = TINY.replace("path_length_m: '>=1'", "path_length_m: '>=100'")
+    (tmp_path / "tiny.yaml").write_text(failing)
+    assert cli.main(["check", str(tmp_path / "tiny.yaml"), "--workers", "1"]) == 1
+    out = capsys.readouterr().out
+    assert "path_length_m" in out and "(>=100) ✗" in out
+    assert out.splitlines()[-1].startswith("1 passed, 1 failed in ")
 
 
 def test_a_real_short_replay(tmp_path: Path) -> None:

@@ -208,7 +208,8 @@ def soak(
     rate = slider(page, "3D view [Hz]", "Simulation")
     rate.focus()
     page.keyboard.press("Home")
-    pump(page, lambda: rate.get_attribute("aria-valuenow") == "0")
+    pump(page, lambda: rate.get_attribute("aria-valuenow") == "0")  # on the page
+    pump(page, lambda: studio.world_panel.max_hz == 0.0)  # and on the server
     page.get_by_role("tab", name="Camera").click()
     image = page.locator("img[src^='blob:']").first
     first = image.get_attribute("src")

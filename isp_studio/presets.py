@@ -15,7 +15,10 @@ Contracts:
   does not know (`!!python/object...`: refused, nothing is constructed or executed), aliases,
   duplicate keys, a missing or wrong `schema_version`, an unknown section or key, a wrong type
   (a bool is never a number, `2.0` is not an integer), NaN or ±inf anywhere, a value out of its
-  declared bounds, a reversed range, an unknown scenario or metric in the regression block.
+  declared bounds, a reversed range, an unknown scenario or metric in the regression block, a
+  key or string holding a lone surrogate (`"\\ud800"`: no character, UTF-8 cannot encode it).
+  An escaped surrogate pair (`"\\ud83d\\ude00"`, as JSON writes it) is read as its character.
+  The line is always text UTF-8 can encode (a file name's undecodable bytes are escaped).
 - Floats may be written as YAML 1.2 does (`1e-3`); YAML 1.1, and so plain PyYAML, would read
   that as a string.
 - `dump_preset` writes a full snapshot (every declared key, in declaration order) with `repr`
@@ -135,8 +138,18 @@ class PresetError(ValueError):
         super().__init__(where + self.rule)
 
 
+#: What `str.splitlines` breaks a line at, besides \r and \n.
+_OTHER_LINE_BREAKS_IN_MESSAGES = re.compile("[\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029]")
+
+
 def _one_line(text: str) -> str:
-    return text.replace("\r", "\\r").replace("\n", "\\n")
+    """`text` as one line UTF-8 can encode: line breaks escaped (`\\n`, `\\u2028`), and so are
+    surrogates (`\\udcff`: a file name's undecodable byte, a key's lone `\\ud800` escape)."""
+    text = text.replace("\r", "\\r").replace("\n", "\\n")
+    text = _OTHER_LINE_BREAKS_IN_MESSAGES.sub(
+        lambda m: m[0].encode("unicode_escape").decode("ascii"), text
+    )
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -400,8 +413,10 @@ def _parse_yaml(data: str | bytes, source: str) -> Any:
         raise PresetError(
             source, f"line {line}: not valid UTF-8 ({err.reason} 0x{byte:02x} at byte {err.start})"
         ) from None
+    loader: _StrictLoader | None = None
     try:
-        return yaml.load(text, Loader=_StrictLoader)  # a SafeLoader subclass: safe
+        loader = _StrictLoader(text)  # a SafeLoader subclass: safe (its reader checks the text)
+        return loader.get_single_data()
     except _Refused as err:
         raise PresetError(source, f"{_line(err.mark)}{err.message}") from None
     except yaml.constructor.ConstructorError as err:
@@ -426,11 +441,19 @@ def _parse_yaml(data: str | bytes, source: str) -> Any:
     except RecursionError:
         raise PresetError(source, "malformed YAML: nested too deeply") from None
     except Exception as err:
+        if isinstance(err, ValueError) and str(err).startswith("chr() arg"):
+            # The scanner's chr() of a `\\U` escape beyond the last character, U+10FFFF.
+            mark = loader.get_mark() if loader is not None else None
+            rule = "malformed YAML: an escape beyond U+10FFFF, the last Unicode character"
+            raise PresetError(source, f"{_line(mark)}{rule}") from None
         # PyYAML's scalar constructors raise plain ValueError, KeyError, ... for an explicit
         # tag on a value that does not fit it (`!!float fast`, `!!bool maybe`, `!!int 1.5`).
         raise PresetError(
             source, f"malformed YAML: a tagged value does not fit its tag ({err!r})"
         ) from None
+    finally:
+        if loader is not None:
+            loader.dispose()
 
 
 def _line(mark: Any) -> str:
@@ -601,6 +624,49 @@ def _non_finite(data: Any, parts: tuple[str | int, ...] = ()) -> Iterator[tuple[
             yield from _non_finite(value, (*parts, index))
 
 
+_SURROGATE_PAIR = re.compile("[\ud800-\udbff][\udc00-\udfff]")
+_SURROGATE = re.compile("[\ud800-\udfff]")
+
+
+def _join_pair(match: re.Match[str]) -> str:
+    high, low = match[0]
+    return chr(0x10000 + (ord(high) - 0xD800) * 0x400 + ord(low) - 0xDC00)
+
+
+def _valid_text(data: Any, source: str, parts: tuple[str | int, ...] = ()) -> Any:
+    """`data` with every string in it, keys included, made text that UTF-8 can encode.
+
+    YAML's `\\u` escapes can write surrogates (U+D800 to U+DFFF), which are no characters:
+    msgspec, viser's messages and a terminal cannot encode them. A high and a low surrogate
+    in a row (`"\\ud83d\\ude00"`, as JSON writes a character beyond U+FFFF) are joined into
+    that character; a lone one is a PresetError naming the key.
+    """
+    if isinstance(data, str):
+        if not _SURROGATE.search(data):
+            return data
+        text = _SURROGATE_PAIR.sub(_join_pair, data)
+        if lone := _SURROGATE.search(text):
+            raise PresetError(
+                source,
+                f"not valid text: \\u{ord(lone[0]):04x} is half of a UTF-16 surrogate pair, not a "
+                "character (write the character itself)",
+                _join_path(parts) or "(top level)",
+            )
+        return text
+    if isinstance(data, Mapping):
+        valid: dict[Any, Any] = {}
+        for key, value in data.items():
+            if isinstance(key, str):
+                key = _valid_text(key, source, (*parts, key))
+                if key in valid:  # `"\\ud83d\\ude00"` next to the character itself
+                    raise PresetError(source, f"duplicate key {key!r}", _join_path((*parts, key)))
+            valid[key] = _valid_text(value, source, (*parts, str(key)))
+        return valid
+    if isinstance(data, list):
+        return [_valid_text(value, source, (*parts, index)) for index, value in enumerate(data)]
+    return data
+
+
 def _convert(raw: Any, struct: Any, source: str) -> Any:
     try:
         return msgspec.convert(raw, struct, strict=True)
@@ -686,6 +752,7 @@ def _preset_from_data(raw: Any, source: str, default_name: str) -> Preset:
         raise PresetError(source, "file is empty (a preset needs at least 'schema_version: 1')")
     if not isinstance(raw, dict):
         raise PresetError(source, f"expected a mapping at the top level, got {_describe(raw)}")
+    raw = _valid_text(raw, source)
     if "schema_version" not in raw:
         raise PresetError(
             source,
@@ -702,7 +769,7 @@ def _preset_from_data(raw: Any, source: str, default_name: str) -> Preset:
         description=decoded.description,
         params=_params(sections, source),
         regression=_regression(decoded.regression, source),
-        source=source,
+        source=_one_line(source),  # for messages: printable (a file name may not be UTF-8)
     )
 
 
@@ -1100,6 +1167,9 @@ def import_ros(
         raise PresetError(
             controller_source, f"not a controller parameter file (no {ROS_CONTROLLER_ROOT} mapping)"
         )
+    # Their keys end up in the list of keys not imported, which is printed.
+    field_params = _valid_text(field_params, field_source)
+    controller_params = _valid_text(controller_params, controller_source)
 
     mapped: dict[str, tuple[str, Any]] = {}  # parameter path → (ROS key, value)
     unmapped: list[str] = []
@@ -1157,7 +1227,7 @@ def import_ros(
             unmapped.append(f"{mapped[culprits[0]][0]} ({err.key}: {err.rule})")
             del accepted[culprits[0]]
     text = description or "Imported from the reference implementation's ROS parameter files."
-    return Preset(name=name, description=text, params=params, source=source), unmapped
+    return Preset(name=name, description=text, params=params, source=_one_line(source)), unmapped
 
 
 def import_ros_files(
@@ -1181,8 +1251,10 @@ def import_ros_files(
         field_raw,
         controller_raw,
         name=name,
-        description=f"Imported from the reference ROS parameter files {field_source} and "
-        f"{controller_source}.",
+        # The names as messages show them: a file name need not be valid text (its
+        # undecodable bytes are surrogates), and the description is saved and shown.
+        description=f"Imported from the reference ROS parameter files {_one_line(field_source)} "
+        f"and {_one_line(controller_source)}.",
         field_source=field_source,
         controller_source=controller_source,
     )

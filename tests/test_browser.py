@@ -72,9 +72,34 @@ def _pause() -> None:
         time.sleep(0.05)
 
 
-def wait_until(predicate: Callable[[], Any], timeout_s: float = 15.0) -> Any:
+def wait_until(
+    predicate: Callable[[], Any],
+    timeout_s: float = 15.0,
+    *,
+    describe: Callable[[], str] | None = None,
+) -> Any:
     """`waiting.wait_until`, pumping the live page between polls."""
-    return waiting.wait_until(predicate, timeout_s, pause=_pause)
+    return waiting.wait_until(predicate, timeout_s, pause=_pause, describe=describe)
+
+
+def wait_for_value(thumb: Any, value: str, timeout_s: float = 15.0) -> None:
+    """Wait until the page itself shows `value` on the slider `thumb` (its aria-valuenow).
+
+    The server has a value the page sent before the page has rendered it: read right after
+    the server has it, the thumb showed the previous value (issue 12, '500' != '498.5').
+    """
+    wait_until(
+        lambda: thumb.get_attribute("aria-valuenow") == value,
+        timeout_s,
+        describe=lambda: (
+            f"the slider shows {thumb.get_attribute('aria-valuenow')!r}, not {value!r}"
+        ),
+    )
+
+
+def _plain(markdown: str | None) -> str:
+    """Markdown or its rendered text without emphasis marks and whitespace, for comparing."""
+    return "".join((markdown or "").replace("**", "").split())
 
 
 @pytest.fixture(scope="module")
@@ -110,9 +135,11 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
 
 
 def _control_id(page: Any, text: str, folder: str) -> str:
-    control_id = page.evaluate(CONTROL_ID_JS, [text, folder])
-    assert control_id, f"no control labelled {text!r} in folder {folder!r}"
-    return control_id
+    # Waited for: a folder just opened (or a panel just rebuilt) renders its labels later.
+    return wait_until(
+        lambda: page.evaluate(CONTROL_ID_JS, [text, folder]),
+        describe=lambda: f"no control labelled {text!r} in folder {folder!r}",
+    )
 
 
 def _tab(page: Any, name: str) -> None:
@@ -168,11 +195,16 @@ def test_views_render_and_keep_updating(live: dict[str, Any]) -> None:
     )
     rate_slider.focus()
     page.keyboard.press("Home")
-    wait_until(lambda: rate_slider.get_attribute("aria-valuenow") == "0")
+    wait_for_value(rate_slider, "0")
+    wait_until(lambda: studio.world_panel.max_hz == 0.0)  # frozen on the server too
     _restart(page, studio)
     frozen_rate = _frames_per_s(page)
     rate_slider.focus()
-    page.keyboard.press("End")
+    page.keyboard.press("End")  # live again, on the page and the server, for the next tests
+    wait_for_value(rate_slider, rate_slider.get_attribute("aria-valuemax"))
+    wait_until(
+        lambda: studio.world_panel.max_hz == float(rate_slider.get_attribute("aria-valuemax"))
+    )
     print(
         f"\nbrowser received {live_rate:.1f} camera frames/s with the 3-D view live, "
         f"{frozen_rate:.1f} with it frozen (server: {studio.display.frames} frames drawn, "
@@ -189,17 +221,52 @@ def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any
     _tab(page, "Hard F")
     _set_playing(page, studio, False)
 
-    def replay(steps: int = 45) -> tuple[str, str]:
-        # Same seed, same steps: only the parameters differ between two replays.
+    def replay(steps: int = 75) -> tuple[str, str]:
+        # Same seed, same steps: only the parameters differ between two replays. At tick 75 of
+        # head_on the oncoming car has a finite hard cost (since τ from scale leaves the ego's
+        # own motion out, ticks ~25 to 49 have none: α changed nothing at the old tick 45).
         run = studio.sim.status.run_id
         page.get_by_role("button", name="Reset", exact=True).click()
         wait_until(lambda: studio.sim.status.run_id > run)
+        # The page's own reset before any step: until then its "(45 ticks)" and pictures can
+        # be the last run's (the metrics table is not cleared on reset, the command line is).
+        wait_until(
+            lambda: "no tick yet" in (page.evaluate(_COMMAND_TEXT_JS) or ""),
+            describe=lambda: f"the page's command line: {page.evaluate(_COMMAND_TEXT_JS)!r}",
+        )
         for _ in range(steps):
             studio.post(Step())
         wait_until(lambda: studio.sim.session.metrics.frames == steps)
-        wait_until(lambda: f"({steps} ticks)" in page.inner_text("body"))
-        page.wait_for_timeout(300)  # the images come in the same frame as the text
-        return page.evaluate(_IMAGE_HASH_JS, "F = C_h"), page.evaluate(_COMMAND_TEXT_JS)
+        # Tick `steps` of this run on the page: its command line and metrics come together.
+        wait_until(
+            lambda: (
+                f"({steps} ticks)" in page.inner_text("body")
+                and "no tick yet" not in (page.evaluate(_COMMAND_TEXT_JS) or "")
+            )
+        )
+        # Its pictures render after the text (a blob per image): read the page once it shows
+        # what the server sent for that tick.
+        shown: dict[str, tuple[str | None, str | None]] = {}
+
+        def page_shows_the_server() -> bool:
+            shown["page"] = (
+                page.evaluate(_IMAGE_HASH_JS, "F = C_h"),
+                page.evaluate(_COMMAND_TEXT_JS),
+            )
+            shown["server"] = (
+                hashlib.sha1(studio.views_panel._gui_hard._data).hexdigest(),
+                studio.metrics_panel.command_text,
+            )
+            image, command = shown["page"]
+            return image == shown["server"][0] and _plain(command) == _plain(shown["server"][1])
+
+        wait_until(
+            page_shows_the_server,
+            describe=lambda: f"page {shown['page']}, server {shown['server']}",
+        )
+        image, command = shown["page"]
+        assert image is not None and command is not None
+        return image, command
 
     before_image, before_command = replay()
     assert before_image and before_command
@@ -212,7 +279,7 @@ def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any
     for _ in range(3):
         page.keyboard.press("ArrowLeft")
     wait_until(lambda: studio.params.get().hard.alpha == 498.5)
-    assert slider.get_attribute("aria-valuenow") == "498.5"
+    wait_for_value(slider, "498.5")
     after_image, after_command = replay()
     assert after_image != before_image
     assert after_command != before_command
@@ -241,7 +308,7 @@ def test_load_and_save_presets(live: dict[str, Any]) -> None:
     page.get_by_role("button", name="Load", exact=True).click()
     wait_until(lambda: studio.params.get().hard.alpha == 40.0)
     slider = page.locator(f"[id='{_control_id(page, 'alpha', 'Hard constraint')}'] [role=slider]")
-    wait_until(lambda: slider.get_attribute("aria-valuenow") == "40")
+    wait_for_value(slider, "40")
     # viser 1.1.1's text input does not carry the id its <label for> names (Mantine gives it
     # its own): take the input in the label's row instead.
     row = f"//label[@for='{_control_id(page, 'save as', 'Presets')}']"

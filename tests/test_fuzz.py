@@ -56,11 +56,18 @@ def _assert_preset_or_preset_error(data: str | bytes) -> None:
         text = str(err)
         assert text.startswith(f"{SOURCE}: "), text
         assert "\n" not in text and "\r" not in text, text
+        assert len(text.splitlines()) == 1, text
+        text.encode("utf-8")  # printable: no surrogate got into the message
         assert not MARKER.exists(), "a YAML tag ran a command"
         return
     assert not MARKER.exists(), "a YAML tag ran a command"
     assert isinstance(preset, Preset)
     assert isinstance(preset.params, Params)
+    # Every string a preset keeps can be shown (viser's messages and stdout encode UTF-8).
+    for text in (preset.name, preset.description, preset.source):
+        text.encode("utf-8")
+    for entry in preset.regression:
+        entry.scenario.encode("utf-8")
     for _path, value in preset.params.flat().items():
         assert not isinstance(value, float) or math.isfinite(value)
     again = preset_from_text(dump_preset(preset), SOURCE)
@@ -116,10 +123,13 @@ def _quoted(text: str) -> str:
     return json.dumps(text)  # a JSON string is a YAML double-quoted scalar
 
 
-_yaml_keys = st.sampled_from(_KNOWN_KEYS) | st.text(max_size=8).map(_quoted)
+#: Text with lone surrogates too: `_quoted` writes them as `\\ud800` escapes (and a character
+#: beyond U+FFFF as an escaped pair), which YAML reads back as surrogate code points.
+_characters = st.characters() | st.characters(categories=["Cs"])
+_yaml_keys = st.sampled_from(_KNOWN_KEYS) | st.text(_characters, max_size=8).map(_quoted)
 _yaml_scalars = (
     st.sampled_from(_TOKENS)
-    | st.text(max_size=12).map(_quoted)
+    | st.text(_characters, max_size=12).map(_quoted)
     | st.integers(-(2**70), 2**70).map(str)
     | st.floats().map(repr)
 )
@@ -183,6 +193,12 @@ def yaml_texts(draw) -> str:
 @example("schema_version: 1\nname: !!timestamp 0\n")
 @example("schema_version: 1\ncontrol: {k_p: !!int ''}\n")
 @example("schema_version: 1\nhard: !!set [1]\n")
+# Found by this test: a key written as an escaped surrogate pair escaped msgspec.convert as
+# UnicodeEncodeError (issue 12). Its siblings: a lone surrogate in a nested key (the same
+# error), and in a string value (it loaded, and broke the studio's messages).
+@example('schema_version: 1\n"\\ud800\\udc00": []\n')
+@example('schema_version: 1\nhard: {"\\udfff": 1}\n')
+@example('schema_version: 1\ndescription: "\\ud800"\n')
 def test_random_yaml_text_with_tags_loads_or_gives_one_preset_error(text: str) -> None:
     _assert_preset_or_preset_error(text)
 

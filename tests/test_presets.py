@@ -505,6 +505,146 @@ def test_any_yaml_document_either_loads_or_gives_one_line_preset_error(document)
 
 
 # ----------------------------------------------------------------------------------------------
+# Text UTF-8 cannot encode: YAML's "\u" escapes can write surrogates (U+D800 to U+DFFF), which
+# msgspec, viser's messages and stdout cannot encode; a file name can hold undecodable bytes.
+
+
+def _printable_one_line(err: PresetError) -> str:
+    text = str(err)
+    text.encode("utf-8")  # raises if a surrogate got through
+    assert len(text.splitlines()) == 1, text
+    return text
+
+
+def test_a_key_written_as_an_escaped_surrogate_pair_is_one_preset_error() -> None:
+    # Found by test_fuzz: this escaped msgspec.convert as UnicodeEncodeError. The pair is read
+    # as its character, as JSON does, and that key is unknown.
+    with pytest.raises(PresetError) as info:
+        preset_from_text('schema_version: 1\n"\\ud800\\udc00": []\n', "x.yaml")
+    assert _printable_one_line(info.value).startswith("x.yaml: \U00010000: unknown section (")
+    assert info.value.key == "\U00010000"
+
+
+# Each string the loader hands to msgspec (keys at every level, names, choices, the schema
+# version, scenarios, expectations) or keeps (the description): a lone surrogate used to raise
+# UnicodeEncodeError from msgspec, or load and then break the studio's messages.
+LONE_SURROGATES = [
+    ('"\\ud800": []', "\\ud800"),
+    ('hard: {"\\ud800": 1}', "hard.\\ud800"),
+    ('hard: {alpha: 1, "x\\udfff": 1}', "hard.x\\udfff"),
+    ('regression: [{scenario: head_on, seed: 0, "\\udc00": 1}]', "regression[0].\\udc00"),
+    ('regression: [{scenario: head_on, seed: 0, expect: {"\\udc00": 1}}]',
+     "regression[0].expect.\\udc00"),
+    ('name: "a\\ud800"', "name"),
+    ('description: "tuned \\ud83d for speed"', "description"),
+    ('control: {band_reduce: "\\ud800"}', "control.band_reduce"),
+    ('regression: [{scenario: "head_on\\ud800", seed: 0, expect: {collisions: 0}}]',
+     "regression[0].scenario"),
+    ('regression: [{scenario: head_on, seed: 0, expect: {min_ttc_s: ">=1\\ude00"}}]',
+     "regression[0].expect.min_ttc_s"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("line", "key"), LONE_SURROGATES, ids=[k for _, k in LONE_SURROGATES])
+def test_a_lone_surrogate_anywhere_is_one_preset_error_naming_the_key(line: str, key: str) -> None:
+    with pytest.raises(PresetError) as info:
+        preset_from_text(f"schema_version: 1\n{line}\n", "x.yaml")
+    text = _printable_one_line(info.value)
+    assert text.startswith(f"x.yaml: {key}: not valid text: \\u"), text
+    assert "is half of a UTF-16 surrogate pair" in info.value.rule
+
+
+def test_a_lone_surrogate_schema_version_is_one_preset_error() -> None:
+    with pytest.raises(PresetError, match=r"^x\.yaml: schema_version: not valid text: \\ud800 "):
+        preset_from_text('schema_version: "\\ud800"\n', "x.yaml")
+
+
+def test_an_escaped_surrogate_pair_in_a_string_is_read_as_its_character(tmp_path: Path) -> None:
+    preset = preset_from_text(
+        'schema_version: 1\nname: smile\ndescription: "tuned \\ud83d\\ude00 for speed"\n'
+    )
+    assert preset.description == "tuned \U0001f600 for speed"
+    path = save_preset(preset, tmp_path)
+    assert load_preset(str(path)).description == preset.description
+
+
+def test_a_key_equal_to_another_once_its_pair_is_joined_is_a_duplicate() -> None:
+    with pytest.raises(PresetError, match=r"^x\.yaml: hard\.\U00010000: duplicate key "):
+        preset_from_text(
+            'schema_version: 1\nhard: {"\\ud800\\udc00": 1, "\U00010000": 2}\n', "x.yaml"
+        )
+
+
+def test_an_escape_beyond_the_last_character_is_a_yaml_error_with_its_line() -> None:
+    # It used to be reported as "a tagged value does not fit its tag".
+    with pytest.raises(PresetError, match=r"^x\.yaml: line 2: malformed YAML: an escape beyond U"):
+        preset_from_text('schema_version: 1\ndescription: "\\U00110000"\n', "x.yaml")
+
+
+def test_a_key_holding_a_line_separator_still_gives_one_line() -> None:
+    # str.splitlines (and so a log or a terminal) also breaks at U+2028, U+0085, \x0c, ...
+    for escape in ("\\L", "\\N", "\\P", "\\x0c", "\\x1c"):
+        with pytest.raises(PresetError) as info:
+            preset_from_text(f'schema_version: 1\n"a{escape}b": 1\n', "x.yaml")
+        assert _printable_one_line(info.value).startswith("x.yaml: a\\"), str(info.value)
+
+
+def test_a_file_name_that_is_not_utf8_is_shown_escaped(tmp_path: Path) -> None:
+    name = os.fsdecode(b"tuned\xff.yaml")  # the undecodable byte becomes the surrogate \udcff
+    path = write(tmp_path / name, "schema_version: 1\nhard: {alpha: 0}\n")
+    with pytest.raises(PresetError) as info:
+        load_preset(str(path))
+    assert _printable_one_line(info.value).endswith(
+        "tuned\\udcff.yaml: hard.alpha: must be > 0, got 0"
+    )
+    write(path, "schema_version: 1\n")
+    loaded = load_preset(str(path))
+    assert loaded.source.endswith("tuned\\udcff.yaml")  # for messages: printable
+    assert loaded.name == "untitled"
+    with pytest.raises(PresetError) as info:
+        resolve_preset(str(tmp_path / os.fsdecode(b"gone\xfe.yaml")))
+    assert _printable_one_line(info.value).endswith("gone\\udcfe.yaml: no such file")
+
+
+def test_a_preset_with_a_lone_surrogate_is_not_saved(tmp_path: Path) -> None:
+    # dump_preset escapes it, the file would load back refused: save refuses it first.
+    with pytest.raises(PresetError) as info:
+        save_preset(Preset(name="odd", description="a\ud800"), tmp_path)
+    assert info.value.key == "description"
+    _printable_one_line(info.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_ros_import_keys_are_valid_text_or_one_preset_error(tmp_path: Path) -> None:
+    field, controller = _ros_files()
+    # The keys not imported are printed by `isp-studio import-ros`: a lone surrogate there
+    # used to come out in that list and fail the print.
+    field["hard_constraint_transform"]["\ud800"] = 1
+    with pytest.raises(PresetError) as info:
+        import_ros(field, controller, name="x")
+    assert _printable_one_line(info.value).startswith(
+        "<ISP field parameters>: hard_constraint_transform.\\ud800: not valid text"
+    )
+    field, controller = _ros_files()
+    controller["isp_controller_params"]["\ud83d\ude00"] = 1
+    _, unmapped = import_ros(field, controller, name="x")
+    assert "isp_controller_params.\U0001f600" in unmapped
+    bad = write(tmp_path / "bad.yaml", 'isp_controller_params: {"\\udfff": 1}\n')
+    with pytest.raises(PresetError, match=r"bad\.yaml: isp_controller_params\.\\udfff: not valid"):
+        import_ros_files(ROS_FIELD, bad, name="x")
+
+
+def test_ros_files_with_a_name_that_is_not_utf8_import_and_save(tmp_path: Path) -> None:
+    controller = tmp_path / os.fsdecode(b"controller\xff.yaml")
+    controller.write_bytes(ROS_CONTROLLER.read_bytes())
+    preset, _ = import_ros_files(ROS_FIELD, controller, name="odd")
+    assert "controller\\udcff.yaml" in preset.description
+    preset.description.encode("utf-8")
+    path = save_preset(preset, tmp_path)
+    assert load_preset(str(path)).description == preset.description
+
+
+# ----------------------------------------------------------------------------------------------
 # Names and references
 
 

@@ -14,11 +14,17 @@ def _sleep() -> None:
 
 
 def wait_until(
-    predicate: Callable[[], Any], timeout_s: float = 10.0, *, pause: Callable[[], None] = _sleep
+    predicate: Callable[[], Any],
+    timeout_s: float = 10.0,
+    *,
+    pause: Callable[[], None] = _sleep,
+    describe: Callable[[], str] | None = None,
 ) -> Any:
     """Poll `predicate` until it is truthy and return its value; fail the test after
-    `timeout_s`. `pause` runs between polls (a browser test pumps Playwright's connection)."""
+    `timeout_s`. `pause` runs between polls (a browser test pumps Playwright's connection);
+    `describe()`, if given, says in the failure what was seen instead."""
     try:
         return poll(predicate, timeout_s, pause)
     except TimeoutError:
-        raise AssertionError("condition not reached in time") from None
+        seen = f": {describe()}" if describe is not None else ""
+        raise AssertionError(f"condition not reached in {timeout_s:g} s{seen}") from None

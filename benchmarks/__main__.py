@@ -10,7 +10,7 @@ import argparse
 import sys
 import time
 
-from . import bench_entities, bench_headless, bench_pipeline, bench_studio
+from . import bench_entities, bench_headless, bench_pipeline, bench_studio, bench_sweep
 from .common import RESULTS_DIR, log, machine, write_json
 
 BENCHMARKS = {
@@ -18,6 +18,7 @@ BENCHMARKS = {
     "entities": bench_entities,
     "headless": bench_headless,
     "studio": bench_studio,
+    "sweep": bench_sweep,
 }
 
 

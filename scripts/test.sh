@@ -1,6 +1,15 @@
 #!/usr/bin/env bash
-# Set up everything the tests need on a fresh machine, then run the whole suite.
+# Set up everything the tests need on a fresh machine, then run the whole suite, then replay the
+# shipped preset regressions a second time with AVX-512 dispatch off in numpy and OpenCV.
 # Debian's chromium drives the browser tests (Playwright never downloads a browser here).
+#
+# Why the second pass: numpy and OpenCV pick SIMD kernels per CPU, AVX-512 ones differ from the
+# AVX2 ones in the last bits, and a closed loop can turn a last-bit difference into another
+# trajectory. The second pass runs the AVX2 kernels on any x86 CPU (on one without AVX-512 they
+# are what ran in the first pass too) and also replays every entry under 5 negligible
+# perturbations (`isp-studio check --perturb 5`), so a regression that holds on one CPU's bits
+# only fails here, not on a user's machine. The exit code is 0 only if both passes succeed.
+# Arguments go to pytest (the first pass).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,4 +24,55 @@ if ! command -v chromium >/dev/null 2>&1; then
 fi
 
 bash scripts/setup.sh
-exec .venv/bin/python -m pytest "$@"
+
+started=$SECONDS
+log=$(mktemp)
+regressions_log=$(mktemp)
+trap 'rm -f "$log" "$regressions_log"' EXIT
+color=()
+[ -t 1 ] && color=(--color=yes)
+suite=0
+.venv/bin/python -m pytest "${color[@]}" "$@" | tee "$log" || suite=$?  # pipefail: pytest's
+
+# numpy >= 2.4 names its x86 feature groups; naming one the CPU lacks is accepted silently.
+export NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR"
+# OpenCV's names (`cv2.getCPUFeaturesLine()` shows the dispatched ones). OpenCV prints a note for
+# every name this CPU lacks, so only the ones it has are passed; an unknown name is a bug here.
+opencv_avx512="AVX512F AVX512CD AVX512BW AVX512DQ AVX512VL AVX512IFMA AVX512VBMI AVX512VBMI2"
+opencv_avx512+=" AVX512VNNI AVX512BITALG AVX512VPOPCNTDQ AVX512-COMMON AVX512-SKX AVX512-CLX"
+opencv_avx512+=" AVX512-CNL AVX512-ICL AVX512-KNL AVX512-KNM"
+notes=$(OPENCV_CPU_DISABLE="${opencv_avx512// /,}" .venv/bin/python -c "import cv2" 2>&1 >/dev/null)
+if grep -q "unknown CPU feature" <<<"$notes"; then
+    echo "scripts/test.sh: OpenCV does not know a feature name: $notes" >&2
+    exit 2
+fi
+present=()
+for name in $opencv_avx512; do
+    grep -qF "'$name'" <<<"$notes" || present+=("$name")
+done
+OPENCV_CPU_DISABLE=$(IFS=,; echo "${present[*]}")
+export OPENCV_CPU_DISABLE
+
+echo
+echo "scripts/test.sh: shipped regressions again, numpy without $NPY_DISABLE_CPU_FEATURES," \
+    "OpenCV without ${OPENCV_CPU_DISABLE:-AVX-512 (this CPU has none)}, 5 perturbed replays each"
+regressions=0
+.venv/bin/isp-studio check --perturb 5 | tee "$regressions_log" || regressions=$?
+
+# One last line for both passes: "N passed, M failed in T s (...)"; errors count as failed.
+count() {  # count WORD FILE: the number before WORD in the file's last summary line
+    sed 's/\x1b\[[0-9;]*m//g' "$2" | grep -E '[0-9]+ (passed|failed)' | tail -n 1 |
+        grep -oE "[0-9]+ $1" | grep -oE '^[0-9]+' || echo 0
+}
+p_passed=$(count passed "$log")
+p_failed=$(( $(count failed "$log") + $(count errors? "$log") ))
+r_passed=$(count passed "$regressions_log")
+r_failed=$(count failed "$regressions_log")
+if [ "$suite" -ne 0 ] && [ "$p_failed" -eq 0 ]; then p_failed=1; fi  # e.g. interrupted
+if [ "$regressions" -ne 0 ] && [ "$r_failed" -eq 0 ]; then r_failed=1; fi
+echo "$((p_passed + r_passed)) passed, $((p_failed + r_failed)) failed in $((SECONDS - started)) s" \
+    "(pytest: $p_passed passed, $p_failed failed; shipped regressions without AVX-512," \
+    "5 perturbations: $r_passed passed, $r_failed failed)"
+if [ "$suite" -ne 0 ] || [ "$regressions" -ne 0 ]; then
+    exit 1
+fi

@@ -165,12 +165,18 @@ class HardParams(ShapeSection):
         1.5, Spec("upper end of the forbidden τ range", unit="s", lo=-10.0, hi=30.0, step=0.05)
     )
     alpha: float = param(
-        25.0, Spec("α: scale of the potential near the range", lo=0.0, lo_open=True, hi=500.0,
-                   step=0.5)
+        25.0,
+        Spec("α: scale of the potential near the range", lo=0.0, lo_open=True, hi=500.0, step=0.5),
     )
     beta: float = param(
-        1.0, Spec("β: how fast the potential falls off away from the range", lo=0.0, lo_open=True,
-                  hi=10.0, step=0.05)
+        1.0,
+        Spec(
+            "β: how fast the potential falls off away from the range",
+            lo=0.0,
+            lo_open=True,
+            hi=10.0,
+            step=0.05,
+        ),
     )
 
 
@@ -179,15 +185,14 @@ class SoftParams(ShapeSection):
     """C_s on bias values (guidance and control-set bias fields)."""
 
     translation: float = param(0.0, Spec("x-translation t_x of C_s", lo=-100.0, hi=100.0, step=0.1))
-    range_min: float = param(
-        -50.0, Spec("lowest bias potential", lo=-1000.0, hi=1000.0, step=1.0)
-    )
+    range_min: float = param(-50.0, Spec("lowest bias potential", lo=-1000.0, hi=1000.0, step=1.0))
     range_max: float = param(50.0, Spec("highest bias potential", lo=-1000.0, hi=1000.0, step=1.0))
     alpha: float = param(
         # Gentle: 10° away from the goal costs about 5 units of potential, so a hazard of τ ≲ 6 s
         # (C_h ≈ -5 with the default hard shape) is worth steering around. 0.2 let the guidance
         # outweigh every finite hazard and the vehicle only braked (slalom: 6 collisions).
-        0.02, Spec("α: steepness of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.005)
+        0.02,
+        Spec("α: steepness of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.005),
     )
     beta: float = param(
         1.0, Spec("β: asymmetry of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.05)
@@ -199,8 +204,8 @@ class AccelShapeParams(ShapeSection):
     """Γ_u: C_s from u = k_p·p + k_d·ṗ onto the normalised acceleration range (Algorithm 1)."""
 
     translation: float = param(
-        -6.0, Spec("x-translation t_x: the u at which a_max is mid-range", lo=-100.0, hi=100.0,
-                   step=0.1)
+        -6.0,
+        Spec("x-translation t_x: the u at which a_max is mid-range", lo=-100.0, hi=100.0, step=0.1),
     )
     range_min: float = param(
         -1.0, Spec("full brake (normalised acceleration)", lo=-1.0, hi=0.0, step=0.05)
@@ -211,8 +216,9 @@ class AccelShapeParams(ShapeSection):
     alpha: float = param(
         0.8, Spec("α: steepness of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05)
     )
-    beta: float = param(1.0, Spec("β: asymmetry of a_max(u)", lo=0.0, lo_open=True, hi=100.0,
-                                  step=0.05))
+    beta: float = param(
+        1.0, Spec("β: asymmetry of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05)
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -223,73 +229,136 @@ class ControlParams(_Section):
     """Algorithms 1 and 2: band, erosion, gains, guidance and control-set biases."""
 
     k_p: float = param(1.0, Spec("K_P: gain on the potential p", lo=0.0, hi=100.0, step=0.05))
-    k_d: float = param(0.0, Spec("K_D: gain on the potential rate ṗ", lo=-100.0, hi=100.0,
-                                 step=0.05))
+    k_d: float = param(
+        0.0, Spec("K_D: gain on the potential rate ṗ", lo=-100.0, hi=100.0, step=0.05)
+    )
     horizon_frac: float = param(
         # The camera is level, so the horizon is the principal row (0.5): every object taller
         # than the camera's mount height crosses it at any range. A band lower in the image
         # only sees objects nearer than fx·mount_height / (row − cy).
-        0.5, Spec("centre row of the horizon band, as a fraction of the image height", lo=0.0,
-                  hi=1.0, step=0.01)
+        0.5,
+        Spec(
+            "centre row of the horizon band, as a fraction of the image height",
+            lo=0.0,
+            hi=1.0,
+            step=0.01,
+        ),
     )
     band_height_frac: float = param(
-        0.05, Spec("height of the band, as a fraction of the image height", lo=0.0, hi=1.0,
-                   step=0.01)
+        0.05,
+        Spec("height of the band, as a fraction of the image height", lo=0.0, hi=1.0, step=0.01),
     )
     band_reduce: str = param(
         "min", Spec("how the band is reduced per column", choices=("min", "mean"))
     )
     erosion_width_frac: float = param(
-        0.10, Spec("width of the erosion window w_θ, as a fraction of the image width", lo=0.0,
-                   hi=1.0, step=0.01)
+        0.10,
+        Spec(
+            "width of the erosion window w_θ, as a fraction of the image width",
+            lo=0.0,
+            hi=1.0,
+            step=0.01,
+        ),
     )
     margin_height_frac: float = param(
-        0.7, Spec("each object's hazard is widened on both sides by this fraction of its image "
-                   "height: about the ego's half-width over a typical object height, so the "
-                   "margin grows as the object nears (0 = off)", lo=0.0, hi=5.0, step=0.05)
+        0.7,
+        Spec(
+            "each object's hazard is widened on both sides by this fraction of its image "
+            "height: about the ego's half-width over a typical object height, so the "
+            "margin grows as the object nears (0 = off)",
+            lo=0.0,
+            hi=5.0,
+            step=0.05,
+        ),
     )
     edge_memory_s: float = param(
-        1.0, Spec("after a near object leaves the image at a side, the steering stays off that "
-                  "side for this long: the camera cannot see beside the vehicle (0 = off)",
-                  unit="s", lo=0.0, hi=10.0, step=0.1)
+        1.0,
+        Spec(
+            "after a near object leaves the image at a side, the steering stays off that "
+            "side for this long: the camera cannot see beside the vehicle (0 = off)",
+            unit="s",
+            lo=0.0,
+            hi=10.0,
+            step=0.1,
+        ),
     )
     course_margin: float = param(
-        2.0, Spec("an object whose predicted miss distance at contact is below this many of its "
-                  "half-widths is on a collision course and limits the acceleration in every "
-                  "column (0 = off)", lo=0.0, hi=20.0, step=0.1)
+        2.0,
+        Spec(
+            "an object whose predicted miss distance at contact is below this many of its "
+            "half-widths is on a collision course and limits the acceleration in every "
+            "column (0 = off)",
+            lo=0.0,
+            hi=20.0,
+            step=0.1,
+        ),
     )
     course_cap: str = param(
         # "all" is the safe default: with "hard" an object crossing on a constant bearing was
         # braked for only once inside the hard range, too late in 1 of 3 crossing seeds.
-        "all", Spec("what an object on a collision course does to every column: brake fully "
-                     "once it is a hard constraint (hard), or also cap a_max by its finite "
-                     "potential (all)", choices=("hard", "all"))
+        "all",
+        Spec(
+            "what an object on a collision course does to every column: brake fully "
+            "once it is a hard constraint (hard), or also cap a_max by its finite "
+            "potential (all)",
+            choices=("hard", "all"),
+        ),
     )
     erosion_edge: str = param(
-        "open", Spec("columns beyond the image edge: ignored (open) or -inf (blocked)",
-                     choices=("open", "blocked"))
+        "open",
+        Spec(
+            "columns beyond the image edge: ignored (open) or -inf (blocked)",
+            choices=("open", "blocked"),
+        ),
     )
     inertia: float = param(
-        0.25, Spec("columns within this potential of the best count as tied; ties go to the "
-                   "desired column", lo=0.0, hi=100.0, step=0.05)
+        0.25,
+        Spec(
+            "columns within this potential of the best count as tied; ties go to the "
+            "desired column",
+            lo=0.0,
+            hi=100.0,
+            step=0.05,
+        ),
     )
     yaw_decay_left: float = param(
         # >= 0.5 keeps every weight (0.5^85 at the edge of a 170° view) a normal float32 > 0.
-        0.995, Spec("per-degree weight on the field left of centre (w·F, Lemma 2)", lo=0.5,
-                    hi=1.0, step=0.001)
+        0.995,
+        Spec(
+            "per-degree weight on the field left of centre (w·F, Lemma 2)",
+            lo=0.5,
+            hi=1.0,
+            step=0.001,
+        ),
     )
     yaw_decay_right: float = param(
         # >= 0.5 keeps every weight (0.5^85 at the edge of a 170° view) a normal float32 > 0.
-        0.995, Spec("per-degree weight on the field right of centre (w·F, Lemma 2)", lo=0.5,
-                    hi=1.0, step=0.001)
+        0.995,
+        Spec(
+            "per-degree weight on the field right of centre (w·F, Lemma 2)",
+            lo=0.5,
+            hi=1.0,
+            step=0.001,
+        ),
     )
     guidance_gain: float = param(
-        1.0, Spec("bias value per degree away from the desired bearing", unit="1/deg", lo=0.0,
-                  hi=100.0, step=0.05)
+        1.0,
+        Spec(
+            "bias value per degree away from the desired bearing",
+            unit="1/deg",
+            lo=0.0,
+            hi=100.0,
+            step=0.05,
+        ),
     )
     control_set_gain: float = param(
-        0.0, Spec("bias value per unit of a_max (prefers columns that allow more speed)",
-                  lo=0.0, hi=100.0, step=0.05)
+        0.0,
+        Spec(
+            "bias value per unit of a_max (prefers columns that allow more speed)",
+            lo=0.0,
+            hi=100.0,
+            step=0.05,
+        ),
     )
     accel_shape: AccelShapeParams = field(default_factory=AccelShapeParams)
 
@@ -300,30 +369,59 @@ class PerceptionParams(_Section):
 
     estimator: str = param(
         "odometry",
-        Spec("τ estimator: two-frame s/ṡ − Δt; a least-squares line through 1/s (constant "
-             "closing speed); a parabola (constant closing acceleration); auto: the parabola "
-             "only where its curvature is significant, else the line; or odometry: 1/s fitted "
-             "with the ego's own travel and rotation taken out (the object's velocity constant "
-             "over the memory), no model choice",
-             choices=("two_frame", "least_squares", "least_squares_accel", "least_squares_auto",
-                      "odometry")),
+        Spec(
+            "τ estimator: two-frame s/ṡ − Δt; a least-squares line through 1/s (constant "
+            "closing speed); a parabola (constant closing acceleration); auto: the parabola "
+            "only where its curvature is significant, else the line; or odometry: 1/s fitted "
+            "with the ego's own travel and rotation taken out (the object's velocity constant "
+            "over the memory), no model choice",
+            choices=(
+                "two_frame",
+                "least_squares",
+                "least_squares_accel",
+                "least_squares_auto",
+                "odometry",
+            ),
+        ),
     )
     window_frames: int = param(
-        90, Spec("frames in the least-squares window (3 s at 30 Hz: pixel quantisation of a "
-                 "15 px object averages out)", lo=2, hi=120, step=1)
+        90,
+        Spec(
+            "frames in the least-squares window (3 s at 30 Hz: pixel quantisation of a "
+            "15 px object averages out)",
+            lo=2,
+            hi=120,
+            step=1,
+        ),
     )
     memory_s: float = param(
-        1.0, Spec("odometry estimator: samples are weighted by exp(−age/memory_s), so the "
-                  "object's own velocity may change on this time scale", unit="s", lo=0.05,
-                  hi=10.0, step=0.05)
+        1.0,
+        Spec(
+            "odometry estimator: samples are weighted by exp(−age/memory_s), so the "
+            "object's own velocity may change on this time scale",
+            unit="s",
+            lo=0.05,
+            hi=10.0,
+            step=0.05,
+        ),
     )
     first_seen: str = param(
-        "block", Spec("τ of a label seen for the first time: block it (τ = 0, fail safe) or "
-                      "ignore it (τ = +inf) until it has a history", choices=("block", "ignore"))
+        "block",
+        Spec(
+            "τ of a label seen for the first time: block it (τ = 0, fail safe) or "
+            "ignore it (τ = +inf) until it has a history",
+            choices=("block", "ignore"),
+        ),
     )
     min_scale_px: float = param(
-        3.0, Spec("labels smaller than this are not measured (τ = +inf)", unit="px", lo=1.0,
-                  hi=100.0, step=0.5)
+        3.0,
+        Spec(
+            "labels smaller than this are not measured (τ = +inf)",
+            unit="px",
+            lo=1.0,
+            hi=100.0,
+            step=0.5,
+        ),
     )
 
 
@@ -333,11 +431,12 @@ class CameraParams(_Section):
 
     width_px: int = param(640, Spec("image width", unit="px", lo=16, hi=1920, step=16))
     height_px: int = param(480, Spec("image height", unit="px", lo=16, hi=1080, step=16))
-    hfov_deg: float = param(90.0, Spec("horizontal field of view", unit="deg", lo=10.0, hi=170.0,
-                                       step=1.0))
+    hfov_deg: float = param(
+        90.0, Spec("horizontal field of view", unit="deg", lo=10.0, hi=170.0, step=1.0)
+    )
     mount_height_m: float = param(
-        1.0, Spec("height of the optical centre above the ground", unit="m", lo=0.1, hi=5.0,
-                  step=0.05)
+        1.0,
+        Spec("height of the optical centre above the ground", unit="m", lo=0.1, hi=5.0, step=0.05),
     )
     max_range_m: float = param(
         60.0, Spec("longest ray the camera sees", unit="m", lo=1.0, hi=500.0, step=1.0)
@@ -362,15 +461,21 @@ class VehicleParams(_Section):
         1.5, Spec("yaw-rate limit", unit="rad/s", lo=0.05, hi=10.0, step=0.05)
     )
     steer_gain_per_s: float = param(
-        2.5, Spec("yaw rate per radian of steering bearing", unit="1/s", lo=0.0, hi=20.0,
-                  step=0.1)
+        2.5, Spec("yaw rate per radian of steering bearing", unit="1/s", lo=0.0, hi=20.0, step=0.1)
     )
     speed_gain_per_s: float = param(
-        1.0, Spec("guidance: desired accel per m/s of speed error (normalised)", unit="1/s",
-                  lo=0.0, hi=20.0, step=0.1)
+        1.0,
+        Spec(
+            "guidance: desired accel per m/s of speed error (normalised)",
+            unit="1/s",
+            lo=0.0,
+            hi=20.0,
+            step=0.1,
+        ),
     )
-    radius_m: float = param(0.5, Spec("collision radius of the ego", unit="m", lo=0.1, hi=5.0,
-                                      step=0.05))
+    radius_m: float = param(
+        0.5, Spec("collision radius of the ego", unit="m", lo=0.1, hi=5.0, step=0.05)
+    )
 
 
 SECTION_NAMES = ("hard", "soft", "control", "perception", "camera", "vehicle")
@@ -436,8 +541,11 @@ def declarations(section: type = Params, prefix: str = "") -> list[Leaf]:
 
 def section_classes(section: type = Params) -> dict[str, type]:
     """The section class of every nested (non-leaf) field, by name."""
-    return {f.name: f.default_factory for f in dataclasses.fields(section)  # type: ignore[misc]
-            if "spec" not in f.metadata}
+    return {
+        f.name: f.default_factory
+        for f in dataclasses.fields(section)  # type: ignore[misc]
+        if "spec" not in f.metadata
+    }
 
 
 def from_nested(data: dict[str, Any], section: type = Params, prefix: str = "") -> Any:

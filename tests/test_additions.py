@@ -1,10 +1,12 @@
 """The additions to the report's Algorithms 1 and 2, each on tiny cases worked out by hand.
 
-Hazard margins (`control.Hazards`, `control_set(hazards=...)`, `pipeline._collision_course`),
-the collision-course test and its acceleration cap (`course`, `pipeline._course_accel_cap`) and
-the edge memory (`pipeline._edge_memory`, `pipeline._block_sides`). Every expected value below
-is derived in the comments from the rule in the docstring, never copied from a run. Each test
-says which rule it pins and how breaking that rule would make it fail.
+Hazard margins (`control.Hazards`, `control_set(hazards=...)`, `pipeline._collision_course`,
+the snapping of their ends `pipeline._snapped`), the collision-course weight and its
+acceleration cap on the chosen command (`course.course_weight`, `pipeline._course_accel_cap`,
+their wiring in `run_pipeline`) and the edge memory (`pipeline._edge_memory`,
+`pipeline._block_sides`). Every expected value below is derived in the comments from the rule
+in the docstring, never copied from a run. Each test says which rule it pins and how breaking
+that rule would make it fail.
 
 `tests/test_control.py` already covers `widen_hazards` on its own (painting, weights, the dense
 equivalence) and `tests/test_course.py` the miss ratio of three geometric cases; here the same
@@ -23,16 +25,24 @@ from hypothesis.extra import numpy as hnp
 
 from isp_studio.isp.camera import PinholeCamera
 from isp_studio.isp.control import Hazards, control_set, sd_control
-from isp_studio.isp.course import band_centroids, bearing_rate, miss_ratio, on_collision_course
+from isp_studio.isp.course import (
+    band_centroids,
+    bearing_rate,
+    course_weight,
+    miss_ratio,
+    on_collision_course,
+)
 from isp_studio.isp.frame import Frame
 from isp_studio.isp.params import Params
 from isp_studio.isp.pipeline import (
+    _COLUMN_SNAP_PX,
     EDGE_MEMORY_TAU_S,
     PipelineState,
     _block_sides,
     _collision_course,
     _course_accel_cap,
     _edge_memory,
+    _snapped,
     initial_state,
     run_pipeline,
 )
@@ -254,6 +264,43 @@ class TestHazardMargins:
         off = Params().replace("control.margin_height_frac", 0.0)
         assert course_of(labels, potential, rate, off, band=slice(2, 3))[1] is None
 
+    def test_ends_within_the_snap_of_a_whole_column_are_that_column(self):
+        # Rule (_snapped): a value within _COLUMN_SNAP_PX = 1e-6 px of a whole number is set
+        # to it; anything farther keeps its bits. Clear of the 1e-6 boundary on both sides.
+        assert _COLUMN_SNAP_PX == 1e-6
+        near = np.array(
+            [2.9999999999999996, 3.0000000000000004, 3.0 + 5e-7, 3.0 - 5e-7, -1.0 - 4e-16]
+        )
+        assert _snapped(near).tolist() == [3.0, 3.0, 3.0, 3.0, -1.0]
+        far = np.array([3.0 + 2e-6, 3.0 - 2e-6, 2.5, 0.1, -0.75, 7.0])
+        assert _snapped(far).tobytes() == far.tobytes()
+
+    @pytest.mark.parametrize("runs", [False, True], ids=["pixels", "runs"])
+    def test_a_whole_numbered_end_paints_its_column(self, runs):
+        # Rule (_collision_course): the hazard ends are snapped. Label 1 on columns 0..2 (3 px,
+        # centre 1.5) of an 8x4 image, rows 1..2 (h = 2), frac 0.5: margin 1, so the span is
+        # [0 − 1, 2 + 1] = [-1, 3], covering columns 0..3. Rebuilt from the rounded centroid and
+        # the width sqrt(12·var + 1), the unsnapped last end is a few ulps below 3, and floor
+        # would drop column 3 (painting 0..2 only).
+        labels = label_image(8, 4, range(0, 3), range(1, 3))
+        potential = np.array([0.0, -3.0])
+        rate = np.array([0.0, 0.0])
+        params = Params().replace("control.margin_height_frac", 0.5)
+        _, hazards, _ = course_of(labels, potential, rate, params, band=slice(2, 3), runs=runs)
+        assert hazards is not None
+        assert hazards.first_col.tolist() == [-1.0]
+        assert hazards.last_col.tolist() == [3.0]
+        band_labels = labels[2:3]
+        cset = control_set(
+            potential[band_labels],
+            rate[band_labels],
+            k_p=1.0,
+            k_d=0.0,
+            accel_shape=ACCEL,
+            hazards=hazards,
+        )
+        assert cset.band_potential.tolist() == [-3.0] * 4 + [0.0] * 4
+
 
 _POTENTIALS = st.one_of(st.just(NEG), st.floats(-50.0, 0.0, width=32))
 _ENDS = st.floats(-3.0, 15.0)
@@ -379,21 +426,25 @@ class TestCollisionCourse:
         assert u[1] == pytest.approx((4.0 - 4.0) / 4.0, abs=1e-12)
 
     @pytest.mark.parametrize(
-        ("rate_rad_s", "miss", "on_course"),
+        ("rate_rad_s", "miss", "weight"),
         [
-            (0.0, 0.0, True),  # constant bearing: it reaches the path exactly at contact
-            (-0.12, -1.5, True),  # drifts inwards, hits 1.5 half-widths right of centre
-            (0.24, 3.0, False),  # u̇ = u/τ: a static object beside the path, passes at u/a
-            (0.4, 5.0, False),  # drifts outwards fast: passes 5 half-widths to the left
-            (-0.4, -5.0, False),  # drifts inwards fast: crosses ahead, passes on the right
+            (0.0, 0.0, 1.0),  # constant bearing: it reaches the path exactly at contact
+            (-0.12, -1.5, 1.0),  # drifts inwards, hits 1.5 half-widths right of centre
+            (-0.176, -2.2, 0.5),  # |m| = 2.2 = margin: halfway through the band [1.65, 2.75]
+            (0.24, 3.0, 0.0),  # u̇ = u/τ: a static object beside the path, passes at u/a
+            (0.4, 5.0, 0.0),  # drifts outwards fast: passes 5 half-widths to the left
+            (-0.4, -5.0, 0.0),  # drifts inwards fast: crosses ahead, passes on the right
         ],
     )
-    def test_miss_at_contact_from_the_bearing_history(self, rate_rad_s, miss, on_course):
+    def test_miss_at_contact_from_the_bearing_history(self, rate_rad_s, miss, weight):
         # Rules (course): φ̇ is the least-squares slope of the bearing history, the miss ratio
-        # m = τ·(1 + u²)·φ̇/a, on course iff |m| < margin and |u/a| >= margin (margin 2).
-        # A miss ratio without the (1 + u²) factor would give 8·φ̇ (-0.96, not -1.5, and 2.56
-        # instead of 5 for the fast drift: on course); a signed m < margin test would call the
-        # fast inward drift (-5) on course.
+        # m = τ·(1 + u²)·φ̇/a, and the course weight is 1 for |m| <= 0.75·margin, 0 for |m| >=
+        # 1.25·margin, linear between; on course iff the weight is > 0. Margin 2.2: the band
+        # is [1.65, 2.75], clear of every row's |m|. The object is 3 half-widths off the path
+        # now (u/a = 3 > margin): that no longer matters either way.
+        # A miss ratio without the (1 + u²) factor would give 8·φ̇ (-0.96, not -1.5; -1.408, not
+        # -2.2, weight 1; and 2.56 instead of 5 for the fast drift: on course); a weight of the
+        # signed m would put the fast inward drift (-5) on course.
         u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
         rate = bearing_rate(history_of(rate_rad_s), DT_S)
         assert rate[1] == pytest.approx(rate_rad_s, abs=1e-12)
@@ -401,20 +452,41 @@ class TestCollisionCourse:
         tau = np.array([np.inf, TAU])
         assert miss_ratio(tau, u, a, rate)[1] == pytest.approx(miss, abs=1e-9)
         assert miss == pytest.approx(M_PER_RATE * rate_rad_s)
-        assert on_collision_course(tau, u, a, rate, margin=2.0).tolist() == [False, on_course]
+        got = course_weight(tau, u, a, rate, margin=2.2)
+        assert got[0] == 0.0
+        assert got[1] == pytest.approx(weight, abs=1e-9)
+        assert on_collision_course(tau, u, a, rate, margin=2.2).tolist() == [False, weight > 0]
 
-    def test_margin_boundary_on_both_sides(self):
-        # Rule: |m| < margin (contact) and |u/a| >= margin (outside the path now). Values
-        # clearly either side of each boundary: |m| = 1.5 and u/a = 3.
+    @pytest.mark.parametrize(
+        ("margin", "weight"),
+        [
+            (2.1, 1.0),  # band [1.575, 2.625]: |m| = 1.5 below it
+            (1.6, 0.625),  # band [1.2, 2.0]: (2.0 − 1.5)/0.8
+            (1.4, 0.25 / 0.7),  # band [1.05, 1.75]: (1.75 − 1.5)/0.7
+            (1.1, 0.0),  # band [0.825, 1.375]: |m| = 1.5 beyond it
+        ],
+    )
+    def test_the_weight_across_the_soft_band_of_the_margin(self, margin, weight):
+        # Rule (course_weight): w = clip((1.25·margin − |m|)/(0.5·margin), 0, 1), here for the
+        # inward drift |m| = 1.5 on both sides of and inside the band, none at a boundary. The
+        # old hard |m| < margin test gave 1 at margin 1.6 and 0 at 1.4.
         u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
         tau = np.array([np.inf, TAU])
         inward = bearing_rate(history_of(-0.12), DT_S)  # m = -1.5
-        assert on_collision_course(tau, u, a, inward, margin=1.6)[1]
-        assert not on_collision_course(tau, u, a, inward, margin=1.4)[1]
+        got = course_weight(tau, u, a, inward, margin=margin)
+        assert got[1] == pytest.approx(weight, abs=1e-9)
+        assert on_collision_course(tau, u, a, inward, margin=margin)[1] == (weight > 0)
+
+    @pytest.mark.parametrize("margin", [2.9, 3.1, 6.0])
+    def test_an_object_already_in_the_path_counts(self, margin):
+        # Rule: the old "outside the path now" condition (|u/a| >= margin) is gone. The object
+        # is u/a = 3 half-widths off; on a constant bearing (m = 0) its weight is 1 for any
+        # margin > 0, including margins above 3 (3.1, 6), which the old rule left to the field.
+        u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
+        tau = np.array([np.inf, TAU])
         steady = bearing_rate(history_of(0.0), DT_S)  # m = 0
-        assert on_collision_course(tau, u, a, steady, margin=2.9)[1]
-        # margin 3.1 > u/a = 3: the object counts as already in the path, left to the field.
-        assert not on_collision_course(tau, u, a, steady, margin=3.1)[1]
+        assert course_weight(tau, u, a, steady, margin=margin).tolist() == [0.0, 1.0]
+        assert on_collision_course(tau, u, a, steady, margin=margin)[1]
 
     @pytest.mark.parametrize("tau_s", [-2.0, np.inf, np.nan])
     def test_only_approaching_objects_are_on_course(self, tau_s):
@@ -422,7 +494,9 @@ class TestCollisionCourse:
         # bearing would have m = 0 under the formula alone, and be braked for.
         u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
         steady = bearing_rate(history_of(0.0), DT_S)
-        assert not on_collision_course(np.array([np.inf, tau_s]), u, a, steady, margin=2.0)[1]
+        tau = np.array([np.inf, tau_s])
+        assert course_weight(tau, u, a, steady, margin=2.0).tolist() == [0.0, 0.0]
+        assert not on_collision_course(tau, u, a, steady, margin=2.0)[1]
 
     def test_an_object_absent_now_has_no_rate_and_is_not_on_course(self):
         # Rule (bearing_rate): NaN where the newest sample is missing, even with a history.
@@ -431,23 +505,32 @@ class TestCollisionCourse:
         rate = bearing_rate(history, DT_S)
         assert np.isnan(rate[1])
         u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
-        assert not on_collision_course(np.array([np.inf, TAU]), u, a, rate, margin=2.0)[1]
+        tau = np.array([np.inf, TAU])
+        assert course_weight(tau, u, a, rate, margin=2.0).tolist() == [0.0, 0.0]
+        assert not on_collision_course(tau, u, a, rate, margin=2.0)[1]
 
-    @pytest.mark.parametrize(("turn_rad_s", "on_course"), [(0.0, True), (0.4, False)])
-    def test_the_pipeline_takes_the_egos_rotation_out_of_the_bearing(self, turn_rad_s, on_course):
+    @pytest.mark.parametrize(
+        ("turn_rad_s", "margin", "weight"),
+        [(0.0, 2.0, 1.0), (0.4, 2.0, 0.0), (-0.12, 1.6, 0.625)],
+    )
+    def test_the_pipeline_takes_the_egos_rotation_out_of_the_bearing(
+        self, turn_rad_s, margin, weight
+    ):
         # Rule (_collision_course): the bearing fitted is atan(u) + heading, heading-
-        # stabilised. The object stays on columns 0..1 while the ego turns at ω: in the
-        # stabilised frame its bearing moves at ω, m = 12.5·ω = 5 for ω = 0.4 (passes). A
-        # pipeline that fitted the image bearing alone would see a constant bearing and call
-        # both on course; one that subtracted the heading would store atan(u) - heading.
+        # stabilised, and the result is the course weight of each label. The object stays on
+        # columns 0..1 while the ego turns at ω: in the stabilised frame its bearing moves at
+        # ω, m = 12.5·ω: 0 (w = 1), 5 for ω = 0.4 (passes, w = 0) and -1.5 for ω = -0.12,
+        # inside margin 1.6's band [1.2, 2.0]: w = (2.0 − 1.5)/0.8 = 0.625. A pipeline that
+        # fitted the image bearing alone would see a constant bearing and give w = 1 in every
+        # row; one that subtracted the heading would store atan(u) - heading.
         labels = label_image(8, 4, range(0, 2), range(1, 3))
         potential, rate = np.array([0.0, -3.0]), np.array([0.0, 0.0])
         tau = np.array([np.inf, TAU])
-        params = Params()  # course_margin 2
+        params = Params().replace("control.course_margin", margin)
         state = initial_state(labels=2)
         for k in range(5):
             heading = turn_rad_s * k * DT_S
-            on, _, state = course_of(
+            got, _, state = course_of(
                 labels,
                 potential,
                 rate,
@@ -458,7 +541,8 @@ class TestCollisionCourse:
                 heading_rad=heading,
             )
             assert state.bearing_history[-1, 1] == pytest.approx(math.atan(U) + heading)
-        assert on.tolist() == [False, on_course]
+        assert got[0] == 0.0
+        assert got[1] == pytest.approx(weight, abs=1e-9)
 
 
 def cap_params(**leaves) -> Params:
@@ -466,6 +550,20 @@ def cap_params(**leaves) -> Params:
     for path, value in leaves.items():
         params = params.replace(path.replace("__", "."), value)
     return params
+
+
+def course_cap(potential, rate, weight, params: Params) -> float:
+    """`_course_accel_cap` on lists."""
+    return _course_accel_cap(
+        np.array(potential, dtype=np.float64),
+        np.array(rate, dtype=np.float64),
+        np.array(weight, dtype=np.float64),
+        params,
+    )
+
+
+# tanh(0.4(u + 6)) = C_s(u) of the default Γ_u (see below) at u = -5 and u = -9.5.
+T_A, T_B = math.tanh(0.4), math.tanh(-1.4)
 
 
 class TestCourseAccelCap:
@@ -481,31 +579,90 @@ class TestCourseAccelCap:
         ],
     )
     def test_hard_caps_nothing_until_a_hazard_is_minus_inf(self, shape, lo, hi):
-        # Rule (course_cap "hard"): a finite potential caps nothing (a_max ≤ range_max is no
-        # cap), one -inf among the objects on course gives full brake (range_min) in every
-        # column; both ends are Γ_u's, not ±1.
+        # Rule (course_cap "hard"): per object c = a_hi for a finite potential, a_min for -inf,
+        # blended by its weight, a_hi − w·(a_hi − c), and the min over the objects. A finite
+        # potential caps nothing (a_hi) at any weight; a -inf one at w = 1 gives full brake
+        # (a_min), at w = 0.5 the midpoint (a_hi + a_min)/2 (0 for [-1, 1], 0.15 for
+        # [-0.5, 0.8]) and at w = 0 nothing. Both ends are Γ_u's, not ±1.
         params = cap_params(control__course_cap="hard", **shape)
-        assert _course_accel_cap(np.array([-40.0, -0.5]), np.array([3.0, -3.0]), params) == hi
-        assert _course_accel_cap(np.array([-0.5, NEG]), np.array([0.0, 0.0]), params) == lo
+        assert course_cap([-40.0, -0.5], [3.0, -3.0], [1.0, 1.0], params) == hi
+        assert course_cap([-40.0, -0.5], [3.0, -3.0], [0.3, 1.0], params) == hi
+        assert course_cap([-0.5, NEG], [0.0, 0.0], [1.0, 1.0], params) == lo
+        half = course_cap([-0.5, NEG], [0.0, 0.0], [1.0, 0.5], params)
+        assert half == pytest.approx(0.5 * (hi + lo), abs=1e-12)
+        assert course_cap([-0.5, NEG], [0.0, 0.0], [1.0, 0.0], params) == hi
+
+    @pytest.mark.parametrize("cap", ["hard", "all"])
+    def test_no_objects_is_no_cap(self, cap):
+        # Rule: +inf for no objects (not a_hi: the caller takes min with the command's accel).
+        assert course_cap([], [], [], cap_params(control__course_cap=cap)) == math.inf
 
     def test_all_caps_by_the_soft_transform_of_the_most_urgent_object(self):
-        # Rule (course_cap "all"): cap = min over the objects of C_s(k_p·p + k_d·ṗ; Γ_u).
-        # Default Γ_u: t = -6, [-1, 1], α = 0.8, β = 1, so z = -0.8(u + 6), g = 1/(1 + e^z)
-        # and C_s = -1 + 2g = tanh(0.4(u + 6)). k_p = 1, k_d = 0.5; p = (-4, -10),
-        # ṗ = (-2, 1): u = (-5, -9.5), caps (tanh 0.4, tanh -1.4); the min is tanh(-1.4).
-        # Ignoring ṗ would give tanh(-1.6); a max, tanh(0.4).
+        # Rule (course_cap "all"): c = C_s(k_p·p + k_d·ṗ; Γ_u), the cap min over the objects
+        # of a_hi − w·(a_hi − c). Default Γ_u: t = -6, [-1, 1], α = 0.8, β = 1, so
+        # z = -0.8(u + 6), g = 1/(1 + e^z) and C_s = -1 + 2g = tanh(0.4(u + 6)). k_p = 1,
+        # k_d = 0.5; p = (-4, -10), ṗ = (-2, 1): u = (-5, -9.5), c = (tanh 0.4, tanh -1.4).
+        # At w = 1 the min is tanh(-1.4); ignoring ṗ would give tanh(-1.6); a max, tanh(0.4).
         params = cap_params(control__k_d=0.5)
-        cap = _course_accel_cap(np.array([-4.0, -10.0]), np.array([-2.0, 1.0]), params)
-        assert cap == pytest.approx(math.tanh(-1.4), abs=1e-12)
+        p, pd = [-4.0, -10.0], [-2.0, 1.0]
+        cap = course_cap(p, pd, [1.0, 1.0], params)
+        assert cap == pytest.approx(T_B, abs=1e-12)
         shape = params.control.accel_shape.shape()
         assert cap == pytest.approx(float(soft_constraint(-9.5, shape)[0]), abs=1e-12)
         # One -inf object among them: full brake, as with "hard".
-        assert _course_accel_cap(np.array([-4.0, NEG]), np.array([0.0, 0.0]), params) == -1.0
+        assert course_cap([-4.0, NEG], [0.0, 0.0], [1.0, 1.0], params) == -1.0
+
+    def test_all_blends_each_objects_cap_by_its_weight(self):
+        # Rule: a_hi − w·(a_hi − c) per object, then the min. The weight 0.625 is that of a
+        # miss m = 1.5 with margin 1.6 (band [1.2, 2.0]: (2.0 − 1.5)/0.8; see
+        # test_the_weight_across_the_soft_band_of_the_margin). Same objects as above:
+        # - w = (1, 0.625): (tanh 0.4, 1 − 0.625·(1 − tanh(-1.4))); the second, -0.178, is min.
+        # - w = (0.625, 0): (1 − 0.625·(1 − tanh 0.4), 1): the first, 0.612 (a min of the caps
+        #   blended by the largest weight would give the -0.178 again).
+        # - -inf at w = 0.5 beside tanh 0.4 at w = 1: (tanh 0.4, 1 − 0.5·2 = 0): min 0.
+        params = cap_params(control__k_d=0.5)
+        p, pd = [-4.0, -10.0], [-2.0, 1.0]
+        got = course_cap(p, pd, [1.0, 0.625], params)
+        assert got == pytest.approx(1.0 - 0.625 * (1.0 - T_B), abs=1e-12)
+        assert got == pytest.approx(-0.178345, abs=1e-6)
+        got = course_cap(p, pd, [0.625, 0.0], params)
+        assert got == pytest.approx(1.0 - 0.625 * (1.0 - T_A), abs=1e-12)
+        assert course_cap([-4.0, NEG], [-2.0, 0.0], [1.0, 0.5], params) == pytest.approx(
+            0.0, abs=1e-12
+        )
+        # And a weight of 0 caps nothing: a_hi, not c.
+        assert course_cap(p, pd, [0.0, 0.0], params) == 1.0
+
+    def test_the_blended_cap_of_a_weight_from_the_pipeline(self):
+        # The weight as _collision_course computes it feeds the cap: the inward drift m = -1.5
+        # (the ego turning at -0.12 rad/s past a fixed object, see above) with margin 1.6 has
+        # w = 0.625; the object's p = -3 (k_p = 1, k_d = 0): c = tanh(0.4·3) and the cap
+        # 1 − 0.625·(1 − tanh 1.2).
+        labels = label_image(8, 4, range(0, 2), range(1, 3))
+        potential, rate = np.array([0.0, -3.0]), np.array([0.0, 0.0])
+        tau = np.array([np.inf, TAU])
+        params = Params().replace("control.course_margin", 1.6)
+        state = initial_state(labels=2)
+        for k in range(5):
+            weight, _, state = course_of(
+                labels,
+                potential,
+                rate,
+                params,
+                band=slice(2, 3),
+                tau=tau,
+                state=state,
+                heading_rad=-0.12 * k * DT_S,
+            )
+        on = weight > 0
+        assert on.tolist() == [False, True]
+        cap = _course_accel_cap(potential[on], rate[on], weight[on], params)
+        assert cap == pytest.approx(1.0 - 0.625 * (1.0 - math.tanh(1.2)), abs=1e-9)
 
     def test_all_uses_every_parameter_of_the_accel_shape(self):
         # The same rule on Γ_u = <t -2, [-0.5, 0.8], α 1, β 2> with k_p = 2: p = -1.5 gives
         # u = -3, z = -(u - t - c_mid) = -(-3 + 2 - 0.15) = 1.15, g = (1 + e^1.15)^(-1/2),
-        # cap = -0.5·(1 - g) + 0.8·g.
+        # c = -0.5·(1 - g) + 0.8·g; at w = 0.5 the cap is 0.8 − 0.5·(0.8 − c).
         params = cap_params(
             control__k_p=2.0,
             control__accel_shape__translation=-2.0,
@@ -516,29 +673,118 @@ class TestCourseAccelCap:
         )
         g = (1.0 + math.exp(1.15)) ** -0.5
         expected = -0.5 * (1.0 - g) + 0.8 * g
-        cap = _course_accel_cap(np.array([-1.5]), np.array([0.0]), params)
+        cap = course_cap([-1.5], [0.0], [1.0], params)
         assert cap == pytest.approx(expected, abs=1e-12)
         shape = params.control.accel_shape.shape()
         assert cap == pytest.approx(float(soft_constraint(-3.0, shape)[0]), abs=1e-12)
+        half = course_cap([-1.5], [0.0], [0.5], params)
+        assert half == pytest.approx(0.8 - 0.5 * (0.8 - expected), abs=1e-12)
 
 
 @settings(max_examples=100, deadline=None)
 @given(
-    potential=hnp.arrays(np.float64, st.integers(1, 4), elements=_POTENTIALS),
+    data=st.data(),
+    count=st.integers(1, 4),
     drop=st.floats(0.0, 20.0),
+    heavier=st.floats(0.0, 1.0),
     which=st.integers(0, 3),
 )
-def test_the_cap_is_monotone_and_all_is_never_looser_than_hard(potential, drop, which):
+def test_the_cap_is_monotone_and_all_is_never_looser_than_hard(data, count, drop, heavier, which):
     # Rules: C_s is increasing, so (k_d = 0) lowering any object's potential never raises the
-    # "all" cap; "all" adds a cap to "hard" and so never allows more; both stay in Γ_u's range.
+    # "all" cap; a larger weight never raises either cap (a_hi − w·(a_hi − c) with c <= a_hi);
+    # the cap is (a_hi − a_min)-Lipschitz in the weights (a blend, not a step at w > 0); "all"
+    # adds a cap to "hard" and so never allows more; both stay in Γ_u's range [-1, 1].
+    potential = data.draw(hnp.arrays(np.float64, count, elements=_POTENTIALS))
+    weight = data.draw(hnp.arrays(np.float64, count, elements=st.floats(0.0, 1.0)))
     rate = np.zeros_like(potential)
     soft = cap_params(control__course_cap="all")
     hard = cap_params(control__course_cap="hard")
-    cap = _course_accel_cap(potential, rate, soft)
-    assert -1.0 <= cap <= _course_accel_cap(potential, rate, hard) <= 1.0
+    cap = _course_accel_cap(potential, rate, weight, soft)
+    assert -1.0 <= cap <= _course_accel_cap(potential, rate, weight, hard) <= 1.0
     lower = potential.copy()
-    lower[which % lower.size] -= drop
-    assert _course_accel_cap(lower, rate, soft) <= cap
+    lower[which % count] -= drop
+    assert _course_accel_cap(lower, rate, weight, soft) <= cap
+    more = weight.copy()
+    more[which % count] = min(more[which % count] + heavier, 1.0)
+    for params in (soft, hard):
+        before = _course_accel_cap(potential, rate, weight, params)
+        after = _course_accel_cap(potential, rate, more, params)
+        assert after <= before
+        assert before - after <= 2.0 * float(np.max(more - weight)) + 1e-12
+
+
+def render_box(depth_m: float, width: int = 320, height: int = 240) -> np.ndarray:
+    """Label 1: a frontal box 1 m wide, 1.2 m tall, centred straight ahead at `depth_m` (90°
+    field of view, fx = width/2, pixel-centre coverage): its image scale grows as 1/Z."""
+    fx = width / 2.0
+    labels = np.zeros((height, width), dtype=np.uint16)
+    rows = np.abs(np.arange(height) + 0.5 - height / 2.0) <= fx * 0.6 / depth_m
+    cols = np.abs(np.arange(width) + 0.5 - width / 2.0) <= fx * 0.5 / depth_m
+    labels[np.ix_(rows, cols)] = 1
+    return labels
+
+
+def test_run_pipeline_caps_the_chosen_command_not_every_column():
+    # Rule (run_pipeline): the course cap is applied to the chosen command's accel after
+    # sd_control, max(a_min, min(accel, cap)), no longer to every column's a_max. The ego
+    # drives at 2.5 m/s toward a static box straight ahead (constant bearing: m = 0, w = 1)
+    # from 12 m to 2.25 m, open loop; course_margin 2 against 0 (off), eq. 9 off in both.
+    # With the course cap on, sd_control's input and choice are those with it off (bit for
+    # bit: the control set, the column), and the accel is min(accel with it off,
+    # a_hi − 1·(a_hi − C_s(k_p·p + k_d·ṗ))) from the object's own (p, ṗ), full brake once
+    # p = -inf. Capping every column's a_max before the choice (the old rule) would change the
+    # control set in the columns away from the box; no cap at all would break the accel.
+    runs = {}
+    for margin in (0.0, 2.0):
+        params = (
+            Params().replace("control.course_margin", margin).replace("control.tau_rate_brake", 0.0)
+        )
+        state = initial_state()
+        outs = []
+        for k in range(40):
+            labels = render_box(12.0 - 0.25 * k)
+            out = run_pipeline(
+                Frame(
+                    labels=labels,
+                    depth_m=np.where(labels > 0, 5.0, np.inf).astype(np.float32),
+                    t_s=k * DT_S,
+                    dt_s=DT_S,
+                    desired_accel=1.0,
+                    speed_mps=2.5,
+                ),
+                params,
+                state,
+                full=False,
+            )
+            state = out.state
+            outs.append(out)
+        runs[margin] = outs
+    control = Params().control
+    shape = control.accel_shape.shape()
+    lowered = 0
+    for off, on in zip(runs[0.0], runs[2.0], strict=True):
+        assert not off.on_course.any()
+        assert on.control_set.a_max.tobytes() == off.control_set.a_max.tobytes()
+        assert (
+            on.control_set.eroded_potential.tobytes() == off.control_set.eroded_potential.tobytes()
+        )
+        assert on.command.column == off.command.column
+        cap = math.inf
+        if on.on_course[1]:
+            p, pd = float(on.hard_potential[1]), float(on.hard_rate[1])
+            own = (
+                shape.range_min
+                if p == NEG
+                else float(soft_constraint(control.k_p * p + control.k_d * pd, shape)[0])
+            )
+            cap = shape.range_max - 1.0 * (shape.range_max - own)
+        expected = max(shape.range_min, min(off.command.accel, cap))
+        assert on.command.accel == pytest.approx(expected, abs=1e-12)
+        if on.command.accel < off.command.accel - 1e-3:
+            lowered += 1
+            # Away from the box the columns still allow more than the command gets.
+            assert on.control_set.a_max.max() > on.command.accel + 1e-3
+    assert lowered >= 10
 
 
 # 3. Edge memory --------------------------------------------------------------------------------

@@ -1,12 +1,26 @@
-"""The collision-course test on objects whose answers follow from the geometry by hand."""
+"""The collision-course test on objects whose answers follow from the geometry by hand.
+
+`course_weight` is 1 for |m| <= margin·(1 − COURSE_SOFTNESS), 0 for |m| >= margin·(1 +
+COURSE_SOFTNESS), linear between, and 0 for objects that are not approaching or when the
+margin is 0; `on_collision_course` is weight > 0. No value is asserted exactly at a boundary.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from isp_studio.isp.camera import PinholeCamera
-from isp_studio.isp.course import band_centroids, bearing_rate, miss_ratio, on_collision_course
+from isp_studio.isp.course import (
+    COURSE_SOFTNESS,
+    band_centroids,
+    bearing_rate,
+    course_weight,
+    miss_ratio,
+    on_collision_course,
+)
 
 
 def test_centroid_and_half_width_of_a_run():
@@ -45,18 +59,122 @@ def test_miss_ratio_predicts_the_offset_at_contact(lateral_m, lateral_speed_mps,
     # d/dt (L/Z) = (L̇·Z − L·Ż)/Z², Ż = −closing; then φ̇ = u̇/(1 + u²).
     u_dot = (lateral_speed_mps * depth_m + lateral_m * closing_mps) / depth_m**2
     phi_dot = u_dot / (1 + u * u)
-    m = miss_ratio(np.array([tau]), np.array([u]), np.array([radius_m / depth_m]),
-                   np.array([phi_dot]))
+    m = miss_ratio(
+        np.array([tau]), np.array([u]), np.array([radius_m / depth_m]), np.array([phi_dot])
+    )
     assert m[0] == pytest.approx(expected, abs=1e-12)
 
 
-def test_only_approaching_objects_that_move_into_the_path_are_on_course():
-    # A crosser (m = 0 at u = 0.25), a static object beside the path (m = u/a = 3.3), one
-    # straight ahead (u = 0: left to the field), and one blocked (τ = 0: no estimate).
+def test_approaching_objects_that_will_be_in_the_path_at_contact_are_on_course():
+    # Rule (course_weight / on_collision_course): on course iff approaching and the weight
+    # is > 0, i.e. |m| < margin·(1 + COURSE_SOFTNESS); objects already in the path count
+    # too (the old "outside the path now, |u/a| >= margin" condition is gone). A crosser
+    # (m = 0 at u = 0.25): weight 1. A static object beside the path (m = u/a = 3.33 >=
+    # 2·1.25 = 2.5): 0. One straight ahead (u = 0, m = 0): weight 1, on course (the old rule
+    # left it to the field). One blocked (τ = 0: no estimate): 0. Margin 0 is off.
     tau = np.array([2.0, 2.0, 2.0, 0.0])
     u = np.array([0.25, 0.125, 0.0, 0.25])
     a = np.array([0.0375, 0.0375, 0.0375, 0.0375])
     rate = np.array([0.0, 0.125 / 2.0 / (1 + 0.125**2), 0.0, np.nan])
-    assert on_collision_course(tau, u, a, rate, margin=2.0).tolist() == [
-        True, False, False, False]
+    assert course_weight(tau, u, a, rate, margin=2.0).tolist() == [1.0, 0.0, 1.0, 0.0]
+    assert on_collision_course(tau, u, a, rate, margin=2.0).tolist() == [True, False, True, False]
     assert not on_collision_course(tau, u, a, rate, margin=0.0).any()
+    assert course_weight(tau, u, a, rate, margin=0.0).tolist() == [0.0] * 4
+
+
+def test_course_softness_is_a_quarter_of_the_margin():
+    # The constant the rules below are written with; a change of it is a change of rule.
+    assert COURSE_SOFTNESS == 0.25
+
+
+# u = 0, a = 0.5, τ = 2: m = τ·(1 + u²)·φ̇/a = 4·φ̇, exact in binary for the rates below.
+_TAU, _U, _A = 2.0, 0.0, 0.5
+
+
+def weight_at(miss: list[float], margin: float) -> np.ndarray:
+    """course_weight of objects at u = 0, a = 0.5, τ = 2 whose miss ratio is `miss`."""
+    n = len(miss)
+    rate = np.array(miss, dtype=np.float64) / 4.0
+    args = (np.full(n, _TAU), np.full(n, _U), np.full(n, _A), rate)
+    assert miss_ratio(*args).tolist() == list(miss)
+    return course_weight(*args, margin=margin)
+
+
+def test_course_weight_is_one_inside_and_zero_outside_the_soft_band():
+    # Rule: margin 2 → lo = 2·0.75 = 1.5, hi = 2·1.25 = 2.5. |m| <= lo: 1; |m| >= hi: 0,
+    # either sign of m (the miss to the left or to the right). Clear of both ends.
+    assert weight_at([0.0, 1.0, -1.0, 1.25], 2.0).tolist() == [1.0] * 4
+    assert weight_at([3.0, -3.0, 2.75, 40.0], 2.0).tolist() == [0.0] * 4
+
+
+def test_course_weight_is_linear_between_the_ends():
+    # Rule: w = (hi − |m|)/(hi − lo) in between. Margin 2 (lo 1.5, hi 2.5): m = 2 → 0.5,
+    # m = −2.25 → 0.25, m = 1.75 → 0.75. Margin 1.6 (lo 1.2, hi 2.0): m = 1.5 →
+    # (2.0 − 1.5)/0.8 = 0.625. A hard step at the margin would give 1 or 0; a band centred
+    # elsewhere (e.g. [margin, 1.5·margin]) would give 1 at m = 2, margin 2.
+    assert weight_at([2.0, -2.25, 1.75], 2.0) == pytest.approx([0.5, 0.25, 0.75], abs=1e-12)
+    assert weight_at([1.5, -1.5], 1.6) == pytest.approx([0.625, 0.625], abs=1e-12)
+    # on_collision_course is weight > 0: on course inside the band, off beyond it.
+    n = 3
+    rate = np.array([2.25, 2.45, 2.6]) / 4.0
+    on = on_collision_course(np.full(n, _TAU), np.zeros(n), np.full(n, _A), rate, margin=2.0)
+    assert on.tolist() == [True, True, False]
+
+
+def test_margin_zero_puts_nothing_on_course():
+    # Rule: margin 0 is off: weight 0 everywhere, even for m = 0 (the band formula would give
+    # w = clip((0 − 0)/0) = NaN there, and a RuntimeWarning, an error under pytest's filter).
+    assert weight_at([0.0, 1.0], 0.0).tolist() == [0.0, 0.0]
+
+
+@pytest.mark.parametrize(
+    ("tau_s", "u", "a", "rate"),
+    [
+        (-2.0, 0.0, 0.5, 0.0),  # receding: m = 0 by the formula, yet no contact
+        (0.0, 0.0, 0.5, 0.0),  # blocked: no estimate
+        (np.inf, 0.0, 0.5, 0.0),  # not approaching
+        (np.nan, 0.0, 0.5, 0.0),
+        (2.0, 0.0, 0.5, np.nan),  # no bearing rate (absent now)
+        (2.0, np.nan, 0.5, 0.0),  # absent from the band
+        (2.0, 0.0, 0.0, 0.0),  # no width
+    ],
+)
+def test_objects_not_approaching_or_not_measured_weigh_zero(tau_s, u, a, rate):
+    # Rule: weight 0 where the miss ratio is undefined (only 0 < τ < inf, a > 0 and finite
+    # inputs have one). Each row would be weight 1 (m = 0) if it were measured.
+    args = (np.array([tau_s]), np.array([u]), np.array([a]), np.array([rate]))
+    assert course_weight(*args, margin=2.0).tolist() == [0.0]
+    assert not on_collision_course(*args, margin=2.0)[0]
+
+
+_MARGIN = st.floats(0.05, 20.0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    tau=st.floats(0.01, 50.0),
+    u=st.floats(-3.0, 3.0),
+    a=st.floats(0.001, 1.0),
+    rate=st.floats(-5.0, 5.0),
+    d_rate=st.floats(-1e-4, 1e-4),
+    other=st.floats(-5.0, 5.0),
+    margin=_MARGIN,
+)
+def test_course_weight_is_continuous_and_monotone_in_the_miss(
+    tau, u, a, rate, d_rate, other, margin
+):
+    # Rules: w is (1/(hi − lo))-Lipschitz in |m| with hi − lo = 2·0.25·margin, so a tiny
+    # change of m moves w by at most |Δm|/(0.5·margin); and w never rises with |m|. Three
+    # objects of one τ, u, a with bearing rates rate, rate + d_rate (a tiny change) and
+    # other (any), so three miss ratios m of the library's own rounding. A hard threshold
+    # breaks the first (a jump of 1 across the margin), a weight rising with |m| (or read
+    # from the signed m) the second.
+    n = 3
+    args = (np.full(n, tau), np.full(n, u), np.full(n, a), np.array([rate, rate + d_rate, other]))
+    miss = np.abs(miss_ratio(*args))
+    w = course_weight(*args, margin=margin)
+    assert np.all((w >= 0.0) & (w <= 1.0))
+    bound = abs(miss[1] - miss[0]) / (2.0 * COURSE_SOFTNESS * margin)
+    assert abs(w[1] - w[0]) <= bound * (1.0 + 1e-9) + 1e-15
+    order = np.argsort(miss, kind="stable")
+    assert np.all(np.diff(w[order]) <= 0.0)

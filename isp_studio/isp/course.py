@@ -30,7 +30,6 @@ from .camera import PinholeCamera
 COURSE_WINDOW_FRAMES = 15
 
 
-
 def band_centroids(
     band_labels: np.ndarray, *, labels: int, camera: PinholeCamera
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -40,8 +39,9 @@ def band_centroids(
     the second-moment extent of the label's columns in the band (exact for a solid run).
     """
     flat = band_labels.ravel()
-    cols = np.broadcast_to(np.arange(band_labels.shape[1], dtype=np.float64),
-                           band_labels.shape).ravel()
+    cols = np.broadcast_to(
+        np.arange(band_labels.shape[1], dtype=np.float64), band_labels.shape
+    ).ravel()
     count = np.bincount(flat, minlength=labels)[:labels].astype(np.float64)
     total = np.bincount(flat, weights=cols, minlength=labels)[:labels]
     centre = cols - camera.cx_px
@@ -92,12 +92,48 @@ def miss_ratio(
     """
     m = np.full(tau_s.shape, np.nan)
     ok = (
-        np.isfinite(tau_s) & (tau_s > 0) & np.isfinite(u) & np.isfinite(half_width)
-        & (half_width > 0) & np.isfinite(stabilised_rate)
+        np.isfinite(tau_s)
+        & (tau_s > 0)
+        & np.isfinite(u)
+        & np.isfinite(half_width)
+        & (half_width > 0)
+        & np.isfinite(stabilised_rate)
     )
     u_dot = (1.0 + u[ok] ** 2) * stabilised_rate[ok]
     m[ok] = tau_s[ok] * u_dot / half_width[ok]
     return m
+
+
+#: The course weight falls from 1 to 0 while the predicted miss |m| goes from
+#: margin·(1 − COURSE_SOFTNESS) to margin·(1 + COURSE_SOFTNESS): a miss ratio is a noisy
+#: image measurement, and an on/off test of it against the margin flickered from frame to frame
+#: (full brake, full throttle, full brake at 30 Hz) and could flip on the last bit.
+COURSE_SOFTNESS = 0.25
+
+
+def course_weight(
+    tau_s: np.ndarray,
+    u: np.ndarray,
+    half_width: np.ndarray,
+    stabilised_rate: np.ndarray,
+    *,
+    margin: float,
+) -> np.ndarray:
+    """(L,) in [0, 1]: how surely each object is on a collision course with the ego's path.
+
+    1 where the predicted miss at contact |m| (`miss_ratio`) is at most
+    margin·(1 − COURSE_SOFTNESS), 0 where it is at least margin·(1 + COURSE_SOFTNESS), linear
+    between; 0 for objects that are not approaching or not measured, and everywhere when
+    `margin` is 0. Continuous in every input, so a last-bit change moves it by as little.
+
+    Objects in the path now count too: the pipeline applies their cap to the chosen command, so
+    an obstacle ahead slows the ego while the field steers it around.
+    """
+    miss = np.abs(np.nan_to_num(miss_ratio(tau_s, u, half_width, stabilised_rate), nan=np.inf))
+    if margin <= 0.0:
+        return np.zeros(miss.shape)
+    lo, hi = margin * (1.0 - COURSE_SOFTNESS), margin * (1.0 + COURSE_SOFTNESS)
+    return np.clip((hi - miss) / (hi - lo), 0.0, 1.0)
 
 
 def on_collision_course(
@@ -108,13 +144,5 @@ def on_collision_course(
     *,
     margin: float,
 ) -> np.ndarray:
-    """(L,) bool: approaching, outside the path now, and inside it at contact.
-
-    Outside the path now means |u/a| >= margin, the miss ratio a *static* object at the same
-    place would have: objects already in the path (straight ahead) are left to the steering
-    field, which steers around them and limits the acceleration of their columns; this test
-    adds what the field cannot see, objects that move into the path (|m| < margin).
-    """
-    miss = np.abs(np.nan_to_num(miss_ratio(tau_s, u, half_width, stabilised_rate), nan=np.inf))
-    offset = np.abs(np.nan_to_num(u / half_width, nan=0.0))
-    return (miss < margin) & (offset >= margin)
+    """(L,) bool: the objects with a course weight above 0 (`course_weight`), for display."""
+    return course_weight(tau_s, u, half_width, stabilised_rate, margin=margin) > 0.0

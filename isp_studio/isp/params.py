@@ -311,6 +311,30 @@ class ControlParams(_Section):
             choices=("open", "blocked"),
         ),
     )
+    tau_rate_brake: float = param(
+        0.0,
+        Spec(
+            "eq. 9 as a decision: when braking is not adequate (τ̇ < −0.5) for an object "
+            "on a collision course, the acceleration is capped, continuously from full "
+            "throttle down to −tau_rate_brake, by deficit × urgency: deficit = "
+            "(−0.5 − τ̇)/0.5 clipped to [0, 1], urgency rising from 0 at τ = "
+            "tau_rate_horizon_s to 1 at the hard range's end (0 = off: eq. 9 is only "
+            "displayed)",
+            lo=0.0,
+            hi=1.0,
+            step=0.05,
+        ),
+    )
+    tau_rate_horizon_s: float = param(
+        4.0,
+        Spec(
+            "objects with τ beyond this do not take part in the eq. 9 decision",
+            unit="s",
+            lo=0.1,
+            hi=30.0,
+            step=0.1,
+        ),
+    )
     inertia: float = param(
         0.25,
         Spec(
@@ -342,7 +366,11 @@ class ControlParams(_Section):
         ),
     )
     guidance_gain: float = param(
-        1.0,
+        # 0.5: at 1.0 the bias 15° off the goal (C_s(-15) = -7.4) outweighed an obstacle ahead
+        # until τ < 4.8 s, while the acceleration shape holds the ego at τ ≈ 5.7 s (a_max = 0
+        # at k_p·p = -6): the ego crept toward it at a constant τ and never steered around
+        # (slalom stopped on every seed). At 0.5 it steers once τ < 8.2 s.
+        0.5,
         Spec(
             "bias value per degree away from the desired bearing",
             unit="1/deg",

@@ -40,12 +40,13 @@ from .control import (
     sd_control,
     yaw_decay_weights,
 )
-from .course import COURSE_WINDOW_FRAMES, band_centroids, bearing_rate, on_collision_course
+from .course import COURSE_WINDOW_FRAMES, band_centroids, bearing_rate, course_weight
 from .field import ISPField, _trusted
 from .field import _finish as _round_field
 from .frame import Frame
 from .params import Params, ShapeSection
 from .tau import (
+    BRAKING_TAU_RATE_THRESHOLD,
     LabelScales,
     _fit_tau,
     _fit_tau_odometry,
@@ -297,14 +298,22 @@ def _next_odometry(
             np.full((window, 2), np.nan), np.full(window, np.nan), np.full((window, size), np.nan)
         )
     last_xy, last_heading = previous.xy_m[-1], previous.heading_rad[-1]
+    # Wrapped first: any finite heading is an angle, and the difference of two huge ones could
+    # overflow.
+    wrapped = math.remainder(float(heading_rad), math.tau)
     if np.isnan(last_heading):
-        xy, heading = np.zeros(2), float(heading_rad)
+        xy, heading = np.zeros(2), wrapped
     else:
         # Unwrapped: the heading changes by far less than π per frame.
-        heading = float(last_heading) + math.remainder(heading_rad - float(last_heading), math.tau)
+        turn = math.remainder(wrapped - math.remainder(float(last_heading), math.tau), math.tau)
+        heading = float(last_heading) + turn
         mid = 0.5 * (heading + float(last_heading))
         step = float(speed_mps) * float(dt_s)
-        xy = last_xy + step * np.array([math.cos(mid), math.sin(mid)])
+        with np.errstate(over="ignore", invalid="ignore"):
+            xy = last_xy + step * np.array([math.cos(mid), math.sin(mid)])
+        if not np.isfinite(xy).all():
+            # A frame interval or speed so large that the travel overflows: odometry restarts.
+            xy = np.zeros(2)
     bearing = np.full(size, np.nan)
     count = scales.center_col_px.shape[0]
     bearing[:count] = np.arctan2(camera.cx_px - scales.center_col_px, camera.fx_px)
@@ -432,7 +441,7 @@ def run_pipeline(
     lap2 = time.perf_counter()
     timings["fields"] = (lap2 - lap) * 1e3
 
-    on_course, hazards, next_state = _collision_course(
+    course, hazards, next_state = _collision_course(
         labels[band] if runs is None else band_runs,
         tau,
         next_state,
@@ -459,14 +468,6 @@ def run_pipeline(
     next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold)
     if hold[0] > 0 or hold[1] > 0:
         cset = _block_sides(cset, hold, camera)
-    if on_course.any():
-        cset = replace(
-            cset,
-            a_max=np.minimum(
-                cset.a_max,
-                _course_accel_cap(hard_potential[on_course], hard_rate[on_course], params),
-            ),
-        )
     decision = sd_control(
         cset,
         camera=camera,
@@ -478,7 +479,32 @@ def run_pipeline(
         inertia=control.inertia,
     )
     adequate = _braking_adequate_in_band(band_labels, tau, rate)
-    decision = replace(decision, command=replace(decision.command, braking_adequate=adequate))
+    command = replace(decision.command, braking_adequate=adequate)
+    # Objects on a collision course cap the command's acceleration whichever column is chosen.
+    # The cap is applied to the chosen command, not to every column's a_max before the choice:
+    # capping every column alike erased the differences between columns that the control-set
+    # bias F_B^u reads, and a static obstacle dead ahead then held the ego creeping toward it
+    # at a constant τ instead of steering around it (docs/conventions.md).
+    on_course = course > 0.0
+    cap = _course_accel_cap(
+        hard_potential[on_course], hard_rate[on_course], course[on_course], params
+    )
+    cap = min(
+        cap,
+        tau_rate_brake_cap(
+            tau[on_course],
+            rate[on_course],
+            course[on_course],
+            brake=control.tau_rate_brake,
+            horizon_s=control.tau_rate_horizon_s,
+            hard_max_s=params.hard.range_max,
+            accel_max=_shape(control.accel_shape).range_max,
+        ),
+    )
+    if cap < command.accel:
+        # Inside the allowed set: [a_min, a_max] contains every value between a_min and accel.
+        command = replace(command, accel=max(cap, _shape(control.accel_shape).range_min))
+    decision = replace(decision, command=command)
     timings["control"] = (time.perf_counter() - lap2) * 1e3
     timings["total"] = (time.perf_counter() - start) * 1e3
     return PipelineOutput(
@@ -544,8 +570,8 @@ def _collision_course(
         hazards = Hazards(
             potential=potential[in_band],
             rate=rate[in_band],
-            first_col=centre - half + 0.5 - margin,
-            last_col=centre + half - 0.5 + margin,
+            first_col=_snapped(centre - half + 0.5 - margin),
+            last_col=_snapped(centre + half - 0.5 + margin),
         )
     bearing = np.arctan(u) + frame.heading_rad
     previous = state.bearing_history
@@ -555,8 +581,22 @@ def _collision_course(
             previous[:, : state.bearing_history.shape[1]] = state.bearing_history
     history = np.concatenate([previous[1:], bearing[None, :]], axis=0)
     rate = bearing_rate(history, frame.dt_s)
-    on_course = on_collision_course(tau, u, half_width, rate, margin=params.control.course_margin)
-    return on_course, hazards, replace(state, bearing_history=history)
+    weight = course_weight(tau, u, half_width, rate, margin=params.control.course_margin)
+    return weight, hazards, replace(state, bearing_history=history)
+
+
+#: Hazard ends within this of a whole column are that column [px]. The ends are rebuilt from
+#: the rounded centroid and width, so an end meant to be a whole number (a run's first column
+#: plus a whole-pixel margin, common) lands a few ulps to either side, and ceil/floor would
+#: then add or drop a column on the last bit (about 10 % of spans at 640 px). Ends that truly
+#: fall within 1e-6 px of a whole number are as rare as any other value.
+_COLUMN_SNAP_PX = 1e-6
+
+
+def _snapped(col: np.ndarray) -> np.ndarray:
+    """`col` with values within _COLUMN_SNAP_PX of a whole number set to it."""
+    whole = np.round(col)
+    return np.where(np.abs(col - whole) <= _COLUMN_SNAP_PX, whole, col)
 
 
 def _band_centroids(
@@ -653,16 +693,74 @@ def _block_sides(cset: ControlSet, hold: tuple[float, float], camera: PinholeCam
     )
 
 
-def _course_accel_cap(potential: np.ndarray, rate: np.ndarray, params: Params) -> float:
-    """The largest acceleration the hazards on a collision course allow, in any column."""
+def _course_accel_cap(
+    potential: np.ndarray, rate: np.ndarray, weight: np.ndarray, params: Params
+) -> float:
+    """The largest acceleration the objects on a collision course allow the command.
+
+    Per object the cap of its hazard, c = a_min where its potential is -inf, else
+    C_s(k_p·p + k_d·ṗ; accel_shape) (`course_cap: all`) or a_hi (`hard`), blended by its course
+    weight w (`course.course_weight`): a_hi − w·(a_hi − c), continuous in w. The minimum over
+    the objects, +inf when there are none.
+    """
     control = params.control
     shape = _shape(control.accel_shape)
-    if np.isneginf(potential).any():
-        return shape.range_min
+    if potential.size == 0:
+        return math.inf
+    hi = shape.range_max
     if control.course_cap == "hard":
-        return shape.range_max
-    u = control.k_p * potential + control.k_d * rate
-    return float(np.min(_soft_potential(u, shape)))  # soft_constraint's potential, bit for bit
+        own = np.full(potential.shape, hi)
+    else:
+        finite = np.isfinite(potential)
+        u = control.k_p * np.where(finite, potential, 0.0) + control.k_d * rate
+        own = _soft_potential(u, shape)  # soft_constraint's potential, bit for bit
+    own = np.where(np.isneginf(potential), shape.range_min, own)
+    return float(np.min(hi - weight * (hi - own)))
+
+
+def tau_rate_brake_cap(
+    tau_s: np.ndarray,
+    tau_rate: np.ndarray,
+    weight: np.ndarray,
+    *,
+    brake: float,
+    horizon_s: float,
+    hard_max_s: float,
+    accel_max: float = 1.0,
+) -> float:
+    """The acceleration cap of eq. (9) used as a decision: brake harder when braking is not
+    adequate.
+
+    Per object, deficit = clip((−0.5 − τ̇)/0.5, 0, 1) is 0 while the current deceleration
+    stops short of contact (τ̇ >= −0.5, Lee 1976) and 1 without any braking (τ̇ = −1), and
+    urgency = clip((horizon_s − τ)/(horizon_s − hard_max_s), 0, 1) rises from 0 at the horizon
+    to 1 where the hard constraint begins. With k = weight·deficit·urgency, the cap is
+    min over objects of `a_hi − (a_hi + brake)·k` (normalised acceleration): `a_hi` (full
+    throttle, no restriction) at k = 0, −brake at k = 1; +inf when no object counts or brake
+    is 0. It is continuous in (τ, τ̇): a last-bit change of an estimate changes the cap by as
+    little, where an on/off test of τ̇ >= −0.5 would flip between no braking and full braking.
+
+    Args:
+        tau_s, tau_rate: (N,) τ [s] and τ̇ of the candidate objects (those on a collision
+            course); non-approaching ones (τ <= 0, non-finite) and non-finite τ̇ are ignored.
+        weight: (N,) their course weights in [0, 1].
+        brake: the largest extra braking, normalised (0 = off).
+        horizon_s: objects with τ >= horizon_s do not count.
+        hard_max_s: where urgency reaches 1 (the hard range's upper end).
+        accel_max: a_hi, the accel range's upper end (the cap where k = 0).
+
+    Reference: eq. (9).
+    """
+    if brake <= 0.0 or tau_s.size == 0:
+        return math.inf
+    ok = np.isfinite(tau_s) & (tau_s > 0.0) & np.isfinite(tau_rate)
+    if not ok.any():
+        return math.inf
+    deficit = np.clip((BRAKING_TAU_RATE_THRESHOLD - tau_rate[ok]) / 0.5, 0.0, 1.0)
+    span = max(horizon_s - hard_max_s, 1e-6)
+    urgency = np.clip((horizon_s - tau_s[ok]) / span, 0.0, 1.0)
+    k = weight[ok] * deficit * urgency
+    return float(np.min(accel_max - (accel_max + brake) * k))
 
 
 def _braking_adequate_in_band(band_labels: np.ndarray, tau: np.ndarray, rate: np.ndarray) -> bool:

@@ -189,6 +189,9 @@ def tau_from_scale_history(
 #: scale change for a 1.5 m object at 10 m.
 TRAVEL_FLOOR_M = 0.05
 
+#: The smallest sample weight of the odometry fit (exp(−age/memory) is floored at it).
+MIN_WEIGHT = 1e-6
+
 
 def tau_from_scale_odometry(
     scales: ArrayLike,
@@ -266,7 +269,18 @@ def tau_from_scale_odometry(
 def _fit_tau_odometry(
     s: np.ndarray, dt: float, travel: np.ndarray, speed: float, memory_s: float
 ) -> np.ndarray:
-    """`tau_from_scale_odometry` on checked inputs."""
+    """`tau_from_scale_odometry` on checked inputs.
+
+    Extreme inputs (frame intervals of 1e300 s, travels near float64's limit) overflow; such
+    labels get no estimate (NaN), never a warning or an exception.
+    """
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _fit_tau_odometry_unguarded(s, dt, travel, speed, memory_s)
+
+
+def _fit_tau_odometry_unguarded(
+    s: np.ndarray, dt: float, travel: np.ndarray, speed: float, memory_s: float
+) -> np.ndarray:
     n_frames, n_labels = s.shape
     tau = np.full(n_labels, np.nan)
     if n_frames < 2:
@@ -282,7 +296,9 @@ def _fit_tau_odometry(
     dq = np.where(valid, q - q_now, 0.0)
     t_s = dt * (n_frames - 1 - np.arange(n_frames, dtype=np.float64))
     deviation_m = travel - speed * t_s
-    weight = np.exp(-t_s / memory_s)
+    # Floored so that the solve stays regular for any frame interval: at 30 Hz the floor is
+    # reached only by samples older than 14 memories, far beyond any window.
+    weight = np.maximum(np.exp(-t_s / memory_s), MIN_WEIGHT)
     w = np.where(valid, weight[:, np.newaxis], 0.0)
     # Weighted normal equations of dq = a' + g·t + b·E per label (a' = a − q_now), every label
     # at once: regressors (K, 3), moments (L, 3, 3).
@@ -291,16 +307,22 @@ def _fit_tau_odometry(
     normal = np.einsum("kl,kij->lij", w, outer)
     normal[:, 2, 2] += normal[:, 0, 0] * TRAVEL_FLOOR_M**2
     rhs = np.einsum("kl,ki->li", w * dq, regressors)
-    # Two distinct frames make [1, t] regular; the ridge term makes b's row regular.
-    coeffs = np.linalg.solve(normal, rhs[..., np.newaxis])[..., 0]
+    # Two distinct frames make [1, t] regular; the ridge term makes b's row regular. Extreme
+    # inputs can still overflow or round the matrix singular: no estimate for those labels.
+    regular = np.isfinite(normal).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1)
+    regular &= np.linalg.det(np.where(regular[:, None, None], normal, np.eye(3))) != 0.0
+    coeffs = np.full(rhs.shape, np.nan)
+    if regular.any():
+        coeffs[regular] = np.linalg.solve(normal[regular], rhs[regular][..., np.newaxis])[..., 0]
     intercept = q_now + coeffs[:, 0]
     # q_j = a + g·t_j: q grows into the past for an approaching object, so g > 0 approaches.
     closing = coeffs[:, 1]
     tau_fit = np.full(closing.shape, np.inf)
     moving = closing != 0.0
-    with np.errstate(over="ignore"):  # g of ~1e-300 gives ±inf, its limit
+    with np.errstate(over="ignore", invalid="ignore"):  # g of ~1e-300 gives ±inf, its limit
         np.divide(intercept, closing, out=tau_fit, where=moving)
     tau_fit[(closing > 0.0) & (intercept <= 0.0)] = 0.0
+    tau_fit[~regular | np.isnan(tau_fit)] = np.nan
     tau[fit] = tau_fit
     return tau
 

@@ -33,10 +33,12 @@ control:
   course_margin: 2.0
   course_cap: all
   erosion_edge: open
+  tau_rate_brake: 0.0
+  tau_rate_horizon_s: 4.0
   inertia: 0.25
   yaw_decay_left: 0.995
   yaw_decay_right: 0.995
-  guidance_gain: 1.0
+  guidance_gain: 0.5
   control_set_gain: 0.0
   accel_shape:
     translation: -6.0

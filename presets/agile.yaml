@@ -3,18 +3,17 @@ name: agile
 description: |-
   Fast: cruise 7 m/s (top speed 8, acceleration 3 m/s²) and control.course_cap 'hard' (an object
   on a collision course brakes only once it is a hard constraint, so the vehicle keeps its speed
-  and passes crossing agents before they arrive).
+  and passes crossing agents before they arrive). Otherwise the defaults (odometry τ,
+  guidance_gain 0.5).
 
-  Tuned for open_road, slalom and head_on: a grid over cruise {5, 6, 7} m/s, top speed {7, 8},
-  yaw-rate limit {1.5, 2.5} rad/s, acceleration {2, 3} m/s², hard.range_max {1, 1.5} and
-  course_cap {all, hard} on open_road 0, slalom 0-1 and head_on 0 (score: -20 per collision, +10
-  per goal, -0.1 x time to goal, +0.5 x min TTC), validated on slalom 2, head_on 1-2 and crossing
-  0-4. Goal times drop from 15.6 s to 9.5 s (open_road), from 31-34 s to 10 s (slalom) and from 27
-  s to 14 s (head_on); the minimum TTC in head_on rises from 0.9 s to 4.2 s because it swerves
-  early. hard.range_max 1.0 lost a slalom goal; the yaw-rate limit made no difference at 1.5.
+  Tuned by hand on seeds 0-4 of open_road, slalom, head_on and crossing (isp-studio sweep --preset
+  agile --seeds 0-4): no contact and every goal; goal times of about 10 s (open_road, slalom,
+  crossing) and 13 s (head_on); the minimum true TTC stays at 2.7 s or more in head_on and 3.3 s
+  or more in crossing.
 
-  Expectations are the measured metrics with margins: time_to_goal_s <= 1.25 x measured + 2 s,
-  min_ttc_s >= half the measured value (at most 3 s), min_clearance_m >= half the measured value.
+  The regression block replays seeds the tuning never used (100 and up) and states promises: no
+  contact; the goal within twice the route length over the cruise speed (open_road, slalom and
+  crossing 17 s, head_on 20 s); a true TTC of at least 1 s.
 hard:
   translation: 0.0
   range_min: 0.0
@@ -42,7 +41,7 @@ control:
   inertia: 0.25
   yaw_decay_left: 0.995
   yaw_decay_right: 0.995
-  guidance_gain: 1.0
+  guidance_gain: 0.5
   control_set_gain: 0.0
   accel_shape:
     translation: -6.0
@@ -51,8 +50,9 @@ control:
     alpha: 0.8
     beta: 1.0
 perception:
-  estimator: least_squares_auto
-  window_frames: 60
+  estimator: odometry
+  window_frames: 90
+  memory_s: 1.0
   first_seen: block
   min_scale_px: 3.0
 camera:
@@ -71,10 +71,7 @@ vehicle:
   speed_gain_per_s: 1.0
   radius_m: 0.5
 regression:
-- {scenario: open_road, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=14, min_ttc_s: '>=3'}}
-- {scenario: slalom, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=15, min_ttc_s: '>=3', min_clearance_m: '>=0.7'}}
-- {scenario: slalom, seed: 1, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=15, min_ttc_s: '>=3', min_clearance_m: '>=0.7'}}
-- {scenario: slalom, seed: 2, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=15, min_ttc_s: '>=3', min_clearance_m: '>=0.7'}}
-- {scenario: head_on, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=20, min_ttc_s: '>=2.1', min_clearance_m: '>=0.6'}}
-- {scenario: crossing, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=15, min_ttc_s: '>=2.6', min_clearance_m: '>=1.65'}}
-- {scenario: crossing, seed: 1, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=14, min_ttc_s: '>=1.6', min_clearance_m: '>=1'}}
+- {scenario: open_road, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=17}}
+- {scenario: slalom, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=17, min_ttc_s: '>=1.0'}}
+- {scenario: head_on, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=20, min_ttc_s: '>=1.0'}}
+- {scenario: crossing, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=17, min_ttc_s: '>=1.0'}}

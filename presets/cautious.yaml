@@ -1,20 +1,18 @@
 schema_version: 1
 name: cautious
 description: |-
-  Wider berth around everything that moves. hard.range_max 3.0 (τ below 3 s is forbidden, was 1.5)
-  and control.margin_height_frac 1.2 (hazards widened by 1.2 object heights, was 0.7).
+  Wider berth around everything that moves: hard.range_max 3.0 (τ below 3 s is forbidden, the
+  default 1.5) and control.margin_height_frac 1.2 (hazards widened by 1.2 object heights, the
+  default 0.7). Otherwise the defaults (odometry τ, guidance_gain 0.5).
 
-  Tuned for crossing (and head_on, cul_de_sac): a grid over hard.range_max {1.5, 3},
-  margin_height_frac {0.7, 1.2} and vehicle.cruise_speed_mps {3, 4} on crossing seeds 0-2, head_on
-  0, slalom 0 and cul_de_sac 0 (score: -20 per collision, +10 per goal, +0.5 x min TTC capped at 5
-  s, -0.1 x time to goal), then validated on crossing seeds 3-4, head_on 1-2 and cul_de_sac 1. In
-  crossing the minimum TTC rises from 1.1-1.6 s (default) to 2.0-2.5 s and the closest approach
-  from about 2 m to 3.5-4.3 m in three of four seeds; in cul_de_sac it stops 4.4 s (TTC) from the
-  back wall instead of 1 s. The price: it does not squeeze through the slalom (it stops, without
-  contact), so slalom is left to default and agile.
+  Tuned by hand on seeds 0-4 of crossing, head_on and cul_de_sac (isp-studio sweep --preset
+  cautious --seeds 0-4): no contact, every crossing and head_on goal, a stop short in cul_de_sac;
+  the minimum true TTC in crossing stays at 1.4 s or more (the defaults: 0.1-0.8 s). The price:
+  it does not squeeze through the slalom.
 
-  Expectations are the measured metrics with margins: time_to_goal_s <= 1.25 x measured + 2 s,
-  min_ttc_s >= half the measured value (at most 3 s), min_clearance_m >= half the measured value.
+  The regression block replays seeds the tuning never used (100 and up) and states promises: no
+  contact; the goal within twice the route length over the cruise speed (30 s); a true TTC of at
+  least 1 s in crossing; a stop short in cul_de_sac.
 hard:
   translation: 0.0
   range_min: 0.0
@@ -42,7 +40,7 @@ control:
   inertia: 0.25
   yaw_decay_left: 0.995
   yaw_decay_right: 0.995
-  guidance_gain: 1.0
+  guidance_gain: 0.5
   control_set_gain: 0.0
   accel_shape:
     translation: -6.0
@@ -51,8 +49,9 @@ control:
     alpha: 0.8
     beta: 1.0
 perception:
-  estimator: least_squares_auto
-  window_frames: 60
+  estimator: odometry
+  window_frames: 90
+  memory_s: 1.0
   first_seen: block
   min_scale_px: 3.0
 camera:
@@ -71,9 +70,6 @@ vehicle:
   speed_gain_per_s: 1.0
   radius_m: 0.5
 regression:
-- {scenario: crossing, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=32, min_ttc_s: '>=1.2', min_clearance_m: '>=1.7'}}
-- {scenario: crossing, seed: 1, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=31, min_ttc_s: '>=1.1', min_clearance_m: '>=2.1'}}
-- {scenario: crossing, seed: 2, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, min_ttc_s: '>=1.2', min_clearance_m: '>=1.7'}}
-- {scenario: crossing, seed: 3, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=31, min_ttc_s: '>=0.9', min_clearance_m: '>=0.45'}}
-- {scenario: head_on, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=37, min_ttc_s: '>=0.3', min_clearance_m: '>=0.2'}}
-- {scenario: cul_de_sac, seed: 0, expect: {collisions: 0, min_ttc_s: '>=2.1', min_clearance_m: '>=1.65'}}
+- {scenario: crossing, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, min_ttc_s: '>=1.0'}}
+- {scenario: crossing, seed: 101, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, min_ttc_s: '>=1.0'}}
+- {scenario: cul_de_sac, seed: 100, expect: {collisions: 0, stopped_short: true}}

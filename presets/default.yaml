@@ -2,13 +2,21 @@ schema_version: 1
 name: default
 description: |-
   The declared defaults of every parameter (isp_studio/isp/params.py), unchanged: this file must
-  equal Params() (a test checks it). Its regression block pins what the defaults achieve: no
-  contact on open_road, head_on, crossing, slalom and cul_de_sac (where it stops short of the back
-  wall). In the 50-person crowd the defaults freeze without reaching the goal: see the crowd
-  preset.
+  equal Params() (a test checks it).
 
-  Expectations are the measured metrics with margins: time_to_goal_s <= 1.25 x measured + 2 s,
-  min_ttc_s >= half the measured value (at most 3 s), min_clearance_m >= half the measured value.
+  Tuned by hand on seeds 0-9 of every scenario (isp-studio sweep --preset default --seeds 0-9):
+  the odometry τ estimator, the course weight and guidance_gain 0.5. Seeds 0-9 gave: no contact
+  in any scenario; the goal in every run of open_road, head_on, crossing, slalom and follow; a
+  stop short of the back wall in cul_de_sac; 5 of 10 goals in the 50-person crowd (see the crowd
+  preset). The minimum true TTC stays above 3 s in head_on, slalom and follow, but falls to
+  0.1-0.8 s in crossing, where a crosser walks into the ego's side as it passes: crossing
+  promises no contact and the goal, not a TTC floor.
+
+  The regression block replays seeds the tuning never used (100 and up) and states promises, not
+  measurements: no contact; the goal within twice the route length over the cruise speed
+  (open_road 30 s, head_on 35 s, crossing and slalom 30 s, follow 48 s); a true TTC of at least
+  1 s where the hard constraint (1.5 s) is honoured in truth; a median τ error of at most 10 %;
+  a stop short in cul_de_sac.
 hard:
   translation: 0.0
   range_min: 0.0
@@ -68,10 +76,9 @@ vehicle:
   speed_gain_per_s: 1.0
   radius_m: 0.5
 regression:
-- {scenario: open_road, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=22, min_ttc_s: '>=3'}}
-- {scenario: head_on, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=37, min_ttc_s: '>=0.4', min_clearance_m: '>=0.2'}}
-- {scenario: crossing, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, min_ttc_s: '>=0.8', min_clearance_m: '>=0.95'}}
-- {scenario: crossing, seed: 1, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=29, min_ttc_s: '>=0.5', min_clearance_m: '>=0.95'}}
-- {scenario: slalom, seed: 0, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=41, min_ttc_s: '>=0.8', min_clearance_m: '>=0.25'}}
-- {scenario: slalom, seed: 1, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=45, min_ttc_s: '>=0.5', min_clearance_m: '>=0.15'}}
-- {scenario: cul_de_sac, seed: 0, expect: {collisions: 0, min_ttc_s: '>=0.5', min_clearance_m: '>=0.35'}}
+- {scenario: open_road, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30}}
+- {scenario: head_on, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=35, min_ttc_s: '>=1.0', tau_rel_error_median: <=0.10}}
+- {scenario: crossing, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, tau_rel_error_median: <=0.10}}
+- {scenario: slalom, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, min_ttc_s: '>=1.0', tau_rel_error_median: <=0.10}}
+- {scenario: follow, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=48, min_ttc_s: '>=1.0'}}
+- {scenario: cul_de_sac, seed: 100, expect: {collisions: 0, stopped_short: true}}

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from isp_studio import check, cli, presets
+from isp_studio import check, cli, presets, sim2d
 from isp_studio.check import EntryResult, Outcome, replay, run_check
 from isp_studio.isp.params import Params
 from isp_studio.presets import (
@@ -34,7 +34,9 @@ ROS_DIR = Path(__file__).parent / "data" / "ros"
 ROS_FIELD = ROS_DIR / "isp_field_params.yaml"
 ROS_CONTROLLER = ROS_DIR / "controller_params.yaml"
 
-SCENARIOS = ("open_road", "head_on", "crossing", "slalom", "crowd", "cul_de_sac")
+SCENARIOS = sim2d.SCENARIOS
+#: Presets are tuned on seeds 0-99 only; their regression blocks replay seeds beyond.
+TUNING_SEEDS = range(100)
 
 
 def entry(scenario: str = "open_road", seed: int = 0, **expect: Expectation) -> RegressionEntry:
@@ -482,6 +484,15 @@ def test_the_shipped_presets() -> None:
     assert load_preset("default").params == Params()
     covered = {item.scenario for name in names for item in load_preset(name).regression}
     assert covered == set(SCENARIOS)
+
+
+@pytest.mark.parametrize("path", shipped_files(), ids=lambda path: path.stem)
+def test_shipped_regressions_replay_seeds_the_tuning_never_used(path: Path) -> None:
+    preset = load_preset(str(path))
+    tuned_on = [item.label() for item in preset.regression if item.seed in TUNING_SEEDS]
+    assert not tuned_on, f"entries on tuning seeds 0-99: {tuned_on}"
+    # The description says which seeds tuned it.
+    assert re.search(r"[Tt]uned .*seeds \d", preset.description.replace("\n", " "))
 
 
 @pytest.mark.parametrize(("preset", "regression_entry"), regression_cases())

@@ -59,16 +59,15 @@ def test_json_safe_writes_null_for_non_finite():
 
 
 @pytest.mark.slow
-def test_tau_is_accurate_in_head_on():
-    # The estimator's accuracy, measured while the controller swerves at speed. With the
-    # default collision-course cap "all" the ego brakes and sets off again in front of the
-    # car, and those jerks, not the estimator, dominate the error (14-22 %, see the note).
-    params = Params().replace("control.course_cap", "hard")
-    session = Session(params, "head_on", 0)
-    metrics = session.run()
+@pytest.mark.parametrize("scenario", ["head_on", "crossing", "slalom"])
+def test_tau_is_accurate_in_the_default_configuration(scenario):
+    # The contract metric (0 < τ_true <= 10 s, every estimate counted, first-seen placeholders
+    # too) in the default configuration, while the controller brakes, sets off and swerves:
+    # the odometry estimator takes the ego's own motion out. Seed 100 is outside the seeds the
+    # defaults were tuned on (0-99). Measured 3-7 %; the line fit it replaced gave 20-35 %.
+    metrics = Session(Params(), scenario, 100).run()
     assert metrics["collisions"] == 0
-    # The window: 0.5 s <= τ_true <= 5 s, median relative error <= 5 %.
-    assert session.metrics.tau_rel_error_median(0.5, 5.0) <= 0.05
+    assert metrics["tau_rel_error_median"] <= 0.10
 
 
 @pytest.mark.slow

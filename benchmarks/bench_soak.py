@@ -17,7 +17,7 @@ shared: a load change moves the frame rate more than the studio does). Prints a 
 on stdout, progress on stderr, and writes `benchmarks/results/soak.json`; exits 1 when a limit
 is not met.
 
-Never `playwright install`: /usr/bin/chromium is used (NOTES-stack.md). The browser is closed
+Never `playwright install`: /usr/bin/chromium is used (docs/architecture.md). The browser is closed
 before the server stops (viser's stop() waits ~6 s while a client is connected).
 """
 

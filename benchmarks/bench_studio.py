@@ -15,7 +15,7 @@ a machine without a GPU. Two numbers each:
   frame drawn with the new α. Python's `time.time()` and the page's `Date.now()` read the same
   system clock. Also reported: from t0 to the server accepting the new value.
 
-Never `playwright install`: /usr/bin/chromium is used (NOTES-stack.md). The browser is closed
+Never `playwright install`: /usr/bin/chromium is used (docs/architecture.md). The browser is closed
 before the server stops (viser's stop() waits ~6 s while a client is connected).
 """
 

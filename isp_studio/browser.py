@@ -1,7 +1,7 @@
 """Driving the studio in real headless Chromium: what the browser tests and benchmarks share.
 
 Debian's Chromium at `CHROMIUM`, driven by Playwright with `executable_path` (never
-`playwright install`, NOTES-stack.md). `live_studio()` runs an in-process studio on a free
+`playwright install`, docs/architecture.md). `live_studio()` runs an in-process studio on a free
 port with a browser beside it; `soak()` and `summarize()` are the soak procedure of
 `tests/test_soak.py` and `benchmarks/bench_soak.py`. Playwright is a test dependency: this
 module imports it only inside `live_studio()`.

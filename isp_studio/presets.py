@@ -1,6 +1,6 @@
 """Preset files <-> `Params`: strict validation, full-snapshot dumps, atomic saves, ROS import.
 
-A preset file (schema v1, DESIGN.md "Preset files") is YAML read with a `yaml.SafeLoader`
+A preset file (schema v1, docs/architecture.md) is YAML read with a `yaml.SafeLoader`
 subclass only. Its schema is not written by hand: `_PresetFile`, a msgspec Struct, is built at
 import time from the parameter declarations in `isp.params` (bounds, open/closed ends, closed
 choices, defaults, help text), and a file is decoded with `msgspec.convert(..., strict=True)`.

@@ -21,7 +21,7 @@ from .isp.params import Params
 from .isp.pipeline import PipelineOutput, PipelineState, initial_state, run_pipeline
 
 #: τ_true window over which `tau_rel_error_median` and `tau_rel_error_p90` are taken
-#: (DESIGN.md: 0 < τ_true <= 10 s).
+#: (the `run --json` contract: 0 < τ_true <= 10 s).
 TAU_ERROR_MAX_S = 10.0
 
 #: Below this speed [m/s] the ego counts as at rest for `stopped_short`.

@@ -1,6 +1,6 @@
 """The composition root of the studio: the viser server, the panels, the sim and display threads.
 
-Threads (DESIGN.md, "Rules"):
+Threads (docs/architecture.md, "Threads of the studio"):
 
 - **sim thread** (`SimLoop`) — the only owner of the `Session` and so of the pymunk Space. Between
   ticks it applies the queued commands (play/pause, step, reset, switch, speed), reads the one
@@ -67,7 +67,7 @@ logger = logging.getLogger(__name__)
 viser_fixes.install()
 
 #: The display draws at most this often. 30 Hz matches the sim's DT_S and the ~30 JPEG frames a
-#: second Chromium was measured to take at 640×480 (NOTES-stack.md).
+#: second Chromium was measured to take at 640×480 (docs/architecture.md).
 DISPLAY_MAX_HZ = 30.0
 #: A sim that falls further behind its schedule than this drops the debt instead of racing to
 #: catch up (it then runs slower than real time, and the achieved factor says so).
@@ -610,7 +610,7 @@ def quiet_websockets() -> None:
     """Silence the websockets server's logger (`serve` does this; tests may too).
 
     Chromium's speculative connections make it log harmless handshake tracebacks
-    (NOTES-stack.md).
+    (docs/architecture.md).
     """
     for name in ("websockets.server", "websockets"):
         logging.getLogger(name).setLevel(logging.CRITICAL)

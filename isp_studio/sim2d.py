@@ -1,9 +1,9 @@
 """The 2-D world: a pymunk space with the ego vehicle, obstacles, scripted agents and a camera.
 
-Conventions (DESIGN.md): metres, seconds, radians. The world frame has x forward at the start,
-y to the left and headings counter-clockwise; bearings are positive to the left. Every world
-starts with the ego at the origin, heading 0 (along +x), at rest (unless `World.empty` is
-asked for another speed).
+Conventions (docs/conventions.md): metres, seconds, radians. The world frame has x forward at
+the start, y to the left and headings counter-clockwise; bearings are positive to the left.
+Every world starts with the ego at the origin, heading 0 (along +x), at rest (unless
+`World.empty` is asked for another speed).
 
 One tick is `World.step(steer_rad, accel)` (advances the fixed `DT_S` in `SUBSTEPS` pymunk
 sub-steps) followed by `World.frame()` (renders the camera and fills the guidance). Everything

@@ -2,7 +2,7 @@
 
 One module-scoped studio and browser serve every test (Chromium takes seconds to start). The
 browser is closed before the server stops: viser's `stop()` takes ~6 s while a client is still
-connected (NOTES-stack.md). Never `playwright install`: Debian's /usr/bin/chromium is used.
+connected (docs/architecture.md). Never `playwright install`: Debian's /usr/bin/chromium is used.
 """
 
 from __future__ import annotations

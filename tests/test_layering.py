@@ -1,4 +1,4 @@
-"""The direction of imports (DESIGN.md): isp ← sim2d ← runtime ← panels ← server."""
+"""The direction of imports (docs/architecture.md): isp ← sim2d ← runtime ← panels ← server."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """A pinhole camera with square pixels: image columns <-> bearings, image rows <-> ground range.
 
-Conventions (DESIGN.md, "Conventions"):
+Conventions (docs/conventions.md):
 
 - Image axes: row 0 at the top, column 0 at the left. The optical axis is horizontal (zero pitch
   and roll) and passes through the principal point `(cx_px, cy_px)`.

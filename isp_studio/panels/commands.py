@@ -1,8 +1,8 @@
 """What viser callbacks may do: post a command to the sim thread, or swap the parameter snapshot.
 
-viser runs plain callbacks on a 32-thread pool, concurrently and unordered (NOTES-stack.md), and
-the sim thread alone owns the Session and so the pymunk Space (DESIGN.md). The two ways across
-are defined here:
+viser runs plain callbacks on a 32-thread pool, concurrently and unordered, and the sim thread
+alone owns the Session and so the pymunk Space (docs/architecture.md, "Threads of the studio").
+The two ways across are defined here:
 
 - `CommandQueue`: callbacks `post()` frozen commands (`Play`, `Step`, `Reset`, `Switch`,
   `SetSpeed`); the sim thread drains them between ticks, in posting order.

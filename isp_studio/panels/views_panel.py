@@ -2,7 +2,7 @@
 
 Each view is a JPEG image (RGB uint8, quality `JPEG_QUALITY`): measured here, a 640×480 JPEG
 costs about 1 ms to encode and reaches Chromium ~30 times a second, where PNG costs 7–13 ms and
-reaches ~23 (NOTES-stack.md). All colouring is in `render.py`; this panel only picks what to
+reaches ~23 (docs/architecture.md). All colouring is in `render.py`; this panel only picks what to
 draw and keeps the handles.
 
 Colour keys (also shown under the images):

@@ -162,6 +162,15 @@ class PipelineOutput:
         return np.take(self.tau_s.astype(np.float32), labels)
 
 
+def _resized(array: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """`array` (2-D, oldest row first) as (rows, cols): its newest rows and first columns kept,
+    the rest NaN."""
+    kept = array[-rows:, :cols]
+    out = np.full((rows, cols), np.nan)
+    out[rows - kept.shape[0] :, : kept.shape[1]] = kept
+    return out
+
+
 def _grown(state: PipelineState, labels: int, window: int) -> PipelineState:
     """`state` with room for `labels` label ids and a history of `window` frames."""
     history, tau = state.scale_history, state.tau_s
@@ -169,31 +178,21 @@ def _grown(state: PipelineState, labels: int, window: int) -> PipelineState:
     if labels > size:
         size = max(labels, 2 * size)
     if history.shape != (window, size):
-        kept = history[-window:, : min(size, history.shape[1])]
-        grown = np.full((window, size), np.nan)
-        grown[window - kept.shape[0] :, : kept.shape[1]] = kept
-        history = grown
+        history = _resized(history, window, size)
     if tau.shape[0] != size:
         tau = np.concatenate([tau, np.full(size - tau.shape[0], np.nan)])
     bearings = state.bearing_history
     if bearings is None:
         bearings = np.full((COURSE_WINDOW_FRAMES, size), np.nan)
     elif bearings.shape[1] != size:
-        bearings = np.concatenate(
-            [bearings, np.full((bearings.shape[0], size - bearings.shape[1]), np.nan)], axis=1
-        )
+        bearings = _resized(bearings, bearings.shape[0], size)
     odometry = state.odometry
     if odometry is not None and odometry.bearing_rad.shape != (window, size):
-        old = odometry.bearing_rad[-window:, : min(size, odometry.bearing_rad.shape[1])]
-        bearing = np.full((window, size), np.nan)
-        bearing[window - old.shape[0] :, : old.shape[1]] = old
-        xy = np.full((window, 2), np.nan)
-        xy[window - min(window, odometry.xy_m.shape[0]) :] = odometry.xy_m[-window:]
-        heading = np.full(window, np.nan)
-        heading[window - min(window, odometry.heading_rad.shape[0]) :] = odometry.heading_rad[
-            -window:
-        ]
-        odometry = Odometry(xy, heading, bearing)
+        odometry = Odometry(
+            _resized(odometry.xy_m, window, 2),
+            _resized(odometry.heading_rad[:, np.newaxis], window, 1)[:, 0],
+            _resized(odometry.bearing_rad, window, size),
+        )
     return PipelineState(history, tau, state.frames, bearings, odometry=odometry)
 
 
@@ -452,12 +451,13 @@ def run_pipeline(
         potential=hard_potential,
         rate=hard_rate,
     )
+    accel_shape = _shape(control.accel_shape)
     cset = control_set(
         band_potential,
         band_rate,
         k_p=control.k_p,
         k_d=control.k_d,
-        accel_shape=_shape(control.accel_shape),
+        accel_shape=accel_shape,
         band_reduce=control.band_reduce,  # type: ignore[arg-type]
         erosion_width_px=erosion_width_px(width, erosion_width_frac=control.erosion_width_frac),
         hazards=hazards,
@@ -498,12 +498,12 @@ def run_pipeline(
             brake=control.tau_rate_brake,
             horizon_s=control.tau_rate_horizon_s,
             hard_max_s=params.hard.range_max,
-            accel_max=_shape(control.accel_shape).range_max,
+            accel_max=accel_shape.range_max,
         ),
     )
     if cap < command.accel:
         # Inside the allowed set: [a_min, a_max] contains every value between a_min and accel.
-        command = replace(command, accel=max(cap, _shape(control.accel_shape).range_min))
+        command = replace(command, accel=max(cap, accel_shape.range_min))
     decision = replace(decision, command=command)
     timings["control"] = (time.perf_counter() - lap2) * 1e3
     timings["total"] = (time.perf_counter() - start) * 1e3

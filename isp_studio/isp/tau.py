@@ -322,7 +322,7 @@ def _fit_tau_odometry_unguarded(
     with np.errstate(over="ignore", invalid="ignore"):  # g of ~1e-300 gives ±inf, its limit
         np.divide(intercept, closing, out=tau_fit, where=moving)
     tau_fit[(closing > 0.0) & (intercept <= 0.0)] = 0.0
-    tau_fit[~regular | np.isnan(tau_fit)] = np.nan
+    tau_fit[~regular] = np.nan  # their coefficients are NaN: no estimate
     tau[fit] = tau_fit
     return tau
 

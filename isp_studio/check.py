@@ -411,16 +411,19 @@ def _aligned(stream: TextIO, rows: Sequence[Sequence[str]], indent: str = "") ->
         print((indent + "  ".join([*cells, row[-1]])).rstrip(), file=stream)
 
 
+def _entry_cells(preset: str, entry: RegressionEntry) -> tuple[str, str, str, str]:
+    """The preset, scenario, seed and agents columns of an entry's row."""
+    agents = "-" if entry.agents is None else str(entry.agents)
+    return preset, entry.scenario, str(entry.seed), agents
+
+
 def _print_table(stream: TextIO, results: Sequence[EntryResult]) -> None:
     if not results:
         return
     header = ("preset", "scenario", "seed", "agents", "status", "results")
     rows = [
         (
-            result.preset,
-            result.entry.scenario,
-            str(result.entry.seed),
-            "-" if result.entry.agents is None else str(result.entry.agents),
+            *_entry_cells(result.preset, result.entry),
             _status(result.passed, result.error),
             result.error or "  ".join(str(outcome) for outcome in result.outcomes),
         )
@@ -460,10 +463,7 @@ def _print_spread_table(stream: TextIO, reports: Sequence[EntryReport], perturb:
     header = ("preset", "scenario", "seed", "agents", "status", "replays passed")
     rows = [
         (
-            report.preset,
-            report.entry.scenario,
-            str(report.entry.seed),
-            "-" if report.entry.agents is None else str(report.entry.agents),
+            *_entry_cells(report.preset, report.entry),
             _status(report.passed, report.error),
             f"{sum(r.passed for r in report.replays)}/{replays}",
         )

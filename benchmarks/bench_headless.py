@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from isp_studio import sim2d
-from isp_studio.presets import load_preset
+from isp_studio.preset import load_preset
 from isp_studio.runtime import Session
 
 from .common import log, table

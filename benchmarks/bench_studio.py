@@ -141,7 +141,7 @@ def _measure(scene_hz: float | None, window_s: float, steps: int) -> dict[str, A
     import viser
     from playwright.sync_api import sync_playwright
 
-    from isp_studio.presets import Preset
+    from isp_studio.preset import Preset
     from isp_studio.server import Studio, quiet_websockets
 
     quiet_websockets()

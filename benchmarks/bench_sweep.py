@@ -13,7 +13,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from isp_studio.presets import load_preset
+from isp_studio.preset import load_preset
 from isp_studio.tuning.sweep import format_table, make_jobs, run_sweep, summarise
 from isp_studio.tuning.workers import default_workers
 

@@ -26,7 +26,7 @@ from typing import Any
 import viser
 
 from .panels import Play
-from .presets import Preset, load_preset, save_preset
+from .preset import Preset, load_preset, save_preset
 from .server import Studio, quiet_websockets
 
 CHROMIUM = "/usr/bin/chromium"

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 
 from .isp.params import Params
-from .presets import (
+from .preset import (
     PRESETS_DIR,
     Expectation,
     Preset,

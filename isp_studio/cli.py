@@ -198,7 +198,7 @@ def _format_value(value: Any) -> str:
 def cmd_run(args: argparse.Namespace) -> int:
     """`isp-studio run`: one headless run, metrics as a table or one JSON object."""
     from . import sim2d
-    from .presets import load_preset
+    from .preset import load_preset
     from .runtime import METRIC_KEYS, Session
 
     if args.scenario not in sim2d.SCENARIOS:
@@ -225,7 +225,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     """`isp-studio serve`: the studio, until Ctrl-C or SIGTERM."""
     from . import sim2d
-    from .presets import load_preset
+    from .preset import load_preset
     from .server import serve
 
     if args.scenario not in sim2d.SCENARIOS:
@@ -248,7 +248,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     import time
 
     from . import sim2d
-    from .presets import load_preset
+    from .preset import load_preset
     from .tuning.sweep import format_table, make_jobs, run_sweep, summarise
     from .tuning.workers import default_workers
 
@@ -305,7 +305,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_diff(args: argparse.Namespace) -> int:
     """`isp-studio diff A B`: the changed keys, old → new."""
-    from .presets import diff_params, format_value, load_preset
+    from .preset import diff_params, format_value, load_preset
 
     a, b = load_preset(args.a), load_preset(args.b)
     changes = diff_params(a.params, b.params)
@@ -318,7 +318,7 @@ def cmd_diff(args: argparse.Namespace) -> int:
 
 def cmd_import_ros(args: argparse.Namespace) -> int:
     """`isp-studio import-ros`: reference ROS parameter files → a preset in presets/."""
-    from .presets import import_ros_files, save_preset
+    from .preset import import_ros_files, save_preset
 
     preset, unmapped = import_ros_files(args.field_params, args.controller_params, name=args.name)
     path = save_preset(preset, overwrite=args.overwrite)
@@ -340,7 +340,7 @@ COMMANDS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `isp-studio` console script; returns the exit code."""
-    from .presets import PresetError
+    from .preset import PresetError
 
     try:
         args = build_parser().parse_args(argv)

@@ -58,7 +58,7 @@ from .panels import (
     WorldPanel,
 )
 from .panels.commands import SPEED_MAX, SPEED_MIN
-from .presets import MAX_PRESET_BYTES, PRESETS_DIR, Preset
+from .preset import MAX_PRESET_BYTES, PRESETS_DIR, Preset
 from .runtime import Session, Tick
 
 logger = logging.getLogger(__name__)

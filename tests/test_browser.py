@@ -27,7 +27,7 @@ from isp_studio.browser import (
 )
 from isp_studio.isp.params import Params
 from isp_studio.panels import Step
-from isp_studio.presets import Preset, load_preset, save_preset
+from isp_studio.preset import Preset, load_preset, save_preset
 from isp_studio.server import Studio, quiet_websockets
 
 playwright_api = pytest.importorskip("playwright.sync_api")

@@ -16,10 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from isp_studio import check, cli, presets, sim2d
+from isp_studio import check, cli, sim2d
+from isp_studio import preset as presets
 from isp_studio.check import EntryResult, Outcome, replay, run_check
 from isp_studio.isp.params import Params
-from isp_studio.presets import (
+from isp_studio.preset import (
     PRESETS_DIR,
     Expectation,
     Preset,

@@ -37,7 +37,7 @@ from isp_studio.isp.field import ISPField, ISPFieldError
 from isp_studio.isp.frame import Frame
 from isp_studio.isp.params import ParamError, Params, declarations, from_flat
 from isp_studio.isp.pipeline import MIN_DT_S, initial_state, run_pipeline
-from isp_studio.presets import Preset, PresetError, dump_preset, preset_from_text
+from isp_studio.preset import Preset, PresetError, dump_preset, preset_from_text
 
 SOURCE = "fuzz.yaml"
 

@@ -11,8 +11,8 @@ import isp_studio
 
 PACKAGE = Path(isp_studio.__file__).parent
 FORBIDDEN_IN_ISP = re.compile(
-    r"^\s*(import|from)\s+(viser|pymunk)\b|isp_studio\.(sim2d|runtime|panels|server|presets|cli)"
-    r"|^\s*from\s+\.\.\s+import|^\s*from\s+\.\.(sim2d|runtime|panels|server|presets|cli)\b",
+    r"^\s*(import|from)\s+(viser|pymunk)\b|isp_studio\.(sim2d|runtime|panels|server|preset|cli)"
+    r"|^\s*from\s+\.\.\s+import|^\s*from\s+\.\.(sim2d|runtime|panels|server|preset|cli)\b",
     re.MULTILINE,
 )
 

@@ -20,7 +20,7 @@ from isp_studio.check import (
     perturbation_for,
 )
 from isp_studio.isp.params import Params
-from isp_studio.presets import RegressionEntry
+from isp_studio.preset import RegressionEntry
 from isp_studio.runtime import STOPPED_SPEED_MPS, Metrics, Session
 
 PARAMS = Params()

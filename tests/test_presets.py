@@ -18,7 +18,7 @@ import yaml
 from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
-from isp_studio import presets
+from isp_studio import preset as presets
 from isp_studio.isp.params import (
     ParamError,
     Params,
@@ -27,7 +27,7 @@ from isp_studio.isp.params import (
     iter_leaves,
 )
 from isp_studio.isp.transforms import ShapeParams
-from isp_studio.presets import (
+from isp_studio.preset import (
     EXPECTABLE_METRICS,
     MAX_PRESET_BYTES,
     Change,
@@ -45,6 +45,7 @@ from isp_studio.presets import (
     preset_from_text,
     resolve_preset,
     save_preset,
+    store,
 )
 
 ROS_DIR = Path(__file__).parent / "data" / "ros"
@@ -750,9 +751,9 @@ def test_an_interrupted_save_keeps_the_previous_version_and_leaves_no_temp_file(
             file.write = fail
             return file
 
-        monkeypatch.setattr(presets.os, "fdopen", fdopen)
+        monkeypatch.setattr(store.os, "fdopen", fdopen)
     else:
-        monkeypatch.setattr(presets.os, failing, fail)
+        monkeypatch.setattr(store.os, failing, fail)
     new = Preset(name="p", description="new", params=Params().replace("hard.alpha", 3.0))
     expected = PresetError if isinstance(error, OSError) else KeyboardInterrupt
     with pytest.raises(expected):
@@ -769,7 +770,7 @@ def test_a_failed_first_save_leaves_nothing(
     def fail(*args, **kwargs):
         raise OSError(5, "Input/output error")
 
-    monkeypatch.setattr(presets.os, "fsync", fail)
+    monkeypatch.setattr(store.os, "fsync", fail)
     with pytest.raises(PresetError, match=r"new\.yaml: cannot save: Input/output error"):
         save_preset(Preset(name="new"), tmp_path)
     assert list(tmp_path.iterdir()) == []
@@ -780,7 +781,7 @@ _SAVE_LOOP = textwrap.dedent(
     import sys
     from pathlib import Path
     from isp_studio.isp.params import Params
-    from isp_studio.presets import Preset, save_preset
+    from isp_studio.preset import Preset, save_preset
 
     folder = Path(sys.argv[1])
     versions = [

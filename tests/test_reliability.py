@@ -47,7 +47,7 @@ from waiting import wait_until
 from isp_studio import cli, server, viser_fixes
 from isp_studio.isp.params import Params, declarations
 from isp_studio.panels import Reset, Step
-from isp_studio.presets import (
+from isp_studio.preset import (
     MAX_PRESET_BYTES,
     PRESETS_DIR,
     Preset,
@@ -274,7 +274,7 @@ _SAVE_LOOP = textwrap.dedent(
     import sys
     from pathlib import Path
     from isp_studio.isp.params import Params
-    from isp_studio.presets import Preset, save_preset
+    from isp_studio.preset import Preset, save_preset
 
     folder, started = Path(sys.argv[1]), Path(sys.argv[2])
     versions = [
@@ -462,7 +462,7 @@ def test_no_preset_value_is_a_path_or_code() -> None:
     for leaf in declarations():
         if leaf.kind is str:
             assert leaf.spec.choices, f"{leaf.path} is free text: it could carry a path"
-    schema = json.dumps(__import__("isp_studio.presets").presets.preset_json_schema())
+    schema = json.dumps(__import__("isp_studio.preset").preset.preset_json_schema())
     assert "[A-Za-z0-9_-]{1,64}" in schema  # the name's pattern is part of the schema
 
 

@@ -26,7 +26,7 @@ from waiting import wait_until
 from isp_studio.isp.params import Params, declarations
 from isp_studio.panels import Play, Reset, SetSpeed, Step, Switch, control_kind, render
 from isp_studio.panels.params_panel import CHANGED_MARK, SLIDER_MAX_STEPS
-from isp_studio.presets import Preset, load_preset, save_preset
+from isp_studio.preset import Preset, load_preset, save_preset
 from isp_studio.server import Studio, quiet_websockets
 
 quiet_websockets()
@@ -324,7 +324,7 @@ def test_download_sends_the_current_values_as_a_preset_file(studio: Studio) -> N
     studio.presets_panel._download(client)  # what the Download button's callback runs
     ((filename, content),) = client.downloads
     assert filename == "default.yaml"
-    from isp_studio.presets import preset_from_text
+    from isp_studio.preset import preset_from_text
 
     assert preset_from_text(content, filename).params == studio.params.get()
 

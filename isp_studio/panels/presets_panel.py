@@ -1,6 +1,6 @@
 """Presets: load from presets/, save under a name, download, upload, and the diff to the preset.
 
-Files are read and written only through `isp_studio.presets` (validation, atomic save). Every
+Files are read and written only through `isp_studio.preset` (validation, atomic save). Every
 refusal (an invalid upload, an existing name without "overwrite", a bad name) is shown in the
 panel and the current state is kept.
 
@@ -20,7 +20,7 @@ from pathlib import Path
 import viser
 
 from ..isp.params import Params
-from ..presets import (
+from ..preset import (
     MAX_PRESET_BYTES,
     Preset,
     PresetError,

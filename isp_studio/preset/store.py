@@ -12,8 +12,8 @@ from .model import _NAME_RE, NAME_PATTERN, Preset, PresetError, _default_name, c
 from .schema import _preset_from_data
 from .yamlio import _parse_yaml, _read_file, dump_preset
 
-#: The folder of the shipped presets (the package is installed editable from the repository).
-PRESETS_DIR = Path(__file__).resolve().parents[2] / "presets"
+#: The folder of the shipped presets (package data).
+PRESETS_DIR = Path(__file__).resolve().parents[1] / "shipped_presets"
 
 #: Saves in this process take turns, so one can clear the stale temp files of killed ones
 #: (temp files carry their process id: another process's are cleared once it is gone).

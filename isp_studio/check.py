@@ -30,11 +30,14 @@ import numpy as np
 
 from .isp.params import Params
 from .preset import (
-    PRESETS_DIR,
     Expectation,
     Preset,
     PresetError,
+    PresetFolders,
     RegressionEntry,
+    Where,
+    display_path,
+    folders_of,
     list_presets,
     load_preset,
 )
@@ -269,7 +272,7 @@ def run_check(
     perturb: int = 0,
     workers: int | None = 1,
     progress: bool = True,
-    presets_dir: Path = PRESETS_DIR,
+    presets_dir: Where = None,
     stream: TextIO | None = None,
     progress_stream: TextIO | None = None,
 ) -> int:
@@ -280,13 +283,15 @@ def run_check(
     that raises is reported as a failed entry and the others still run.
 
     Args:
-        preset_refs: preset names or paths; empty means every preset in `presets_dir`.
+        preset_refs: preset names or paths; empty means every preset `presets_dir` names (a
+            user preset replaces the shipped one of the same name).
         perturb: perturbed replays per entry besides the native one (`perturbation_for`); the
             entry passes only if all 1 + perturb replays pass.
         workers: worker processes (None: one per core). 1 runs everything in this process,
             through `replay`.
         progress: a tqdm progress bar on `progress_stream`, shown only when it is a terminal.
-        presets_dir: where names are looked up.
+        presets_dir: where names are looked up (a folder alone, `PresetFolders`, or None:
+            the user presets folder, then the shipped presets).
         stream: where the table goes (default: sys.stdout at call time).
         progress_stream: where the progress goes (default: sys.stderr at call time).
 
@@ -308,10 +313,11 @@ def run_check(
         raise ValueError(f"workers must be >= 1, got {count}")
     out = sys.stdout if stream is None else stream
     err = sys.stderr if progress_stream is None else progress_stream
-    refs = list(preset_refs) or list_presets(presets_dir)
+    folders = folders_of(presets_dir)
+    refs = list(preset_refs) or list_presets(folders)
     if not refs:
-        raise PresetError(str(presets_dir), "no preset files to check")
-    presets = [load_preset(ref, presets_dir) for ref in refs]
+        raise PresetError(folders.describe(), "no preset files to check")
+    presets = [load_preset(ref, folders) for ref in refs]
     entries = [(preset, entry) for preset in presets for entry in preset.regression]
     replays = 1 + perturb
     # (entry index, replay index, perturbation), entry-major.
@@ -383,10 +389,25 @@ def run_check(
     for preset in presets:
         if not preset.regression:
             print(f"{preset.name}: no regression block ({preset.source})", file=out)
+    if not preset_refs:
+        print(_checked_folders(folders, refs), file=out)
     passed = sum(report.passed for report in reports)
     failed = len(reports) - passed
     print(f"{passed} passed, {failed} failed in {elapsed_s:.1f} s", file=out)
     return EXIT_FAILED if failed else EXIT_OK
+
+
+def _checked_folders(folders: PresetFolders, names: Sequence[str]) -> str:
+    """`checked every preset: a, b in presets/; c shipped` (which folder each name came from)."""
+    by_folder: dict[Path | None, list[str]] = {}
+    for name in names:
+        by_folder.setdefault(folders.folder_of(name), []).append(name)
+    parts = [
+        ", ".join(found)
+        + (" shipped" if folder == folders.shipped else f" in {display_path(folder or Path())}/")
+        for folder, found in by_folder.items()
+    ]
+    return "checked every preset: " + "; ".join(parts)
 
 
 def _format_value(value: Any) -> str:

@@ -29,7 +29,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
 import viser
@@ -58,7 +57,7 @@ from .panels import (
     WorldPanel,
 )
 from .panels.commands import SPEED_MAX, SPEED_MIN
-from .preset import MAX_PRESET_BYTES, PRESETS_DIR, Preset
+from .preset import MAX_PRESET_BYTES, Preset, Where
 from .runtime import Session, Tick
 
 logger = logging.getLogger(__name__)
@@ -441,7 +440,8 @@ class Studio:
         server: a running `viser.ViserServer` (tests use `port=0` and `get_port()`).
         preset: the preset to start with (its parameters are the baseline of the change marks).
         scenario, seed, agents: the first run.
-        presets_dir: where presets are listed, loaded and saved.
+        presets_dir: where presets are listed, loaded and saved (a folder alone, or
+            `PresetFolders`; None: the user presets folder, then the shipped presets).
         playing: start the sim running.
         speed: multiple of real time.
 
@@ -456,7 +456,7 @@ class Studio:
         scenario: str = "head_on",
         seed: int = 0,
         agents: int | None = None,
-        presets_dir: Path = PRESETS_DIR,
+        presets_dir: Where = None,
         playing: bool = True,
         speed: float = 1.0,
     ) -> None:
@@ -624,7 +624,7 @@ def serve(
     agents: int | None = None,
     host: str = "127.0.0.1",
     port: int = 8080,
-    presets_dir: Path = PRESETS_DIR,
+    presets_dir: Where = None,
 ) -> int:
     """Run the studio until Ctrl-C or SIGTERM; returns the exit code (0).
 
@@ -664,6 +664,7 @@ def serve(
             f"(preset {preset.name}, scenario {scenario}); Ctrl-C to stop",
             flush=True,
         )
+        print(f"isp-studio: presets are saved to {studio.presets_panel.save_folder}", flush=True)
         while not stop.wait(0.5):
             pass
     finally:

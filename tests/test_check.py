@@ -6,7 +6,6 @@ The replay (`test_shipped_preset_regression`) is parametrised at collection time
 
 from __future__ import annotations
 
-import functools
 import io
 import re
 import subprocess
@@ -21,7 +20,7 @@ from isp_studio import preset as presets
 from isp_studio.check import EntryResult, Outcome, replay, run_check
 from isp_studio.isp.params import Params
 from isp_studio.preset import (
-    PRESETS_DIR,
+    SHIPPED_PRESETS_DIR,
     Expectation,
     Preset,
     PresetError,
@@ -146,12 +145,10 @@ def test_bad_input_exits_2_with_one_line(
 
 @pytest.fixture
 def presets_in(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """Make the CLI save presets into a temp folder (cli.py has no --presets-dir option)."""
+    """Make the CLI save presets into a temp folder, the user presets folder of this test."""
     folder = tmp_path / "presets"
     folder.mkdir()
-    monkeypatch.setattr(
-        presets, "save_preset", functools.partial(presets.save_preset, presets_dir=folder)
-    )
+    monkeypatch.setenv(presets.PRESETS_DIR_ENV, str(folder))
     return folder
 
 
@@ -445,7 +442,7 @@ def test_a_real_short_replay(tmp_path: Path) -> None:
 
 
 def shipped_files() -> list[Path]:
-    return sorted(PRESETS_DIR.glob("*.yaml"))
+    return sorted(SHIPPED_PRESETS_DIR.glob("*.yaml"))
 
 
 def regression_cases() -> list:

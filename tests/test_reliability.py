@@ -49,7 +49,7 @@ from isp_studio.isp.params import Params, declarations
 from isp_studio.panels import Reset, Step
 from isp_studio.preset import (
     MAX_PRESET_BYTES,
-    PRESETS_DIR,
+    SHIPPED_PRESETS_DIR,
     Preset,
     PresetError,
     list_presets,
@@ -208,12 +208,12 @@ def cli_results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """Every case of the matrix, run in parallel processes (each one costs ~0.4 s)."""
     folder = tmp_path_factory.mktemp("cli")
     files = _files(folder)
-    presets_before = sorted(os.listdir(PRESETS_DIR))
+    presets_before = sorted(os.listdir(SHIPPED_PRESETS_DIR))
     cases = _cases(files)
     with concurrent.futures.ThreadPoolExecutor(max_workers=4) as pool:
         futures = {case: pool.submit(_run_cli, argv, folder) for case, (argv, _) in cases.items()}
         results = {case: future.result() for case, future in futures.items()}
-    presets_after = sorted(os.listdir(PRESETS_DIR))
+    presets_after = sorted(os.listdir(SHIPPED_PRESETS_DIR))
     return {
         "results": results,
         "cases": cases,

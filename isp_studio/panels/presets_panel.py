@@ -1,6 +1,8 @@
-"""Presets: load from presets/, save under a name, download, upload, and the diff to the preset.
+"""Presets: load by name, save under a name, download, upload, and the diff to the preset.
 
-Files are read and written only through `isp_studio.preset` (validation, atomic save). Every
+Names are looked up in the user presets folder, then in the shipped presets; saves go to the user
+folder only. Files are read and written only through `isp_studio.preset` (validation, atomic
+save). Every
 refusal (an invalid upload, an existing name without "overwrite", a bad name) is shown in the
 panel and the current state is kept.
 
@@ -24,9 +26,11 @@ from ..preset import (
     MAX_PRESET_BYTES,
     Preset,
     PresetError,
+    Where,
     check_name,
     diff_params,
     dump_preset,
+    folders_of,
     format_value,
     list_presets,
     load_preset,
@@ -62,7 +66,8 @@ class PresetsPanel:
         gui: where to add the controls.
         slot: the current parameter snapshot (what is saved and diffed).
         loaded: the preset the studio started with.
-        presets_dir: the folder presets are listed from, loaded from and saved into.
+        presets_dir: where presets are listed and loaded from (`Where`: a folder alone, or the
+            user folder then the shipped presets); saves go to its user folder.
         on_loaded: called with a preset that was loaded, uploaded or saved: the composition
             root makes its parameters current and the baseline of the change marks.
     """
@@ -73,22 +78,23 @@ class PresetsPanel:
         *,
         slot: ParamsSlot,
         loaded: Preset,
-        presets_dir: Path,
+        presets_dir: Where,
         on_loaded: Callable[[Preset], None],
     ) -> None:
         self._slot = slot
-        self._presets_dir = Path(presets_dir)
+        self._folders = folders_of(presets_dir)
+        self._presets_dir = self._folders.user  # where saves go
         self._on_loaded = on_loaded
         self._lock = threading.Lock()  # load/save/upload callbacks may run concurrently
         self._loaded = loaded
         self._shown_diff: tuple[Params, Params] | None = None
 
-        names = list_presets(self._presets_dir)
+        names = list_presets(self._folders)
         self._gui_choice = gui.add_dropdown(
             "preset",
             names or [_NO_PRESETS],
             initial_value=loaded.name if loaded.name in names else (names or [_NO_PRESETS])[0],
-            hint=f"presets in {self._presets_dir}",
+            hint=f"presets in {self._folders.describe()}; saved to {self._presets_dir}",
         )
         self._gui_load = gui.add_button("Load", icon=viser.Icon.FOLDER)
         self._gui_name = gui.add_text("save as", loaded.name, hint="letters, digits, _ and -")
@@ -132,6 +138,11 @@ class PresetsPanel:
         }
 
     @property
+    def save_folder(self) -> Path:
+        """The user presets folder, where Save writes."""
+        return self._presets_dir
+
+    @property
     def status_text(self) -> str:
         """The status line (the last action's result or error)."""
         return self._gui_status.content
@@ -142,13 +153,13 @@ class PresetsPanel:
         return self._gui_diff.content
 
     def load(self, name: str, client: viser.ClientHandle | None = None) -> Preset | None:
-        """Load preset `name` from the presets folder; on error keep everything and say why.
+        """Load preset `name` from the presets folders; on error keep everything and say why.
 
         `name` comes from a client: only a preset name (never a path) is accepted, so nothing
-        outside the presets folder can be read.
+        outside the presets folders can be read.
         """
         try:
-            preset = load_preset(check_name(name), self._presets_dir)
+            preset = load_preset(check_name(name), self._folders)
         except PresetError as err:
             self._error(str(err), client)
             return None
@@ -170,7 +181,7 @@ class PresetsPanel:
         )
         overwrite = bool(self._gui_overwrite.value)
         try:
-            path = save_preset(preset, self._presets_dir, overwrite=overwrite)
+            path = save_preset(preset, self._folders, overwrite=overwrite)
         except PresetError as err:
             hint = (
                 " — tick **overwrite** and save again to replace it" if "exists" in str(err) else ""
@@ -245,7 +256,7 @@ class PresetsPanel:
         self.on_params(self._slot.get())
 
     def _refresh_choices(self, selected: str) -> None:
-        names = list_presets(self._presets_dir) or [_NO_PRESETS]
+        names = list_presets(self._folders) or [_NO_PRESETS]
         self._gui_choice.options = tuple(names)
         if selected in names:
             self._gui_choice.value = selected

@@ -27,6 +27,17 @@ Contracts:
   mid-save: it writes a hidden temp file in the same folder, fsyncs it and renames it over the
   target (`os.replace`, atomic on POSIX), then fsyncs the folder. Readers see the old file or
   the new one, nothing in between.
+
+Where presets live (`store`): a name is looked up in the user presets folder first
+(`--presets-dir`, else `$ISP_STUDIO_PRESETS_DIR`, else `./presets` when the working directory
+has one, else the per-user data folder of platformdirs), then in the presets shipped with the
+package (`isp_studio/shipped_presets/`, package data). Saves go to the user folder only: a
+folder inside the installed package is refused. A reference that is not a name is a path.
+
+Modules: `model` (Preset, regression entries, names, PresetError), `schema` (the msgspec schema
+derived from the declarations, validation, error translation), `yamlio` (the hardened loader
+and the dumper), `store` (folders, lookup, loading, atomic saves), `diff`, `ros` (import of the
+reference ROS parameter files).
 """
 
 from .diff import Change, diff_params, format_value
@@ -44,12 +55,18 @@ from .model import (
 from .ros import import_ros, import_ros_files
 from .schema import preset_json_schema
 from .store import (
-    PRESETS_DIR,
+    PRESETS_DIR_ENV,
+    SHIPPED_PRESETS_DIR,
+    PresetFolders,
+    Where,
+    display_path,
+    folders_of,
     list_presets,
     load_preset,
     preset_from_text,
     resolve_preset,
     save_preset,
+    user_presets_dir,
 )
 from .yamlio import dump_preset
 
@@ -57,16 +74,21 @@ __all__ = [
     "EXPECTABLE_METRICS",
     "MAX_PRESET_BYTES",
     "NAME_PATTERN",
-    "PRESETS_DIR",
+    "PRESETS_DIR_ENV",
     "SCHEMA_VERSION",
+    "SHIPPED_PRESETS_DIR",
     "Change",
     "Expectation",
     "Preset",
     "PresetError",
+    "PresetFolders",
     "RegressionEntry",
+    "Where",
     "check_name",
     "diff_params",
+    "display_path",
     "dump_preset",
+    "folders_of",
     "format_value",
     "import_ros",
     "import_ros_files",
@@ -76,4 +98,5 @@ __all__ = [
     "preset_json_schema",
     "resolve_preset",
     "save_preset",
+    "user_presets_dir",
 ]

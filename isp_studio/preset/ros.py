@@ -10,7 +10,7 @@ from typing import Any
 
 from .model import SCHEMA_VERSION, Preset, PresetError, _one_line, check_name
 from .schema import _describe, _params, _preset_from_data, _valid_text
-from .store import _display
+from .store import display_path
 from .yamlio import _parse_yaml, _read_file
 
 _SHAPE_KEYS = ("translation", "range_min", "range_max", "alpha", "beta")
@@ -180,7 +180,10 @@ def import_ros_files(
         PresetError: naming the file, for an unreadable or malformed file or a structural
             problem (see `import_ros`).
     """
-    field_source, controller_source = _display(Path(field_path)), _display(Path(controller_path))
+    field_source, controller_source = (
+        display_path(Path(field_path)),
+        display_path(Path(controller_path)),
+    )
     field_raw = _parse_yaml(_read_file(Path(field_path), field_source), field_source)
     controller_raw = _parse_yaml(
         _read_file(Path(controller_path), controller_source), controller_source

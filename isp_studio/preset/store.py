@@ -3,17 +3,25 @@
 from __future__ import annotations
 
 import contextlib
+import importlib.resources
 import os
 import tempfile
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 from .model import _NAME_RE, NAME_PATTERN, Preset, PresetError, _default_name, check_name
 from .schema import _preset_from_data
 from .yamlio import _parse_yaml, _read_file, dump_preset
 
-#: The folder of the shipped presets (package data).
-PRESETS_DIR = Path(__file__).resolve().parents[1] / "shipped_presets"
+#: The presets shipped with the package (package data; read only: nothing is saved there).
+SHIPPED_PRESETS_DIR = Path(str(importlib.resources.files("isp_studio") / "shipped_presets"))
+
+#: The environment variable naming the user presets folder (`--presets-dir` wins over it).
+PRESETS_DIR_ENV = "ISP_STUDIO_PRESETS_DIR"
+
+#: The installed package's folder: no save may write below it.
+_PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 #: Saves in this process take turns, so one can clear the stale temp files of killed ones
 #: (temp files carry their process id: another process's are cleared once it is gone).
@@ -22,7 +30,83 @@ _SAVE_LOCK = threading.Lock()
 _UPLOAD = "<upload>"
 
 
-def _display(path: Path) -> str:
+def user_presets_dir(presets_dir: str | os.PathLike[str] | None = None) -> Path:
+    """The user presets folder: where names are looked up first and where presets are saved.
+
+    In this order: `presets_dir` (the `--presets-dir` option) when given; else the folder in the
+    environment variable `ISP_STUDIO_PRESETS_DIR` when set and not empty; else `./presets` when
+    the working directory has such a folder; else the per-user data folder,
+    `platformdirs.user_data_path("isp-studio") / "presets"` (`~/.local/share/isp-studio/presets`
+    on Linux). The folder need not exist yet: the first save creates it.
+    """
+    if presets_dir is not None and str(presets_dir):
+        return Path(presets_dir).expanduser()
+    if from_env := os.environ.get(PRESETS_DIR_ENV):
+        return Path(from_env).expanduser()
+    local = Path("presets")
+    if local.is_dir():
+        return local
+    import platformdirs  # only here: most commands never need it
+
+    return platformdirs.user_data_path("isp-studio", appauthor=False) / "presets"
+
+
+@dataclass(frozen=True)
+class PresetFolders:
+    """Where preset names are looked up (`user` first, then `shipped`) and saved (`user`).
+
+    Attributes:
+        user: the user presets folder (`user_presets_dir`); it need not exist.
+        shipped: the presets shipped with the package, or None for `user` alone.
+    """
+
+    user: Path
+    shipped: Path | None = SHIPPED_PRESETS_DIR
+
+    @classmethod
+    def default(cls, presets_dir: str | os.PathLike[str] | None = None) -> PresetFolders:
+        """The user folder `user_presets_dir(presets_dir)`, then the shipped presets."""
+        return cls(user=user_presets_dir(presets_dir))
+
+    @property
+    def search(self) -> tuple[Path, ...]:
+        """The folders in lookup order (the shipped one once, even if it is also `user`)."""
+        if self.shipped is None or _same_folder(self.user, self.shipped):
+            return (self.user,)
+        return (self.user, self.shipped)
+
+    def folder_of(self, name: str) -> Path | None:
+        """The first folder of `search` holding `<name>.yaml`, or None."""
+        return next((f for f in self.search if (f / f"{name}.yaml").is_file()), None)
+
+    def describe(self) -> str:
+        """`<user>/, then the shipped presets` (for messages)."""
+        text = f"{display_path(self.user)}/"
+        return text + (", then the shipped presets" if len(self.search) > 1 else "")
+
+
+#: Where names are looked up: one folder (a `Path`: that folder alone), `PresetFolders`, or None
+#: for `PresetFolders.default()` (the user presets folder, then the shipped presets).
+Where = Path | PresetFolders | None
+
+
+def folders_of(where: Where) -> PresetFolders:
+    """`where` as `PresetFolders` (see `Where`)."""
+    if where is None:
+        return PresetFolders.default()
+    if isinstance(where, PresetFolders):
+        return where
+    return PresetFolders(user=Path(where), shipped=None)
+
+
+def _same_folder(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
+
+
+def display_path(path: Path) -> str:
     """A path as shown in messages: relative to the working directory when below it."""
     try:
         return str(path.resolve().relative_to(Path.cwd().resolve()))
@@ -30,22 +114,28 @@ def _display(path: Path) -> str:
         return str(path)
 
 
-def list_presets(presets_dir: Path = PRESETS_DIR) -> list[str]:
-    """Sorted names of the `<name>.yaml` files in `presets_dir` ([] if it does not exist)."""
+def _names_in(folder: Path) -> list[str]:
     try:
-        paths = list(Path(presets_dir).iterdir())
+        paths = list(Path(folder).iterdir())
     except OSError:
         return []
-    return sorted(
+    return [
         p.stem for p in paths if p.suffix == ".yaml" and _NAME_RE.fullmatch(p.stem) and p.is_file()
-    )
+    ]
 
 
-def resolve_preset(ref: str, presets_dir: Path = PRESETS_DIR) -> Path:
+def list_presets(where: Where = None) -> list[str]:
+    """Sorted names of the `<name>.yaml` files in the folders of `where` (a name in several
+    folders once); a folder that does not exist holds none."""
+    return sorted({name for folder in folders_of(where).search for name in _names_in(folder)})
+
+
+def resolve_preset(ref: str, where: Where = None) -> Path:
     """The file a preset reference names.
 
-    A `ref` that fullmatches `NAME_PATTERN` is `presets_dir/<ref>.yaml`; anything else is a path
-    to a `.yaml`/`.yml` file.
+    A `ref` that fullmatches `NAME_PATTERN` is `<folder>/<ref>.yaml` in the first folder of
+    `where` that has it (the user folder, then the shipped presets); anything else is a path to
+    a `.yaml`/`.yml` file.
 
     Raises:
         PresetError: for an empty ref, a name with no file ("no preset named X in presets/
@@ -55,15 +145,16 @@ def resolve_preset(ref: str, presets_dir: Path = PRESETS_DIR) -> Path:
         raise PresetError("preset", f"empty preset reference {ref!r}")
     if "\x00" in ref:
         raise PresetError(repr(ref), "a preset reference cannot contain NUL")
-    presets_dir = Path(presets_dir)
+    folders = folders_of(where)
     if _NAME_RE.fullmatch(ref):
-        path = presets_dir / f"{ref}.yaml"
-        if not path.is_file():
-            available = ", ".join(list_presets(presets_dir)) or "none"
-            raise PresetError(
-                ref, f"no preset named {ref!r} in {_display(presets_dir)}/ (available: {available})"
-            )
-        return path
+        for folder in folders.search:
+            path = folder / f"{ref}.yaml"
+            if path.is_file():
+                return path
+        available = ", ".join(list_presets(folders)) or "none"
+        raise PresetError(
+            ref, f"no preset named {ref!r} in {folders.describe()} (available: {available})"
+        )
     path = Path(ref)
     if path.suffix.lower() not in (".yaml", ".yml"):
         raise PresetError(
@@ -74,7 +165,7 @@ def resolve_preset(ref: str, presets_dir: Path = PRESETS_DIR) -> Path:
     return path
 
 
-def load_preset(ref: str, presets_dir: Path = PRESETS_DIR) -> Preset:
+def load_preset(ref: str, where: Where = None) -> Preset:
     """Read and validate the preset `ref` names (see `resolve_preset`).
 
     A missing `name` in the file defaults to the file's stem.
@@ -82,8 +173,8 @@ def load_preset(ref: str, presets_dir: Path = PRESETS_DIR) -> Preset:
     Raises:
         PresetError: one line naming the file, the key path and the rule.
     """
-    path = resolve_preset(ref, presets_dir)
-    source = _display(path)
+    path = resolve_preset(ref, where)
+    source = display_path(path)
     data = _read_file(path, source)
     return _preset_from_data(_parse_yaml(data, source), source, _default_name(path.stem))
 
@@ -101,10 +192,12 @@ def preset_from_text(text: str | bytes, source: str = _UPLOAD) -> Preset:
     return _preset_from_data(raw, source, _default_name(Path(source).stem))
 
 
-def save_preset(
-    preset: Preset, presets_dir: Path = PRESETS_DIR, *, overwrite: bool = False
-) -> Path:
-    """Write `preset` to `presets_dir/<name>.yaml` atomically and return the path.
+def save_preset(preset: Preset, where: Where = None, *, overwrite: bool = False) -> Path:
+    """Write `preset` to `<user folder>/<name>.yaml` atomically and return the path.
+
+    The user folder is the first folder of `where` (see `Where`; by default `user_presets_dir()`);
+    it is created if missing. A folder inside the installed package (the shipped presets) is
+    refused: saves never write there.
 
     The text is validated by loading it back before anything is written. It goes to a hidden
     temp file in the same folder (`.<name>.<pid>.*.tmp`), is flushed and fsynced, renamed over the
@@ -115,16 +208,23 @@ def save_preset(
 
     Args:
         preset: what to save; its name must match `NAME_PATTERN`.
-        presets_dir: the folder (must exist).
-        overwrite: replace an existing preset of that name.
+        where: the folders (the preset goes to the user folder).
+        overwrite: replace an existing preset of that name in the user folder.
 
     Raises:
-        PresetError: for an invalid name, an existing file without `overwrite`, or an OS error.
+        PresetError: for an invalid name, an existing file without `overwrite`, a folder inside
+            the package, or an OS error.
     """
-    presets_dir = Path(presets_dir)
-    name = check_name(preset.name, _display(presets_dir))
+    presets_dir = folders_of(where).user
+    name = check_name(preset.name, display_path(presets_dir))
     target = presets_dir / f"{name}.yaml"
-    source = _display(target)
+    source = display_path(target)
+    if _inside_package(presets_dir):
+        raise PresetError(
+            display_path(presets_dir),
+            "is inside the installed isp-studio package: save to a user presets folder "
+            f"(--presets-dir or {PRESETS_DIR_ENV})",
+        )
     if target.exists() and not overwrite:
         raise PresetError(source, "exists (save with overwrite to replace it)")
     text = dump_preset(preset)
@@ -136,11 +236,22 @@ def save_preset(
         mode = target.stat().st_mode & 0o7777
     except OSError:
         mode = 0o644
+    try:
+        presets_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise PresetError(source, f"cannot create the folder: {err.strerror or err}") from None
     with _SAVE_LOCK:
         for stale in presets_dir.glob(f".{name}.*.tmp"):
             if _is_stale(stale):
                 stale.unlink(missing_ok=True)
         return _write_atomically(presets_dir, target, data, mode, name, source)
+
+
+def _inside_package(folder: Path) -> bool:
+    try:
+        return folder.resolve().is_relative_to(_PACKAGE_DIR)
+    except OSError:
+        return False
 
 
 def _is_stale(temp: Path) -> bool:

@@ -8,11 +8,15 @@ naming the problem and never a traceback.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
+
+if TYPE_CHECKING:
+    from .preset import PresetFolders
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -82,37 +86,121 @@ def _port(text: str) -> int:
     return value
 
 
+#: What a PRESET argument is, for the help of every option that takes one.
+PRESET_HELP = (
+    "a preset name, looked up in the user presets folder and then in the presets shipped with "
+    "isp-studio, or a path to a .yaml file"
+)
+
+#: Scenarios whose agent count `--agents` sets (the others have a fixed cast).
+SCENARIOS_WITH_AGENTS = ("crossing", "crowd")
+
+_EPILOG = """\
+PRESET is a preset name or a path to a .yaml file. A name is looked up in the user presets
+folder first, then in the presets shipped with isp-studio. The user presets folder is, in this
+order: --presets-dir, the environment variable ISP_STUDIO_PRESETS_DIR, ./presets if the working
+directory has one, or the per-user data folder (~/.local/share/isp-studio/presets on Linux).
+Presets are saved there, never inside the installed package.
+
+Exit codes: 0 ok, 1 a regression expectation failed (or a sweep's run raised), 2 bad input
+(one line on stderr).
+"""
+
+
+def _add_presets_dir(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--presets-dir",
+        default=None,
+        metavar="D",
+        help="the user presets folder: names are looked up there first, saves go there "
+        "(default: $ISP_STUDIO_PRESETS_DIR, else ./presets if it exists, else the per-user "
+        "data folder)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser (one subcommand per verb)."""
-    parser = _Parser(prog="isp-studio", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    from . import __version__, sim2d
 
-    serve = sub.add_parser("serve", help="start the tuning studio in the browser")
-    serve.add_argument("--preset", default="default", help="preset name in presets/ or a path")
-    serve.add_argument("--scenario", default="head_on", help="scenario to start with")
+    def agents(text: str) -> int:
+        value = _non_negative_int(text)
+        if value > sim2d.MAX_AGENTS:
+            raise argparse.ArgumentTypeError(f"must be <= {sim2d.MAX_AGENTS}, got {value}")
+        return value
+
+    def scenario(text: str) -> str:
+        if text not in sim2d.SCENARIOS:
+            raise argparse.ArgumentTypeError(
+                f"unknown scenario {text!r} (one of: {', '.join(sim2d.SCENARIOS)})"
+            )
+        return text
+
+    agents_help = (
+        f"agent count of {' and '.join(SCENARIOS_WITH_AGENTS)} (0 to {sim2d.MAX_AGENTS}; "
+        "default: the scenario's own, crowd 50); an error for the other scenarios"
+    )
+    parser = _Parser(
+        prog="isp-studio",
+        description=__doc__.splitlines()[0],
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"%(prog)s {__version__}", help="print the version"
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    # Every subcommand's help ends with what PRESET is, the folders and the exit codes.
+    add_command = functools.partial(
+        sub.add_parser, epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+
+    serve = add_command("serve", help="start the tuning studio in the browser")
+    serve.add_argument("--preset", default="default", help=f"{PRESET_HELP} (default: default)")
+    serve.add_argument(
+        "--scenario",
+        default="head_on",
+        type=scenario,
+        choices=sim2d.SCENARIOS,
+        help="scenario to start with (default: head_on)",
+    )
     serve.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     serve.add_argument("--port", type=_port, default=8080, help="port (default 8080)")
-    serve.add_argument("--seed", type=_non_negative_int, default=0)
-    serve.add_argument("--agents", type=_non_negative_int, default=None)
+    serve.add_argument(
+        "--seed", type=_non_negative_int, default=0, help="seed of the first run (default 0)"
+    )
+    serve.add_argument("--agents", type=agents, default=None, metavar="N", help=agents_help)
+    _add_presets_dir(serve)
 
-    run = sub.add_parser("run", help="run one scenario headless and print its metrics")
-    run.add_argument("--scenario", required=True)
-    run.add_argument("--preset", default="default")
-    run.add_argument("--seed", type=_non_negative_int, default=0)
-    run.add_argument("--agents", type=_non_negative_int, default=None)
-    run.add_argument("--duration-s", type=_positive_float, default=None)
+    run = add_command("run", help="run one scenario headless and print its metrics")
+    run.add_argument(
+        "--scenario", required=True, type=scenario, choices=sim2d.SCENARIOS, help="the scenario"
+    )
+    run.add_argument("--preset", default="default", help=f"{PRESET_HELP} (default: default)")
+    run.add_argument(
+        "--seed", type=_non_negative_int, default=0, help="seed of the world (default 0)"
+    )
+    run.add_argument("--agents", type=agents, default=None, metavar="N", help=agents_help)
+    run.add_argument(
+        "--duration-s",
+        type=_positive_float,
+        default=None,
+        metavar="T",
+        help="stop after T s of simulated time, at most the scenario's time limit (default: "
+        "at its goal or time limit)",
+    )
     run.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_presets_dir(run)
 
-    sweep = sub.add_parser(
+    sweep = add_command(
         "sweep", help="run a preset over scenarios × seeds in parallel and print a table"
     )
-    sweep.add_argument("--preset", default="default", help="preset name in presets/ or a path")
+    sweep.add_argument("--preset", default="default", help=f"{PRESET_HELP} (default: default)")
     sweep.add_argument(
         "--scenarios",
         type=_scenario_list,
         default=None,
         metavar="S,S,...",
-        help="comma-separated scenarios (default: all)",
+        help=f"comma-separated scenarios, of {', '.join(sim2d.SCENARIOS)} (default: all)",
     )
     sweep.add_argument(
         "--seeds",
@@ -130,25 +218,34 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sweep.add_argument(
         "--agents",
-        type=_non_negative_int,
+        type=agents,
         default=None,
         metavar="N",
-        help="agent count for scenarios that take one (default: the scenario's, crowd 50)",
+        help=f"agent count of {' and '.join(SCENARIOS_WITH_AGENTS)} (default: the scenario's "
+        "own, crowd 50); an error if no scenario of the sweep takes one",
     )
     sweep.add_argument(
         "--duration-s",
         type=_positive_float,
         default=None,
         metavar="T",
-        help="stop each run after T s of simulated time (default: at its goal or time limit)",
+        help="stop each run after T s of simulated time (each scenario also ends at its own "
+        "time limit; default: at its goal or time limit)",
     )
     sweep.add_argument(
         "--json", action="store_true", help="one metrics object per run per line, no table"
     )
     sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_presets_dir(sweep)
 
-    check = sub.add_parser("check", help="replay the regression blocks of presets")
-    check.add_argument("presets", nargs="*", metavar="PRESET")
+    check = add_command("check", help="replay the regression blocks of presets")
+    check.add_argument(
+        "presets",
+        nargs="*",
+        metavar="PRESET",
+        help=f"{PRESET_HELP}; none: every preset, the user folder's and the shipped ones (a "
+        "user preset replaces the shipped one of the same name)",
+    )
     check.add_argument(
         "--perturb",
         type=_non_negative_int,
@@ -165,17 +262,45 @@ def build_parser() -> argparse.ArgumentParser:
         help="worker processes (default: one per core)",
     )
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_presets_dir(check)
 
-    diff = sub.add_parser("diff", help="the parameters that differ between two presets")
-    diff.add_argument("a", metavar="A")
-    diff.add_argument("b", metavar="B")
+    diff = add_command("diff", help="the parameters that differ between two presets")
+    diff.add_argument("a", metavar="A", help=f"the old preset: {PRESET_HELP}")
+    diff.add_argument("b", metavar="B", help=f"the new preset: {PRESET_HELP}")
+    _add_presets_dir(diff)
 
-    imp = sub.add_parser("import-ros", help="convert the reference ROS parameter files")
-    imp.add_argument("field_params", metavar="ISP_FIELD_PARAMS.yaml")
-    imp.add_argument("controller_params", metavar="CONTROLLER_PARAMS.yaml")
-    imp.add_argument("--name", required=True)
-    imp.add_argument("--overwrite", action="store_true")
+    imp = add_command("import-ros", help="convert the reference ROS parameter files into a preset")
+    imp.add_argument(
+        "field_params",
+        metavar="ISP_FIELD_PARAMS.yaml",
+        help="the reference implementation's ISP field parameter file",
+    )
+    imp.add_argument(
+        "controller_params",
+        metavar="CONTROLLER_PARAMS.yaml",
+        help="the reference implementation's controller parameter file",
+    )
+    imp.add_argument(
+        "--name", required=True, help="name of the new preset (letters, digits, _ and -)"
+    )
+    imp.add_argument("--overwrite", action="store_true", help="replace a user preset of that name")
+    _add_presets_dir(imp)
     return parser
+
+
+def _presets(args: argparse.Namespace) -> PresetFolders:
+    """Where this command looks preset names up and saves (`--presets-dir`)."""
+    from .preset import PresetFolders
+
+    return PresetFolders.default(args.presets_dir)
+
+
+def _check_agents(scenario: str, agents: int | None) -> None:
+    if agents is not None and scenario not in SCENARIOS_WITH_AGENTS:
+        raise UsageError(
+            f"argument --agents: {scenario} has no agent count to set (only "
+            f"{' and '.join(SCENARIOS_WITH_AGENTS)} take one)"
+        )
 
 
 def json_safe(value: Any) -> Any:
@@ -197,21 +322,20 @@ def _format_value(value: Any) -> str:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """`isp-studio run`: one headless run, metrics as a table or one JSON object."""
-    from . import sim2d
     from .preset import load_preset
     from .runtime import METRIC_KEYS, Session
 
-    if args.scenario not in sim2d.SCENARIOS:
+    _check_agents(args.scenario, args.agents)
+    preset = load_preset(args.preset, _presets(args))
+    session = Session(
+        preset.params, args.scenario, args.seed, agents=args.agents, preset=preset.name
+    )
+    limit_s = session.world.time_limit_s
+    if args.duration_s is not None and args.duration_s > limit_s:
         raise UsageError(
-            f"unknown scenario {args.scenario!r} (one of: {', '.join(sim2d.SCENARIOS)})"
+            f"argument --duration-s: {args.scenario} ends at its time limit of {limit_s:g} s, "
+            f"got {args.duration_s:g}"
         )
-    preset = load_preset(args.preset)
-    try:
-        session = Session(
-            preset.params, args.scenario, args.seed, agents=args.agents, preset=preset.name
-        )
-    except ValueError as err:  # e.g. --agents out of range for the scenario
-        raise UsageError(str(err)) from None
     metrics = session.run(duration_s=args.duration_s)
     if args.json:
         print(json.dumps(json_safe({k: metrics[k] for k in METRIC_KEYS}), allow_nan=False))
@@ -224,15 +348,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     """`isp-studio serve`: the studio, until Ctrl-C or SIGTERM."""
-    from . import sim2d
     from .preset import load_preset
     from .server import serve
 
-    if args.scenario not in sim2d.SCENARIOS:
-        raise UsageError(
-            f"unknown scenario {args.scenario!r} (one of: {', '.join(sim2d.SCENARIOS)})"
-        )
-    preset = load_preset(args.preset)
+    _check_agents(args.scenario, args.agents)
+    folders = _presets(args)
+    preset = load_preset(args.preset, folders)
     return serve(
         preset=preset,
         scenario=args.scenario,
@@ -240,6 +361,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         agents=args.agents,
         host=args.host,
         port=args.port,
+        presets_dir=folders,
     )
 
 
@@ -252,10 +374,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from .tuning.sweep import format_table, make_jobs, run_sweep, summarise
     from .tuning.workers import default_workers
 
-    if args.agents is not None and args.agents > sim2d.MAX_AGENTS:
-        raise UsageError(f"argument --agents: must be <= {sim2d.MAX_AGENTS}, got {args.agents}")
-    preset = load_preset(args.preset)
     scenarios = sim2d.SCENARIOS if args.scenarios is None else args.scenarios
+    if args.agents is not None and not set(scenarios) & set(SCENARIOS_WITH_AGENTS):
+        raise UsageError(
+            f"argument --agents: no scenario of the sweep has an agent count to set (only "
+            f"{' and '.join(SCENARIOS_WITH_AGENTS)} take one)"
+        )
+    preset = load_preset(args.preset, _presets(args))
     seeds: range = args.seeds
     jobs = make_jobs(
         preset.params,
@@ -300,6 +425,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         perturb=args.perturb,
         workers=args.workers,
         progress=not args.no_progress,
+        presets_dir=_presets(args),
     )
 
 
@@ -307,7 +433,8 @@ def cmd_diff(args: argparse.Namespace) -> int:
     """`isp-studio diff A B`: the changed keys, old → new."""
     from .preset import diff_params, format_value, load_preset
 
-    a, b = load_preset(args.a), load_preset(args.b)
+    folders = _presets(args)
+    a, b = load_preset(args.a, folders), load_preset(args.b, folders)
     changes = diff_params(a.params, b.params)
     for change in changes:
         print(f"{change.path}: {format_value(change.old)} → {format_value(change.new)}")
@@ -317,11 +444,11 @@ def cmd_diff(args: argparse.Namespace) -> int:
 
 
 def cmd_import_ros(args: argparse.Namespace) -> int:
-    """`isp-studio import-ros`: reference ROS parameter files → a preset in presets/."""
+    """`isp-studio import-ros`: reference ROS parameter files → a preset in the user folder."""
     from .preset import import_ros_files, save_preset
 
     preset, unmapped = import_ros_files(args.field_params, args.controller_params, name=args.name)
-    path = save_preset(preset, overwrite=args.overwrite)
+    path = save_preset(preset, _presets(args), overwrite=args.overwrite)
     print(f"wrote {path}")
     for key in unmapped:
         print(f"not mapped: {key}")

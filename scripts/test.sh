@@ -23,7 +23,7 @@ if ! command -v chromium >/dev/null 2>&1; then
     fi
 fi
 
-bash scripts/setup.sh
+bash scripts/setup.sh --test
 
 started=$SECONDS
 log=$(mktemp)

@@ -41,6 +41,7 @@ from .preset import (
     list_presets,
     load_preset,
 )
+from .report import EXIT_FAILED, EXIT_OK, format_value
 
 if TYPE_CHECKING:
     from .sim2d import Perturbation
@@ -56,9 +57,6 @@ __all__ = [
     "replay",
     "run_check",
 ]
-
-EXIT_OK = 0
-EXIT_FAILED = 1
 
 #: Largest distance the ego's initial position is moved by a perturbation [m].
 PERTURB_POSITION_M = 1e-3
@@ -111,7 +109,7 @@ class Outcome:
 
     def __str__(self) -> str:
         mark = "" if self.passed else " ✗"
-        return f"{self.metric} {_format_value(self.value)} ({self.expectation}){mark}"
+        return f"{self.metric} {format_value(self.value, digits=4)} ({self.expectation}){mark}"
 
 
 @dataclass(frozen=True)
@@ -410,16 +408,6 @@ def _checked_folders(folders: PresetFolders, names: Sequence[str]) -> str:
     return "checked every preset: " + "; ".join(parts)
 
 
-def _format_value(value: Any) -> str:
-    if value is None:
-        return "n/a"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return f"{value:.4g}" if math.isfinite(value) else str(value)
-    return str(value)
-
-
 def _status(passed: bool, error: str | None) -> str:
     return "PASS" if passed else ("ERROR" if error else "FAIL")
 
@@ -464,9 +452,9 @@ def _spread(values: Sequence[Any]) -> tuple[str, str, str]:
         return "min n/a", "median n/a", "max n/a"
     low, median, high = numbers[0], statistics.median(numbers), numbers[-1]
     return (
-        f"min {_format_value(low)}",
-        f"median {_format_value(median)}",
-        f"max {_format_value(high)}",
+        f"min {format_value(low, digits=4)}",
+        f"median {format_value(median, digits=4)}",
+        f"max {format_value(high, digits=4)}",
     )
 
 

@@ -15,12 +15,10 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, NoReturn
 
+from .report import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, format_value
+
 if TYPE_CHECKING:
     from .preset import PresetFolders
-
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
 
 
 class UsageError(Exception):
@@ -314,12 +312,6 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def _format_value(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}" if math.isfinite(value) else str(value)
-    return str(value)
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     """`isp-studio run`: one headless run, metrics as a table or one JSON object."""
     from .preset import load_preset
@@ -342,7 +334,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         width = max(map(len, METRIC_KEYS))
         for key in METRIC_KEYS:
-            print(f"{key:<{width}}  {_format_value(metrics[key])}")
+            print(f"{key:<{width}}  {format_value(metrics[key], digits=4)}")
     return EXIT_OK
 
 
@@ -431,13 +423,13 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_diff(args: argparse.Namespace) -> int:
     """`isp-studio diff A B`: the changed keys, old → new."""
-    from .preset import diff_params, format_value, load_preset
+    from .preset import diff_params, format_change, load_preset
 
     folders = _presets(args)
     a, b = load_preset(args.a, folders), load_preset(args.b, folders)
     changes = diff_params(a.params, b.params)
     for change in changes:
-        print(f"{change.path}: {format_value(change.old)} → {format_value(change.new)}")
+        print(format_change(change))
     if not changes:
         print(f"{a.name} and {b.name} have the same parameters")
     return EXIT_OK

@@ -14,6 +14,7 @@ from isp_studio import cli, sim2d
 from isp_studio.isp.params import Params
 from isp_studio.panels.sim_panel import AGENT_DEFAULTS
 from isp_studio.preset import Preset, load_preset, save_preset
+from isp_studio.report import format_value
 
 
 def subcommands() -> dict[str, argparse.ArgumentParser]:
@@ -134,3 +135,24 @@ def test_presets_dir_is_where_names_are_looked_up_first_and_saves_go(
     assert cli.main(argv) == 0
     assert capsys.readouterr().out.startswith(f"wrote {mine / 'ros.yaml'}\n")
     assert sorted(p.name for p in mine.iterdir()) == ["default.yaml", "ros.yaml"]
+
+
+@pytest.mark.parametrize(
+    ("value", "digits", "text"),
+    [
+        (0.1 + 0.2, None, "0.30000000000000004"),  # exact: never two values alike
+        (0.1 + 0.2, 4, "0.3"),
+        (40.0, None, "40"),
+        (1234567.0, 4, "1.235e+06"),
+        (float("inf"), 4, "inf"),
+        (float("-inf"), None, "-inf"),
+        (float("nan"), 4, "nan"),
+        (True, None, "true"),
+        (False, 4, "false"),
+        (None, 4, "n/a"),
+        (7, 4, "7"),
+        ("min", None, "min"),
+    ],
+)
+def test_one_value_formatter(value: object, digits: int | None, text: str) -> None:
+    assert format_value(value, digits=digits) == text

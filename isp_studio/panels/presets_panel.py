@@ -31,7 +31,7 @@ from ..preset import (
     diff_params,
     dump_preset,
     folders_of,
-    format_value,
+    format_change,
     list_presets,
     load_preset,
     preset_from_text,
@@ -49,10 +49,7 @@ _NO_PRESETS = "(no presets)"
 
 def diff_lines(baseline: Params, current: Params) -> list[str]:
     """`key: old → new` for every parameter that differs, in declaration order."""
-    return [
-        f"{c.path}: {format_value(c.old)} → {format_value(c.new)}"
-        for c in diff_params(baseline, current)
-    ]
+    return [format_change(change) for change in diff_params(baseline, current)]
 
 
 def _too_big(filename: str, size_bytes: int) -> str:

@@ -40,7 +40,7 @@ and the dumper), `store` (folders, lookup, loading, atomic saves), `diff`, `ros`
 reference ROS parameter files).
 """
 
-from .diff import Change, diff_params, format_value
+from .diff import Change, diff_params, format_change
 from .model import (
     EXPECTABLE_METRICS,
     MAX_PRESET_BYTES,
@@ -89,7 +89,7 @@ __all__ = [
     "display_path",
     "dump_preset",
     "folders_of",
-    "format_value",
+    "format_change",
     "import_ros",
     "import_ros_files",
     "list_presets",

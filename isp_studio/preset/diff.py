@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -10,6 +9,7 @@ from ..isp.params import (
     Params,
     iter_leaves,
 )
+from ..report import format_value
 
 
 @dataclass(frozen=True)
@@ -21,15 +21,6 @@ class Change:
     new: Any
 
 
-def format_value(value: object) -> str:
-    """A parameter value as a diff shows it: floats exactly (the shortest text that reads back
-    as the same float, `.0` dropped), so two different values never print alike."""
-    if isinstance(value, float) and math.isfinite(value):
-        text = repr(value)
-        return text[:-2] if text.endswith(".0") else text
-    return str(value)
-
-
 def diff_params(a: Params, b: Params) -> list[Change]:
     """The leaves whose values differ between `a` and `b`, in declaration order."""
     return [
@@ -37,3 +28,8 @@ def diff_params(a: Params, b: Params) -> list[Change]:
         for (path, old), (_, new) in zip(iter_leaves(a), iter_leaves(b), strict=True)
         if old != new or type(old) is not type(new)
     ]
+
+
+def format_change(change: Change) -> str:
+    """`path: old → new`, both values written exactly (`report.format_value`)."""
+    return f"{change.path}: {format_value(change.old)} → {format_value(change.new)}"

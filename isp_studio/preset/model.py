@@ -14,6 +14,7 @@ from typing import Any, Literal
 from ..isp.params import (
     Params,
 )
+from ..report import format_value
 
 #: The schema version this module reads and writes.
 SCHEMA_VERSION = 1
@@ -130,18 +131,13 @@ class Expectation:
         """The value as written in a preset file (equality as a bare value)."""
         if self.op == "==" and math.isfinite(float(self.bound)):
             return self.bound
-        return f"{self.op}{_number_text(float(self.bound))}"
+        return f"{self.op}{format_value(float(self.bound))}"
 
     def __str__(self) -> str:
         value = self.to_yaml()
         if isinstance(value, bool):
             return "true" if value else "false"
         return str(value)
-
-
-def _number_text(number: float) -> str:
-    text = repr(number)
-    return text[:-2] if text.endswith(".0") else text
 
 
 @dataclass(frozen=True)

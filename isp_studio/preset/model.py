@@ -22,7 +22,7 @@ SCHEMA_VERSION = 1
 #: Preset names (and so file stems in presets/): no slash, dot, space or NUL can get through.
 NAME_PATTERN = r"[A-Za-z0-9_-]{1,64}"
 
-_NAME_RE = re.compile(NAME_PATTERN)
+NAME_RE = re.compile(NAME_PATTERN)
 
 #: A preset is a few kB; anything much larger is not a preset (and is not parsed).
 MAX_PRESET_BYTES = 256 * 1024
@@ -58,9 +58,9 @@ class PresetError(ValueError):
     """
 
     def __init__(self, source: str, rule: str, key: str | None = None) -> None:
-        self.source = _one_line(source)
-        self.key = None if key is None else _one_line(key)
-        self.rule = _one_line(rule)
+        self.source = one_line(source)
+        self.key = None if key is None else one_line(key)
+        self.rule = one_line(rule)
         where = f"{self.source}: {self.key}: " if self.key else f"{self.source}: "
         super().__init__(where + self.rule)
 
@@ -69,7 +69,7 @@ class PresetError(ValueError):
 _OTHER_LINE_BREAKS_IN_MESSAGES = re.compile("[\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029]")
 
 
-def _one_line(text: str) -> str:
+def one_line(text: str) -> str:
     """`text` as one line UTF-8 can encode: line breaks escaped (`\\n`, `\\u2028`), and so are
     surrogates (`\\udcff`: a file name's undecodable byte, a key's lone `\\ud800` escape)."""
     text = text.replace("\r", "\\r").replace("\n", "\\n")
@@ -83,7 +83,7 @@ def _one_line(text: str) -> str:
 # Regression entries
 
 
-_COMPARISON_RE = re.compile(
+COMPARISON_RE = re.compile(
     r"\s*(>=|<=|==|>|<)\s*([-+]?(?:inf|(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?))\s*"
 )
 
@@ -187,12 +187,12 @@ class Preset:
 
 def check_name(name: Any, source: str = "preset name") -> str:
     """Return `name` if it fullmatches `NAME_PATTERN`; raise PresetError otherwise."""
-    if not isinstance(name, str) or not _NAME_RE.fullmatch(name):
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise PresetError(
             source, f"must match {NAME_PATTERN} (letters, digits, _ and -), got {name!r}", "name"
         )
     return name
 
 
-def _default_name(stem: str) -> str:
-    return stem if _NAME_RE.fullmatch(stem) else "untitled"
+def default_name(stem: str) -> str:
+    return stem if NAME_RE.fullmatch(stem) else "untitled"

@@ -8,10 +8,10 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from .model import SCHEMA_VERSION, Preset, PresetError, _one_line, check_name
-from .schema import _describe, _params, _preset_from_data, _valid_text
+from .model import SCHEMA_VERSION, Preset, PresetError, check_name, one_line
+from .schema import describe_value, params_from_sections, preset_from_data, valid_text
 from .store import display_path
-from .yamlio import _parse_yaml, _read_file
+from .yamlio import parse_yaml, read_preset_file
 
 _SHAPE_KEYS = ("translation", "range_min", "range_max", "alpha", "beta")
 
@@ -93,7 +93,9 @@ def import_ros(
     check_name(name, "import-ros")
     for data, source in ((field_params, field_source), (controller_params, controller_source)):
         if not isinstance(data, Mapping):
-            raise PresetError(source, f"expected a mapping at the top level, got {_describe(data)}")
+            raise PresetError(
+                source, f"expected a mapping at the top level, got {describe_value(data)}"
+            )
     if not any(key in field_params for key in ROS_FIELD_SECTIONS):
         raise PresetError(
             field_source,
@@ -106,8 +108,8 @@ def import_ros(
             controller_source, f"not a controller parameter file (no {ROS_CONTROLLER_ROOT} mapping)"
         )
     # Their keys end up in the list of keys not imported, which is printed.
-    field_params = _valid_text(field_params, field_source)
-    controller_params = _valid_text(controller_params, controller_source)
+    field_params = valid_text(field_params, field_source)
+    controller_params = valid_text(controller_params, controller_source)
 
     mapped: dict[str, tuple[str, Any]] = {}  # parameter path → (ROS key, value)
     unmapped: list[str] = []
@@ -117,7 +119,7 @@ def import_ros(
             unmapped.extend(ros_key for ros_key, _ in _flatten({key: value}))
             continue
         if not isinstance(value, Mapping):
-            raise PresetError(field_source, f"expected a mapping, got {_describe(value)}", key)
+            raise PresetError(field_source, f"expected a mapping, got {describe_value(value)}", key)
         for sub, sub_value in _flatten(value):
             if sub in _SHAPE_KEYS:
                 mapped[f"{section}.{sub}"] = (f"{key}.{sub}", sub_value)
@@ -141,14 +143,14 @@ def import_ros(
     for path, (ros_key, value) in mapped.items():
         try:
             alone = {"schema_version": SCHEMA_VERSION, **_nest({path: value})}
-            _preset_from_data(alone, source, name)
+            preset_from_data(alone, source, name)
         except PresetError as err:
             unmapped.append(f"{ros_key} ({err.key}: {err.rule})")
             continue
         accepted[path] = value
     while True:
         try:
-            params = _params(_nest(accepted), source)
+            params = params_from_sections(_nest(accepted), source)
             break
         except PresetError as err:
             # A broken cross-field rule (range_min > range_max): drop the imported value named
@@ -165,7 +167,7 @@ def import_ros(
             unmapped.append(f"{mapped[culprits[0]][0]} ({err.key}: {err.rule})")
             del accepted[culprits[0]]
     text = description or "Imported from the reference implementation's ROS parameter files."
-    return Preset(name=name, description=text, params=params, source=_one_line(source)), unmapped
+    return Preset(name=name, description=text, params=params, source=one_line(source)), unmapped
 
 
 def import_ros_files(
@@ -184,9 +186,9 @@ def import_ros_files(
         display_path(Path(field_path)),
         display_path(Path(controller_path)),
     )
-    field_raw = _parse_yaml(_read_file(Path(field_path), field_source), field_source)
-    controller_raw = _parse_yaml(
-        _read_file(Path(controller_path), controller_source), controller_source
+    field_raw = parse_yaml(read_preset_file(Path(field_path), field_source), field_source)
+    controller_raw = parse_yaml(
+        read_preset_file(Path(controller_path), controller_source), controller_source
     )
     return import_ros(
         field_raw,
@@ -194,8 +196,8 @@ def import_ros_files(
         name=name,
         # The names as messages show them: a file name need not be valid text (its
         # undecodable bytes are surrogates), and the description is saved and shown.
-        description=f"Imported from the reference ROS parameter files {_one_line(field_source)} "
-        f"and {_one_line(controller_source)}.",
+        description=f"Imported from the reference ROS parameter files {one_line(field_source)} "
+        f"and {one_line(controller_source)}.",
         field_source=field_source,
         controller_source=controller_source,
     )

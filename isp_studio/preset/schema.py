@@ -22,7 +22,7 @@ from ..isp.params import (
     from_nested,
 )
 from .model import (
-    _COMPARISON_RE,
+    COMPARISON_RE,
     EXPECTABLE_METRICS,
     NAME_PATTERN,
     SCHEMA_VERSION,
@@ -30,7 +30,7 @@ from .model import (
     Preset,
     PresetError,
     RegressionEntry,
-    _one_line,
+    one_line,
 )
 
 
@@ -120,7 +120,7 @@ _NOUNS = {
 }
 
 
-def _describe(value: Any) -> str:
+def describe_value(value: Any) -> str:
     """How a raw YAML value is shown after 'got'."""
     if value is None:
         return "null"
@@ -216,7 +216,7 @@ def _translate(err: msgspec.ValidationError, raw: Any, struct: Any) -> tuple[str
     parts = _split_path(at_match.group(1)) if at_match else []
     rule = message[: at_match.start()] if at_match else message
     found, value = _lookup(raw, parts)
-    got = f", got {_describe(value)}" if found else ""
+    got = f", got {describe_value(value)}" if found else ""
 
     if m := re.fullmatch(r"Object contains unknown field `(.*)`", rule):
         unknown = m.group(1)
@@ -266,7 +266,7 @@ def _join_pair(match: re.Match[str]) -> str:
     return chr(0x10000 + (ord(high) - 0xD800) * 0x400 + ord(low) - 0xDC00)
 
 
-def _valid_text(data: Any, source: str, parts: tuple[str | int, ...] = ()) -> Any:
+def valid_text(data: Any, source: str, parts: tuple[str | int, ...] = ()) -> Any:
     """`data` with every string in it, keys included, made text that UTF-8 can encode.
 
     YAML's `\\u` escapes can write surrogates (U+D800 to U+DFFF), which are no characters:
@@ -290,13 +290,13 @@ def _valid_text(data: Any, source: str, parts: tuple[str | int, ...] = ()) -> An
         valid: dict[Any, Any] = {}
         for key, value in data.items():
             if isinstance(key, str):
-                key = _valid_text(key, source, (*parts, key))
+                key = valid_text(key, source, (*parts, key))
                 if key in valid:  # `"\\ud83d\\ude00"` next to the character itself
                     raise PresetError(source, f"duplicate key {key!r}", _join_path((*parts, key)))
-            valid[key] = _valid_text(value, source, (*parts, str(key)))
+            valid[key] = valid_text(value, source, (*parts, str(key)))
         return valid
     if isinstance(data, list):
-        return [_valid_text(value, source, (*parts, index)) for index, value in enumerate(data)]
+        return [valid_text(value, source, (*parts, index)) for index, value in enumerate(data)]
     return data
 
 
@@ -319,17 +319,17 @@ def _expectation(metric: str, value: Any, source: str, key: str) -> Expectation:
     kind = EXPECTABLE_METRICS[metric]
     if kind is bool:
         if not isinstance(value, bool):
-            raise PresetError(source, f"expected true or false, got {_describe(value)}", key)
+            raise PresetError(source, f"expected true or false, got {describe_value(value)}", key)
         return Expectation("==", value)
     if isinstance(value, bool):
         raise PresetError(
             source,
-            f"expected a number or a comparison such as '>=1.0', got {_describe(value)}",
+            f"expected a number or a comparison such as '>=1.0', got {describe_value(value)}",
             key,
         )
     if isinstance(value, int | float):
         return Expectation("==", value)
-    match = _COMPARISON_RE.fullmatch(value)
+    match = COMPARISON_RE.fullmatch(value)
     if not match:
         raise PresetError(
             source, f"expected a number or a comparison such as '>=1.0', got {value!r}", key
@@ -373,19 +373,19 @@ def _regression(entries: list[Any], source: str) -> tuple[RegressionEntry, ...]:
     return tuple(result)
 
 
-def _params(sections: Mapping[str, Any], source: str) -> Params:
+def params_from_sections(sections: Mapping[str, Any], source: str) -> Params:
     try:
         return from_nested(dict(sections))
     except ParamError as err:
         raise PresetError(source, err.message, err.path) from None
 
 
-def _preset_from_data(raw: Any, source: str, default_name: str) -> Preset:
+def preset_from_data(raw: Any, source: str, default_name: str) -> Preset:
     if raw is None:
         raise PresetError(source, "file is empty (a preset needs at least 'schema_version: 1')")
     if not isinstance(raw, dict):
-        raise PresetError(source, f"expected a mapping at the top level, got {_describe(raw)}")
-    raw = _valid_text(raw, source)
+        raise PresetError(source, f"expected a mapping at the top level, got {describe_value(raw)}")
+    raw = valid_text(raw, source)
     if "schema_version" not in raw:
         raise PresetError(
             source,
@@ -400,7 +400,7 @@ def _preset_from_data(raw: Any, source: str, default_name: str) -> Preset:
     return Preset(
         name=decoded.name if decoded.name is not None else default_name,
         description=decoded.description,
-        params=_params(sections, source),
+        params=params_from_sections(sections, source),
         regression=_regression(decoded.regression, source),
-        source=_one_line(source),  # for messages: printable (a file name may not be UTF-8)
+        source=one_line(source),  # for messages: printable (a file name may not be UTF-8)
     )

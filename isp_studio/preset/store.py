@@ -10,9 +10,9 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from .model import _NAME_RE, NAME_PATTERN, Preset, PresetError, _default_name, check_name
-from .schema import _preset_from_data
-from .yamlio import _parse_yaml, _read_file, dump_preset
+from .model import NAME_PATTERN, NAME_RE, Preset, PresetError, check_name, default_name
+from .schema import preset_from_data
+from .yamlio import dump_preset, parse_yaml, read_preset_file
 
 #: The presets shipped with the package (package data; read only: nothing is saved there).
 SHIPPED_PRESETS_DIR = Path(str(importlib.resources.files("isp_studio") / "shipped_presets"))
@@ -120,7 +120,7 @@ def _names_in(folder: Path) -> list[str]:
     except OSError:
         return []
     return [
-        p.stem for p in paths if p.suffix == ".yaml" and _NAME_RE.fullmatch(p.stem) and p.is_file()
+        p.stem for p in paths if p.suffix == ".yaml" and NAME_RE.fullmatch(p.stem) and p.is_file()
     ]
 
 
@@ -146,7 +146,7 @@ def resolve_preset(ref: str, where: Where = None) -> Path:
     if "\x00" in ref:
         raise PresetError(repr(ref), "a preset reference cannot contain NUL")
     folders = folders_of(where)
-    if _NAME_RE.fullmatch(ref):
+    if NAME_RE.fullmatch(ref):
         for folder in folders.search:
             path = folder / f"{ref}.yaml"
             if path.is_file():
@@ -175,8 +175,8 @@ def load_preset(ref: str, where: Where = None) -> Preset:
     """
     path = resolve_preset(ref, where)
     source = display_path(path)
-    data = _read_file(path, source)
-    return _preset_from_data(_parse_yaml(data, source), source, _default_name(path.stem))
+    data = read_preset_file(path, source)
+    return preset_from_data(parse_yaml(data, source), source, default_name(path.stem))
 
 
 def preset_from_text(text: str | bytes, source: str = _UPLOAD) -> Preset:
@@ -188,8 +188,8 @@ def preset_from_text(text: str | bytes, source: str = _UPLOAD) -> Preset:
     Raises:
         PresetError: one line naming `source`, the key path and the rule.
     """
-    raw = _parse_yaml(text, source)
-    return _preset_from_data(raw, source, _default_name(Path(source).stem))
+    raw = parse_yaml(text, source)
+    return preset_from_data(raw, source, default_name(Path(source).stem))
 
 
 def save_preset(preset: Preset, where: Where = None, *, overwrite: bool = False) -> Path:

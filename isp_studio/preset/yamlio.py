@@ -59,7 +59,7 @@ _YAML12_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)$")
 _StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT, list("-+0123456789"))
 
 
-def _parse_yaml(data: str | bytes, source: str) -> Any:
+def parse_yaml(data: str | bytes, source: str) -> Any:
     """Bytes or text → the YAML document as plain Python values; PresetError on any problem."""
     if isinstance(data, str):
         data = data.encode("utf-8", errors="surrogatepass")
@@ -122,7 +122,7 @@ def _line(mark: Any) -> str:
     return f"line {mark.line + 1}: " if mark is not None else ""
 
 
-def _read_file(path: Path, source: str) -> bytes:
+def read_preset_file(path: Path, source: str) -> bytes:
     try:
         with open(path, "rb") as file:
             data = file.read(MAX_PRESET_BYTES + 1)

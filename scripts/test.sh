@@ -57,7 +57,11 @@ echo
 echo "scripts/test.sh: shipped regressions again, numpy without $NPY_DISABLE_CPU_FEATURES," \
     "OpenCV without ${OPENCV_CPU_DISABLE:-AVX-512 (this CPU has none)}, 5 perturbed replays each"
 regressions=0
-.venv/bin/isp-studio check --perturb 5 | tee "$regressions_log" || regressions=$?
+# The shipped presets only: an empty user presets folder, whatever this machine's user saved.
+no_user_presets=$(mktemp -d)
+ISP_STUDIO_PRESETS_DIR="$no_user_presets" .venv/bin/isp-studio check --perturb 5 |
+    tee "$regressions_log" || regressions=$?
+rmdir "$no_user_presets"
 
 # One last line for both passes: "N passed, M failed in T s (...)"; errors count as failed.
 count() {  # count WORD FILE: the number before WORD in the file's last summary line

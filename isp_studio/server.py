@@ -62,9 +62,6 @@ from .runtime import Session, Tick
 
 logger = logging.getLogger(__name__)
 
-# Before any studio creates its ViserServer (see viser_fixes).
-viser_fixes.install()
-
 #: The display draws at most this often. 30 Hz matches the sim's DT_S and the ~30 JPEG frames a
 #: second Chromium was measured to take at 640×480 (docs/architecture.md).
 DISPLAY_MAX_HZ = 30.0
@@ -461,6 +458,10 @@ class Studio:
         speed: float = 1.0,
     ) -> None:
         self.server = server
+        # First, before a client can connect: fix 1 applies to the clients that connect later.
+        self.fixes = viser_fixes.apply(
+            server, max_upload_bytes=MAX_PRESET_BYTES, on_refused=self._on_upload_refused
+        )
         self.params = ParamsSlot(preset.params)
         self.commands = CommandQueue()
         self._published: LatestSlot[Published] = LatestSlot()
@@ -519,7 +520,6 @@ class Studio:
         server.on_client_connect(self.world_panel.on_connect)
         # After every control exists: it watches all of them.
         self.echoes = viser_fixes.EchoReconciler(server)
-        viser_fixes.limit_uploads(server, MAX_PRESET_BYTES, self._on_upload_refused)
 
         self.display = DisplayLoop(
             server,

@@ -1,4 +1,4 @@
-"""Three fixes for viser 1.1 that the studio's load test found, kept in one place.
+"""Four fixes for viser 1.1 that the studio's load test found, kept in one place.
 
 1. **Waking the sender from other threads.** `AsyncMessageBuffer.push` calls
    `asyncio.Event.set()` on its `message_event` directly from whichever thread queued the
@@ -6,7 +6,7 @@
    `call_soon_threadsafe`. `asyncio.Event` is not thread-safe: the direct call walks the
    event's waiters while the event loop adds or removes one, and under load it raised
    `RuntimeError: deque mutated during iteration` in the display thread, which then dropped
-   the rest of that frame's updates. `install()` gives every buffer an event whose `set()`
+   the rest of that frame's updates. `apply()` gives the server's buffers an event whose `set()`
    from a foreign thread is handed to the loop instead (the direct call only served
    synchronous readers, and viser has none).
 
@@ -27,13 +27,18 @@
 
 4. **Unbounded uploads.** viser buffers every part of an upload in memory and hands the studio
    the assembled file; it has no size limit, so a client could make the server hold any amount
-   before the studio's own size check runs. `limit_uploads()` refuses a transfer whose declared
+   before the studio's own size check runs. `apply()` refuses a transfer whose declared
    size is over the limit when it starts, and drops one the moment its parts add up to more
    (a client may lie about the size), keeping nothing of it.
 
-All four touch viser internals (`viser.infra`, the server's websocket interface), which is why
-pyproject.toml bounds viser below 1.2; `tests/test_reliability.py` checks that they still
-apply.
+Each fix applies to one server (`apply(server, ...)` for 1 and 4, `EchoReconciler(server)`
+for 2 and 3): viser's classes are never patched, so a `ViserServer` the studio did not make is
+plain viser. Each fix first checks that the viser internals it relies on are there; if one is
+missing (a viser release changed them), the fix is skipped with a `ViserFixSkipped` warning
+naming what is missing, and the studio runs without it. pyproject.toml bounds viser below 1.2
+for the same reason. Each fix is written up as the upstream bug report it would be, with its
+reproduction, in docs/viser-fixes.md; tests/test_viser_fixes.py reproduces each bug on plain
+viser and shows the fix.
 """
 
 from __future__ import annotations
@@ -42,12 +47,14 @@ import asyncio
 import math
 import threading
 import time
+import typing
+import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import viser
-from viser import _gui_api, _messages
-from viser.infra import _async_message_buffer
+from viser import _messages
 
 
 class LoopSafeEvent(asyncio.Event):
@@ -71,70 +78,167 @@ class LoopSafeEvent(asyncio.Event):
             pass
 
 
-_original_init = _async_message_buffer.AsyncMessageBuffer.__init__
+class ViserFixSkipped(UserWarning):
+    """A fix could not be applied: the viser internals it relies on are not there."""
 
 
-def _init_with_safe_event(self: Any, *args: Any, **kwargs: Any) -> None:
-    _original_init(self, *args, **kwargs)
-    self.message_event = LoopSafeEvent(self.event_loop)
-
-
-def install() -> None:
-    """Apply fixes 1 and 4 to every viser server created from now on (idempotent).
-
-    Every `AsyncMessageBuffer` gets a `LoopSafeEvent`; the upload handlers check the limit set
-    by `limit_uploads`. Called when `isp_studio.server` is imported, i.e. before any studio's
-    `ViserServer` exists (viser binds its handlers when the server is built).
-    """
-    _async_message_buffer.AsyncMessageBuffer.__init__ = _init_with_safe_event  # type: ignore[method-assign]
-    _gui_api.GuiApi._handle_file_transfer_start = _limited_start  # type: ignore[method-assign]
-    _gui_api.GuiApi._handle_file_transfer_part = _limited_part  # type: ignore[method-assign]
+def _skip(fix: str, missing: str) -> bool:
+    warnings.warn(
+        f"viser_fixes: {fix} not applied: viser {viser.__version__} has no {missing} "
+        "(docs/viser-fixes.md)",
+        ViserFixSkipped,
+        stacklevel=3,
+    )
+    return False
 
 
 #: Called with (client id, file name, bytes declared or received) for a refused upload.
 UploadRefused = Callable[[int, str, int], None]
 
-_original_start = _gui_api.GuiApi._handle_file_transfer_start
-_original_part = _gui_api.GuiApi._handle_file_transfer_part
+
+@dataclass(frozen=True)
+class Applied:
+    """Which of fixes 1 and 4 `apply` could apply to a server."""
+
+    loop_safe_events: bool
+    upload_limit: bool
 
 
-def limit_uploads(server: viser.ViserServer, max_bytes: int, on_refused: UploadRefused) -> None:
-    """Refuse any upload to `server` over `max_bytes`, calling `on_refused` (see fix 4)."""
-    server.gui._isp_upload_limit = (max_bytes, on_refused)  # type: ignore[attr-defined]
+def apply(
+    server: viser.ViserServer, *, max_upload_bytes: int, on_refused: UploadRefused
+) -> Applied:
+    """Apply fixes 1 and 4 to `server` (right after creating it, before clients connect).
+
+    Fix 1 gives the server's broadcast buffer, and the buffer of every client that connects from
+    now on, a `LoopSafeEvent`. Fix 4 replaces this server's two upload handlers with ones that
+    refuse an upload over `max_upload_bytes`, calling `on_refused`.
+    """
+    return Applied(
+        loop_safe_events=_use_loop_safe_events(server),
+        upload_limit=_limit_uploads(server, max_upload_bytes, on_refused),
+    )
 
 
-def _limited_start(self: Any, client_id: int, message: Any) -> None:
-    limit = getattr(self, "_isp_upload_limit", None)
-    # More parts than bytes only comes from a hostile client (empty parts would each cost a
-    # buffer entry without counting towards the size).
-    if limit is not None and (
-        message.size_bytes > limit[0] or message.part_count > max(message.size_bytes, 1)
+def _swap_event(buffer: Any) -> None:
+    """Give `buffer` a `LoopSafeEvent` (on its loop, before anything waits on the event)."""
+    old = buffer.message_event
+    new = LoopSafeEvent(buffer.event_loop)
+    if old.is_set():
+        asyncio.Event.set(new)
+    buffer.message_event = new
+
+
+def _use_loop_safe_events(server: viser.ViserServer) -> bool:
+    fix = "fix 1 (loop-safe message events)"
+    websock = getattr(server, "_websock_server", None)
+    broadcast = getattr(websock, "_broadcast_buffer", None)
+    if not isinstance(getattr(broadcast, "message_event", None), asyncio.Event):
+        return _skip(fix, "_websock_server._broadcast_buffer.message_event (an asyncio.Event)")
+    if not isinstance(getattr(broadcast, "event_loop", None), asyncio.AbstractEventLoop):
+        return _skip(fix, "_websock_server._broadcast_buffer.event_loop")
+    if not callable(getattr(websock, "on_client_connect", None)):
+        return _skip(fix, "_websock_server.on_client_connect")
+    loop = broadcast.event_loop
+    # On the loop: no producer waits on the broadcast event before a client connects, and
+    # viser's window generator looks for messages before it waits, so none is missed.
+    try:
+        on_loop = asyncio.get_running_loop() is loop
+    except RuntimeError:
+        on_loop = False
+    if on_loop:
+        _swap_event(broadcast)
+    else:
+        asyncio.run_coroutine_threadsafe(_on_loop(_swap_event, broadcast), loop).result(timeout=5)
+
+    def on_connect(connection: Any) -> None:
+        # Runs on the loop after the client's buffer exists and before its producer starts.
+        buffer = getattr(getattr(connection, "_state", None), "message_buffer", None)
+        if isinstance(getattr(buffer, "message_event", None), asyncio.Event):
+            _swap_event(buffer)
+
+    websock.on_client_connect(on_connect)
+    return True
+
+
+async def _on_loop(function: Callable[[Any], None], argument: Any) -> None:
+    function(argument)
+
+
+_UPLOAD_START_FIELDS = {"filename", "part_count", "size_bytes", "transfer_uuid"}
+_UPLOAD_PART_FIELDS = {"content", "transfer_uuid"}
+
+
+def _limit_uploads(server: viser.ViserServer, max_bytes: int, on_refused: UploadRefused) -> bool:
+    fix = "fix 4 (upload size limit)"
+    gui = server.gui
+    interface = getattr(gui, "_websock_interface", None)
+    states = getattr(gui, "_current_file_upload_states", None)
+    start = getattr(gui, "_handle_file_transfer_start", None)
+    part = getattr(gui, "_handle_file_transfer_part", None)
+    for name, found in (
+        (
+            "GuiApi._websock_interface.register_handler",
+            getattr(interface, "register_handler", None),
+        ),
+        (
+            "GuiApi._websock_interface.unregister_handler",
+            getattr(interface, "unregister_handler", None),
+        ),
+        ("GuiApi._handle_file_transfer_start", start),
+        ("GuiApi._handle_file_transfer_part", part),
     ):
-        limit[1](client_id, message.filename, message.size_bytes)
-        return
-    _original_start(self, client_id, message)
+        if not callable(found):
+            return _skip(fix, name)
+    if not isinstance(states, dict):
+        return _skip(fix, "GuiApi._current_file_upload_states")
+    for message, fields in (
+        (_messages.FileTransferStartUpload, _UPLOAD_START_FIELDS),
+        (_messages.FileTransferPart, _UPLOAD_PART_FIELDS),
+    ):
+        if not fields <= set(typing.get_type_hints(message)):
+            return _skip(fix, f"{message.__name__} fields {', '.join(sorted(fields))}")
+    assert interface is not None and start is not None and part is not None
 
-
-def _limited_part(self: Any, client_id: int, message: Any) -> None:
-    limit = getattr(self, "_isp_upload_limit", None)
-    state = self._current_file_upload_states.get(message.transfer_uuid)
-    if limit is not None and state is not None:
-        received = state["transferred_bytes"] + len(message.content)
-        if received > limit[0]:
-            self._current_file_upload_states.pop(message.transfer_uuid, None)
-            limit[1](client_id, state["filename"], received)
+    def limited_start(client_id: int, message: Any) -> None:
+        # More parts than bytes only comes from a hostile client (empty parts would each cost a
+        # buffer entry without counting towards the size).
+        if message.size_bytes > max_bytes or message.part_count > max(message.size_bytes, 1):
+            on_refused(client_id, message.filename, message.size_bytes)
             return
-    _original_part(self, client_id, message)
+        start(client_id, message)
+
+    def limited_part(client_id: int, message: Any) -> None:
+        state = states.get(message.transfer_uuid)
+        if state is not None:
+            received = state.get("transferred_bytes", 0) + len(message.content)
+            if received > max_bytes:
+                states.pop(message.transfer_uuid, None)
+                on_refused(client_id, state.get("filename", "?"), received)
+                return
+        part(client_id, message)
+
+    for message, original, limited in (
+        (_messages.FileTransferStartUpload, start, limited_start),
+        (_messages.FileTransferPart, part, limited_part),
+    ):
+        limited.isp_upload_limit = max_bytes  # type: ignore[attr-defined]
+        interface.unregister_handler(message, original)
+        interface.register_handler(message, limited)
+    return True
 
 
-def installed_on(server: viser.ViserServer) -> bool:
-    """Whether fixes 1 and 4 apply to `server` (it was created after `install()`)."""
-    buffer = server._websock_server._broadcast_buffer
-    handlers = server.gui._handle_file_transfer_start, server.gui._handle_file_transfer_part
-    return isinstance(buffer.message_event, LoopSafeEvent) and [h.__func__ for h in handlers] == [
-        _limited_start,
-        _limited_part,
+def applied_on(server: viser.ViserServer) -> Applied:
+    """Which of fixes 1 and 4 are in effect on `server` (for tests and diagnostics)."""
+    buffer = getattr(getattr(server, "_websock_server", None), "_broadcast_buffer", None)
+    handlers = getattr(getattr(server.gui, "_websock_interface", None), "_incoming_handlers", {})
+    limited = [
+        any(hasattr(h, "isp_upload_limit") for h in handlers.get(message, ()))
+        for message in (_messages.FileTransferStartUpload, _messages.FileTransferPart)
     ]
+    return Applied(
+        loop_safe_events=isinstance(getattr(buffer, "message_event", None), LoopSafeEvent),
+        upload_limit=all(limited),
+    )
 
 
 def broadcast_value(handle: viser.GuiInputHandle[Any]) -> None:
@@ -174,11 +278,16 @@ class EchoReconciler:
         self._quiet_s = quiet_s
         self._sweep_s = sweep_s
         self._lock = threading.Lock()
-        self._handles: dict[str, viser.GuiInputHandle[Any]] = {
-            uuid: handle
-            for uuid, handle in list(server.gui._gui_input_handle_from_uuid.items())
-            if not handle._impl.is_button
-        }
+        self._handles: dict[str, viser.GuiInputHandle[Any]] = {}
+        handles = getattr(server.gui, "_gui_input_handle_from_uuid", None)
+        if not isinstance(handles, dict):
+            _skip("fixes 2 and 3 (echo reconciler)", "GuiApi._gui_input_handle_from_uuid")
+        elif not hasattr(getattr(server.gui, "_websock_interface", None), "queue_message"):
+            _skip("fixes 2 and 3 (echo reconciler)", "GuiApi._websock_interface.queue_message")
+        else:
+            self._handles = {
+                uuid: handle for uuid, handle in list(handles.items()) if not handle._impl.is_button
+            }
         self._last_move_s: dict[str, float] = {}  # uuid → the clients' last update
         self._due: set[str] = set()  # moved and not re-sent since
         self._next_sweep_s = time.monotonic() + sweep_s

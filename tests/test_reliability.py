@@ -744,12 +744,10 @@ def test_every_control_is_re_sent_to_every_client_while_nobody_moves_it(
     assert studio.echoes.sweeps > sweeps
 
 
-def test_viser_fixes_apply_to_this_viser() -> None:
-    viser_server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    try:
-        assert viser_fixes.installed_on(viser_server)
-    finally:
-        viser_server.stop()
+def test_viser_fixes_apply_to_this_viser(studio: Studio) -> None:
+    applied = viser_fixes.Applied(loop_safe_events=True, upload_limit=True)
+    assert studio.fixes == applied
+    assert viser_fixes.applied_on(studio.server) == applied
 
 
 def test_a_loop_safe_event_set_from_another_thread_wakes_waiters_on_the_loop_only() -> None:

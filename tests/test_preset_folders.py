@@ -44,12 +44,12 @@ def test_the_user_folder_is_the_option_then_the_env_then_local_presets_then_per_
     per_user = elsewhere / "home" / ".local" / "share" / "isp-studio" / "presets"
     assert user_presets_dir() == per_user
     (elsewhere / "work" / "presets").mkdir()
-    assert user_presets_dir() == Path("presets")
+    assert user_presets_dir() == elsewhere / "work" / "presets"
     monkeypatch.setenv(PRESETS_DIR_ENV, str(elsewhere / "from_env"))
     assert user_presets_dir() == elsewhere / "from_env"
     assert user_presets_dir(elsewhere / "option") == elsewhere / "option"
     monkeypatch.setenv(PRESETS_DIR_ENV, "")  # empty: as if unset
-    assert user_presets_dir() == Path("presets")
+    assert user_presets_dir() == elsewhere / "work" / "presets"
 
 
 def test_the_shipped_presets_are_package_data() -> None:

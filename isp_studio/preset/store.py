@@ -43,7 +43,7 @@ def user_presets_dir(presets_dir: str | os.PathLike[str] | None = None) -> Path:
         return Path(presets_dir).expanduser()
     if from_env := os.environ.get(PRESETS_DIR_ENV):
         return Path(from_env).expanduser()
-    local = Path("presets")
+    local = Path.cwd() / "presets"
     if local.is_dir():
         return local
     import platformdirs  # only here: most commands never need it

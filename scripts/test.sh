@@ -8,8 +8,9 @@
 # trajectory. The second pass runs the AVX2 kernels on any x86 CPU (on one without AVX-512 they
 # are what ran in the first pass too) and also replays every entry under 5 negligible
 # perturbations (`isp-studio check --perturb 5`), so a regression that holds on one CPU's bits
-# only fails here, not on a user's machine. The exit code is 0 only if both passes succeed.
-# Arguments go to pytest (the first pass).
+# only fails here, not on a user's machine. The exit code is 0 only if every pass succeeds.
+# Arguments go to pytest (the first pass). tests/test_user_path.py runs beside it, in the
+# background, and is folded into the last line.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -28,11 +29,31 @@ bash scripts/setup.sh --test
 started=$SECONDS
 log=$(mktemp)
 regressions_log=$(mktemp)
-trap 'rm -f "$log" "$regressions_log"' EXIT
+user_path_log=$(mktemp)
+user_path_tmp=$(mktemp -d)
 color=()
 [ -t 1 ] && color=(--color=yes)
+
+# The user's path (tests/test_user_path.py: build the wheel, install it into a fresh venv, use
+# it from outside the checkout) takes about a minute, most of it `check default` in its worker
+# processes: it runs beside the main pass, in a pytest of its own, and is reported after it.
+.venv/bin/python -m pytest -q -p no:cacheprovider --basetemp="$user_path_tmp/pytest" \
+    tests/test_user_path.py >"$user_path_log" 2>&1 &
+user_path_pid=$!
+cleanup() {
+    kill "$user_path_pid" 2>/dev/null || true
+    rm -rf "$log" "$regressions_log" "$user_path_log" "$user_path_tmp"
+}
+trap cleanup EXIT
+
 suite=0
-.venv/bin/python -m pytest "${color[@]}" "$@" | tee "$log" || suite=$?  # pipefail: pytest's
+.venv/bin/python -m pytest "${color[@]}" --ignore=tests/test_user_path.py "$@" | tee "$log" ||
+    suite=$?  # pipefail: pytest's
+user_path=0
+wait "$user_path_pid" || user_path=$?
+echo
+echo "scripts/test.sh: the user's path (tests/test_user_path.py), run beside the main pass"
+cat "$user_path_log"
 
 # numpy >= 2.4 names its x86 feature groups; naming one the CPU lacks is accepted silently.
 export NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR"
@@ -70,13 +91,19 @@ count() {  # count WORD FILE: the number before WORD in the file's last summary 
 }
 p_passed=$(count passed "$log")
 p_failed=$(( $(count failed "$log") + $(count errors? "$log") ))
+u_passed=$(count passed "$user_path_log")
+u_failed=$(( $(count failed "$user_path_log") + $(count errors? "$user_path_log") ))
 r_passed=$(count passed "$regressions_log")
 r_failed=$(count failed "$regressions_log")
 if [ "$suite" -ne 0 ] && [ "$p_failed" -eq 0 ]; then p_failed=1; fi  # e.g. interrupted
+if [ "$user_path" -ne 0 ] && [ "$u_failed" -eq 0 ]; then u_failed=1; fi
 if [ "$regressions" -ne 0 ] && [ "$r_failed" -eq 0 ]; then r_failed=1; fi
-echo "$((p_passed + r_passed)) passed, $((p_failed + r_failed)) failed in $((SECONDS - started)) s" \
-    "(pytest: $p_passed passed, $p_failed failed; shipped regressions without AVX-512," \
-    "5 perturbations: $r_passed passed, $r_failed failed)"
-if [ "$suite" -ne 0 ] || [ "$regressions" -ne 0 ]; then
+passed=$((p_passed + u_passed + r_passed))
+failed=$((p_failed + u_failed + r_failed))
+echo "$passed passed, $failed failed in $((SECONDS - started)) s" \
+    "(pytest: $p_passed passed, $p_failed failed; the user's path: $u_passed passed," \
+    "$u_failed failed; shipped regressions without AVX-512, 5 perturbations: $r_passed passed," \
+    "$r_failed failed)"
+if [ "$suite" -ne 0 ] || [ "$user_path" -ne 0 ] || [ "$regressions" -ne 0 ]; then
     exit 1
 fi

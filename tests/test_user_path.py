@@ -15,7 +15,9 @@ From a temporary folder outside the repository, with HOME in a temporary folder 
 accounted for: nothing new inside the installed package, the saved preset in the per-user
 folder, nothing else anywhere.
 
-It takes about 40 s, most of it `check default` (timings are printed with `pytest -s`).
+It takes 30-70 s, most of it `check default` in its worker processes (timings are printed with
+`pytest -s`), so scripts/test.sh runs this module in a pytest of its own beside the main pass
+and folds its result into its last line.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """`isp-studio check | diff | import-ros | run` behaviour, and the replay of every shipped preset.
 
 The replay (`test_shipped_preset_regression`) is parametrised at collection time over every
-(preset file, regression entry) in presets/; it is marked `slow`.
+(preset file, regression entry) in isp_studio/shipped_presets/; it is marked `slow`.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from ..report import format_value
 #: The schema version this module reads and writes.
 SCHEMA_VERSION = 1
 
-#: Preset names (and so file stems in presets/): no slash, dot, space or NUL can get through.
+#: Preset names (and so the stems of preset files): no slash, dot, space or NUL can get through.
 NAME_PATTERN = r"[A-Za-z0-9_-]{1,64}"
 
 NAME_RE = re.compile(NAME_PATTERN)

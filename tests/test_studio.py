@@ -23,8 +23,9 @@ import pytest
 import viser
 from waiting import wait_until
 
+from isp_studio import render
 from isp_studio.isp.params import Params, declarations
-from isp_studio.panels import Play, Reset, SetSpeed, Step, Switch, control_kind, render
+from isp_studio.panels import Play, Reset, SetSpeed, Step, Switch, control_kind
 from isp_studio.panels.params_panel import CHANGED_MARK, SLIDER_MAX_STEPS
 from isp_studio.presets import Preset, load_preset, save_preset
 from isp_studio.server import Studio, quiet_websockets

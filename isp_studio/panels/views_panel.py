@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from . import render
+from .. import render
 from .commands import Published
 
 #: What `prepare` returns: assigns the prepared values to the handles (inside atomic()).

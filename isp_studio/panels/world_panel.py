@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 import viser
 
+from .. import render
 from ..isp.params import Params
-from . import render
 from .commands import Published
 
 #: The 3-D scene is redrawn at most this often by default (positions, trail).

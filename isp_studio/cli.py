@@ -84,6 +84,8 @@ def _port(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser (one subcommand per verb)."""
+    from .recording.cli import add_record_arguments, add_replay_parser
+
     parser = _Parser(prog="isp-studio", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -102,6 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--agents", type=_non_negative_int, default=None)
     run.add_argument("--duration-s", type=_positive_float, default=None)
     run.add_argument("--json", action="store_true", help="print one JSON object")
+    add_record_arguments(run)
 
     sweep = sub.add_parser(
         "sweep", help="run a preset over scenarios × seeds in parallel and print a table"
@@ -170,6 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
     diff.add_argument("a", metavar="A")
     diff.add_argument("b", metavar="B")
 
+    add_replay_parser(sub)
+
     imp = sub.add_parser("import-ros", help="convert the reference ROS parameter files")
     imp.add_argument("field_params", metavar="ISP_FIELD_PARAMS.yaml")
     imp.add_argument("controller_params", metavar="CONTROLLER_PARAMS.yaml")
@@ -212,7 +217,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
     except ValueError as err:  # e.g. --agents out of range for the scenario
         raise UsageError(str(err)) from None
-    metrics = session.run(duration_s=args.duration_s)
+    if args.record is not None:
+        from .recording.cli import run_recorded
+        from .recording.writer import RecordingError
+
+        try:
+            metrics = run_recorded(args, session, preset)
+        except RecordingError as err:
+            raise UsageError(str(err)) from None
+    else:
+        metrics = session.run(duration_s=args.duration_s)
     if args.json:
         print(json.dumps(json_safe({k: metrics[k] for k in METRIC_KEYS}), allow_nan=False))
     else:
@@ -328,6 +342,13 @@ def cmd_import_ros(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    """`isp-studio replay FILE.mcap`: re-decide recorded frames (`recording.cli`)."""
+    from .recording.cli import cmd_replay as replay
+
+    return replay(args)
+
+
 COMMANDS = {
     "serve": cmd_serve,
     "run": cmd_run,
@@ -335,6 +356,7 @@ COMMANDS = {
     "check": cmd_check,
     "diff": cmd_diff,
     "import-ros": cmd_import_ros,
+    "replay": cmd_replay,
 }
 
 

@@ -1,0 +1,153 @@
+"""The command line of recordings: `run --record FILE.mcap ...` and `replay FILE.mcap`.
+
+`isp_studio.cli` registers these through `add_record_arguments` and `add_replay_parser`; nothing
+here imports the foxglove SDK or `mcap` until a recording is written or read, so the other
+commands start as fast as before.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+
+
+def _groups(text: str) -> frozenset[Any]:
+    from .layout import parse_groups
+
+    try:
+        return parse_groups(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _hz(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def add_record_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add `--record FILE.mcap` and its options to `isp-studio run`."""
+    from .layout import DEFAULT_GROUPS, Group
+
+    parser.add_argument(
+        "--record",
+        metavar="FILE.mcap",
+        default=None,
+        help="record the run into an MCAP file (opens in Foxglove; see docs/recording.md)",
+    )
+    parser.add_argument(
+        "--record-channels",
+        type=_groups,
+        default=DEFAULT_GROUPS,
+        metavar="G,G,...",
+        help=f"optional channel groups to record, of {', '.join(g.value for g in Group)} "
+        f"(default: {','.join(sorted(g.value for g in DEFAULT_GROUPS))}; 'none': only what "
+        "replay needs, which is always recorded)",
+    )
+    parser.add_argument(
+        "--record-hz",
+        type=_hz,
+        default=10.0,
+        metavar="HZ",
+        help="rate of the views, profiles, metrics and world channels in simulated time "
+        "(default 10; labels, odometry, command and parameters go in every frame)",
+    )
+    parser.add_argument(
+        "--record-overwrite", action="store_true", help="replace an existing recording file"
+    )
+
+
+def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
+    """Register `isp-studio replay FILE.mcap [--preset P] [--json] [--partial]`."""
+    replay = sub.add_parser(
+        "replay",
+        help="re-decide the frames of a recording, open loop, and count the differences",
+    )
+    replay.add_argument("file", metavar="FILE.mcap")
+    replay.add_argument(
+        "--preset",
+        default=None,
+        help="preset name or path to re-decide with (default: the recording's own parameters)",
+    )
+    replay.add_argument("--json", action="store_true", help="print one JSON object")
+    replay.add_argument(
+        "--partial",
+        action="store_true",
+        help="read a recording that was never closed (a killed run) up to its last flush",
+    )
+    return replay
+
+
+def run_recorded(args: argparse.Namespace, session: Any, preset: Any) -> dict[str, Any]:
+    """`isp-studio run --record`: run `session` to the end, recording every tick.
+
+    Raises:
+        RecordingError: the file cannot be created (before anything ran).
+    """
+    from .writer import Recorder, RecordOptions, RunInfo
+
+    options = RecordOptions(groups=args.record_channels, display_hz=args.record_hz)
+    info = RunInfo(
+        scenario=session.scenario, seed=session.seed, agents=session.agents, preset=preset
+    )
+    limit = math.inf if args.duration_s is None else args.duration_s
+    with Recorder(args.record, info, options, overwrite=args.record_overwrite) as recorder:
+        while not session.done and session.metrics.sim_time_s < limit - 1e-9:
+            recorder.record(session, session.tick())
+    return session.metrics.to_dict()
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if value is None:
+        return "—"
+    return str(value)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """`isp-studio replay`: the disagreement of re-decided frames with the recording."""
+    from ..cli import json_safe
+    from ..presets import load_preset
+    from .reader import read_recording
+    from .replay import Replay
+    from .writer import RecordingError
+
+    try:
+        recording = read_recording(args.file, partial=args.partial)
+        preset = load_preset(args.preset) if args.preset is not None else None
+        replay = Replay(recording, None if preset is None else preset.params)
+        tally = replay.run()
+    except RecordingError as err:
+        print(f"isp-studio: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    result = {
+        "recording": str(recording.path),
+        "scenario": recording.scenario,
+        "preset": preset.name if preset is not None else f"{recording.preset_name} (recorded)",
+        "truncated": recording.truncated,
+        **tally.to_dict(),
+    }
+    if args.json:
+        print(json.dumps(json_safe(result), allow_nan=False))
+        return EXIT_OK
+    shown = {k: v for k, v in result.items() if k != "differing_frame_indices"}
+    width = max(map(len, shown))
+    for key, value in shown.items():
+        print(f"{key:<{width}}  {_format(value)}")
+    indices = tally.differing
+    if indices:
+        more = f" … ({len(indices) - 20} more)" if len(indices) > 20 else ""
+        print(f"{'first differing frames':<{width}}  {', '.join(map(str, indices[:20]))}{more}")
+    return EXIT_OK

@@ -26,18 +26,9 @@ def _groups(text: str) -> frozenset[Any]:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
-def _hz(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
-
-
 def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     """Add `--record FILE.mcap` and its options to `isp-studio run`."""
+    from ..cli import _positive_float
     from .layout import DEFAULT_GROUPS, Group
 
     parser.add_argument(
@@ -57,7 +48,7 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--record-hz",
-        type=_hz,
+        type=_positive_float,
         default=10.0,
         metavar="HZ",
         help="rate of the views, profiles, metrics and world channels in simulated time "

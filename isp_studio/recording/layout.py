@@ -14,9 +14,11 @@ version with one clear message.
 from __future__ import annotations
 
 import enum
-from typing import Any, Final
+from typing import Any, Final, TypeVar
 
 import msgspec
+
+S = TypeVar("S", bound=msgspec.Struct)
 
 #: The version of this layout, written into every recording's metadata.
 SCHEMA_VERSION: Final = 1
@@ -191,9 +193,26 @@ LABELS_ENCODING: Final = "mono16"
 DEPTH_ENCODING: Final = "32FC1"
 
 
+def message(struct: type[S], source: object, **values: Any) -> S:
+    """A message Struct whose fields are taken from `source`'s attributes of the same names,
+    except those given in `values`."""
+    names = [name for name in struct.__struct_fields__ if name not in values]
+    return struct(**{name: getattr(source, name) for name in names}, **values)
+
+
 def json_schema(struct: type[msgspec.Struct]) -> bytes:
-    """The JSON Schema of a message Struct, as the bytes a channel's schema record holds."""
-    return msgspec.json.encode(msgspec.json.schema(struct))
+    """The JSON Schema of a message Struct, as the bytes a channel's schema record holds.
+
+    msgspec puts a Struct under `$defs` behind a `$ref`; the messages here hold only numbers,
+    strings, lists and plain objects, so the definition itself is the whole schema, and a
+    reader that does not resolve references (a plot panel) sees the fields directly.
+    """
+    schema = msgspec.json.schema(struct)
+    definitions = schema.get("$defs", {})
+    if len(definitions) == 1:
+        (schema,) = definitions.values()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    return msgspec.json.encode(schema)
 
 
 def topics_for(groups: frozenset[Group]) -> tuple[Topic, ...]:

@@ -25,7 +25,7 @@ from typing import Any
 import msgspec
 import numpy as np
 import zstandard
-from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory
@@ -36,6 +36,9 @@ from ..isp.params import ParamError, Params, from_nested
 from . import layout
 from .layout import Topic
 from .writer import RecordingError
+
+#: The first bytes of every MCAP file.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 #: Refuse records larger than this [bytes]: a corrupt length field must not allocate gigabytes.
 RECORD_SIZE_LIMIT = 256 * 2**20
@@ -74,16 +77,9 @@ class RecordedFrame:
         """The pipeline's input for this frame (no depth: the pipeline does not read it)."""
         camera = self.camera
         labels = self.labels()
-        return Frame(
-            labels=labels,
-            depth_m=np.full(labels.shape, np.inf, dtype=np.float32),
-            t_s=camera.t_s,
-            dt_s=camera.dt_s,
-            desired_bearing_rad=camera.desired_bearing_rad,
-            desired_accel=camera.desired_accel,
-            speed_mps=camera.speed_mps,
-            heading_rad=camera.heading_rad,
-        )
+        # Every camera field but the index is a Frame field of the same name.
+        fields = {name: getattr(camera, name) for name in camera.__struct_fields__[1:]}
+        return Frame(labels, np.full(labels.shape, np.inf, dtype=np.float32), **fields)
 
 
 @dataclass(frozen=True)
@@ -134,22 +130,17 @@ def _records(path: Path) -> Iterator[Any]:
     except OSError as err:
         raise RecordingError(f"{path}: cannot be read: {err.strerror or err}") from None
     with stream:
-        reader = StreamReader(stream, record_size_limit=RECORD_SIZE_LIMIT)
-        try:
-            yield from reader.records
-        except InvalidMagic:
-            raise RecordingError(f"{path}: not an MCAP file") from None
+        magic = stream.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            empty = " (the file is empty)" if not magic else ""
+            raise RecordingError(f"{path}: not an MCAP file{empty}")
+        reader = StreamReader(stream, skip_magic=True, record_size_limit=RECORD_SIZE_LIMIT)
+        yield from reader.records
 
 
 def _command(message: layout.CommandMessage) -> Command:
-    return Command(
-        steer_rad=message.steer_rad,
-        accel=message.accel,
-        column=message.column,
-        desired_column=message.desired_column,
-        blocked=message.blocked,
-        braking_adequate=message.braking_adequate,
-    )
+    fields = ("steer_rad", "accel", "column", "desired_column", "blocked", "braking_adequate")
+    return Command(**{name: getattr(message, name) for name in fields})
 
 
 def _labels(path: Path, image: Any, log_time_ns: int) -> tuple[bytes, tuple[int, int]]:
@@ -235,7 +226,9 @@ def read_recording(path: str | Path, *, partial: bool = False) -> Recording:
                         params_at[t] = from_nested(message.params)
                     except (ParamError, TypeError) as err:
                         raise RecordingError(f"{path}: {topic} at {t} ns: {err}") from None
-    except EndOfFile:
+    except (EndOfFile, RecordLengthLimitExceeded):
+        # The SDK writes a chunk's length when the chunk is finished: the chunk being written
+        # when the process died still holds the placeholder length 2**64 - 1, beyond any limit.
         complete = False
     except McapError as err:
         raise RecordingError(f"{path}: not a readable MCAP file ({err})") from None

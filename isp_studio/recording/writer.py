@@ -153,6 +153,19 @@ def _pose(x_m: float, y_m: float, z_m: float, yaw_rad: float = 0.0) -> Pose:
     return Pose(position=Vector3(x=x_m, y=y_m, z=z_m), orientation=_yaw(yaw_rad))
 
 
+def _upright_cylinder(
+    x_m: float, y_m: float, radius_m: float, height_m: float, color: Color, yaw_rad: float = 0.0
+) -> CylinderPrimitive:
+    """A cylinder standing on the ground at (x, y)."""
+    return CylinderPrimitive(
+        pose=_pose(x_m, y_m, height_m / 2, yaw_rad),
+        size=Vector3(x=2 * radius_m, y=2 * radius_m, z=height_m),
+        bottom_scale=1.0,
+        top_scale=1.0,
+        color=color,
+    )
+
+
 #: Height [m] the ego and the goal are drawn with (the world is 2-D; only obstacles have one).
 EGO_DRAW_HEIGHT_M = 1.0
 GOAL_DRAW_HEIGHT_M = 0.05
@@ -216,44 +229,20 @@ def scene_update(snapshot: WorldSnapshot, palette: np.ndarray) -> SceneUpdate:
         snapshot.circle_is_agent,
         strict=True,
     ):
-        cylinders[bool(agent)].append(
-            CylinderPrimitive(
-                pose=_pose(x, y, height / 2),
-                size=Vector3(x=2 * radius, y=2 * radius, z=height),
-                bottom_scale=1.0,
-                top_scale=1.0,
-                color=colour(int(label)),
-            )
-        )
+        cylinders[bool(agent)].append(_upright_cylinder(x, y, radius, height, colour(int(label))))
     ex, ey, heading = snapshot.ego_pose
     r = snapshot.ego_radius_m
     gx, gy, gr = snapshot.goal
     entities = [
         entity(
             "ego",
-            cylinders=[
-                CylinderPrimitive(
-                    pose=_pose(ex, ey, EGO_DRAW_HEIGHT_M / 2, heading),
-                    size=Vector3(x=2 * r, y=2 * r, z=EGO_DRAW_HEIGHT_M),
-                    bottom_scale=1.0,
-                    top_scale=1.0,
-                    color=_rgba(EGO_RGB),
-                )
-            ],
+            cylinders=[_upright_cylinder(ex, ey, r, EGO_DRAW_HEIGHT_M, _rgba(EGO_RGB), heading)],
         ),
         entity("obstacles", cubes=cubes[False], cylinders=cylinders[False]),
         entity("agents", cubes=cubes[True], cylinders=cylinders[True]),
         entity(
             "goal",
-            cylinders=[
-                CylinderPrimitive(
-                    pose=_pose(gx, gy, GOAL_DRAW_HEIGHT_M / 2),
-                    size=Vector3(x=2 * gr, y=2 * gr, z=GOAL_DRAW_HEIGHT_M),
-                    bottom_scale=1.0,
-                    top_scale=1.0,
-                    color=_rgba(GOAL_RGB, 0.5),
-                )
-            ],
+            cylinders=[_upright_cylinder(gx, gy, gr, GOAL_DRAW_HEIGHT_M, _rgba(GOAL_RGB, 0.5))],
         ),
         entity(
             "trail",
@@ -453,49 +442,35 @@ class Recorder:
     def _log_json(self, topic: Topic, message: msgspec.Struct, log_time: int) -> None:
         self._channels[topic].log(msgspec.json.encode(message), log_time=log_time)
 
+    def _log_image(
+        self, topic: Topic, image: np.ndarray, dtype: type, encoding: str, log_time: int
+    ) -> None:
+        """Log a single-channel image as a foxglove.RawImage (little-endian, rows packed)."""
+        pixels = np.ascontiguousarray(image, dtype=np.dtype(dtype).newbyteorder("<"))
+        height, width = pixels.shape
+        self._channels[topic].log(
+            RawImage(
+                timestamp=_stamp(log_time / 1e9),
+                frame_id=layout.CAMERA_FRAME,
+                width=width,
+                height=height,
+                encoding=encoding,
+                step=pixels.itemsize * width,
+                data=pixels.tobytes(),
+            ),
+            log_time=log_time,
+        )
+
     def _record(self, session: Session, tick: Tick) -> None:
         frame, command, index = tick.frame, tick.command, self.frames
         log_time = _nanoseconds(frame.t_s)
         stamp = _stamp(frame.t_s)
-        labels = np.ascontiguousarray(frame.labels, dtype=np.uint16)
-        height, width = labels.shape
-        self._channels[Topic.LABELS].log(
-            RawImage(
-                timestamp=stamp,
-                frame_id=layout.CAMERA_FRAME,
-                width=width,
-                height=height,
-                encoding=layout.LABELS_ENCODING,
-                step=2 * width,
-                data=labels.tobytes(),
-            ),
-            log_time=log_time,
-        )
-        self._log_json(
-            Topic.FRAME,
-            layout.CameraFrame(
-                frame=index,
-                t_s=frame.t_s,
-                dt_s=frame.dt_s,
-                desired_bearing_rad=frame.desired_bearing_rad,
-                desired_accel=frame.desired_accel,
-                speed_mps=frame.speed_mps,
-                heading_rad=frame.heading_rad,
-            ),
-            log_time,
-        )
+        self._log_image(Topic.LABELS, frame.labels, np.uint16, layout.LABELS_ENCODING, log_time)
+        camera = layout.message(layout.CameraFrame, frame, frame=index)
+        self._log_json(Topic.FRAME, camera, log_time)
         self._log_json(
             Topic.COMMAND,
-            layout.CommandMessage(
-                frame=index,
-                t_s=frame.t_s,
-                steer_rad=command.steer_rad,
-                accel=command.accel,
-                column=command.column,
-                desired_column=command.desired_column,
-                blocked=command.blocked,
-                braking_adequate=command.braking_adequate,
-            ),
+            layout.message(layout.CommandMessage, command, frame=index, t_s=frame.t_s),
             log_time,
         )
         params = session.params
@@ -507,26 +482,15 @@ class Recorder:
             )
         self._last_params = params
         if Group.DEPTH in self._groups:
-            depth = np.ascontiguousarray(frame.depth_m, dtype=np.float32)
-            self._channels[Topic.DEPTH].log(
-                RawImage(
-                    timestamp=stamp,
-                    frame_id=layout.CAMERA_FRAME,
-                    width=width,
-                    height=height,
-                    encoding=layout.DEPTH_ENCODING,
-                    step=4 * width,
-                    data=depth.tobytes(),
-                ),
-                log_time=log_time,
-            )
+            self._log_image(Topic.DEPTH, frame.depth_m, np.float32, layout.DEPTH_ENCODING, log_time)
         if frame.t_s + 1e-9 < self._next_display_s:
             return
-        # The next display frame is one period after this one's slot, on a fixed grid of
-        # simulated time (frames do not drift when the period is not a multiple of dt).
-        self._next_display_s = max(
-            self._next_display_s + self._display_period_s, frame.t_s + 0.5 * frame.dt_s
-        )
+        # Display frames sit on a fixed grid of simulated time from the first frame on, so
+        # they do not drift when the period is not a multiple of dt; a jump in time (a gap in
+        # a camera's frames) restarts the grid.
+        self._next_display_s += self._display_period_s
+        if self._next_display_s <= frame.t_s + 1e-9:
+            self._next_display_s = frame.t_s + self._display_period_s
         self._record_display(session, index, tick, log_time, stamp)
 
     def _record_display(

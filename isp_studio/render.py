@@ -84,10 +84,25 @@ def symlog(values: np.ndarray) -> np.ndarray:
 
     The hard field spans many decades next to its range (α·d^-β grows without bound), so a
     linear colormap would show one colour; the symmetric log keeps sign and order.
+
+    Images (2-D) take OpenCV's vectorised log of 1 + |x|: numpy's log1p has no SIMD kernel
+    and cost 10-12 ms on a 640×480 field here, `cv2.log` about 1 ms. The two differ by less
+    than 1e-6 (what float32 resolves near 1, irrelevant to a colour).
     """
     x = np.asarray(values, dtype=np.float32)
     out = np.abs(x)
-    np.log1p(out, out=out)
+    if x.ndim != 2 or x.size == 0:
+        np.log1p(out, out=out)
+    else:
+        infinite = np.isinf(x)
+        # cv2.log leaves infinities undefined: take the log of the largest float there and
+        # put ±inf back afterwards.
+        np.minimum(out, np.finfo(np.float32).max, out=out)
+        out += np.float32(1.0)
+        out = np.ascontiguousarray(out)
+        cv2.log(out, out)
+        if infinite.any():
+            cv2.copyTo(np.abs(x), infinite.view(np.uint8), out)
     out *= np.float32(1.0 / math.log(10.0))
     np.copysign(out, x, out=out)
     return out
@@ -198,6 +213,21 @@ def gather(table_rgb: np.ndarray, labels: np.ndarray) -> np.ndarray:
         # A uint16 → uint8 cast wraps; it is exact here because every label is < count <= 256.
         return cv2.applyColorMap(labels.astype(np.uint8), lut)
     return np.take(table_rgb, np.minimum(labels, count - 1), axis=0)
+
+
+def gather_values(table: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """The (H, W) float32 image `table[labels]` of a per-label value table (L,), L > every label.
+
+    With at most 256 labels it is one `cv2.LUT` (about 0.3 ms at 640×480 where `np.take` of a
+    uint16 image costs 1.5-7 ms here); the uint16 → uint8 cast is exact for labels below 256.
+    """
+    values = np.asarray(table, dtype=np.float32)
+    count = values.shape[0]
+    if count <= _LUT_SIZE:
+        lut = np.zeros(_LUT_SIZE, dtype=np.float32)
+        lut[:count] = values
+        return cv2.LUT(labels.astype(np.uint8), lut)
+    return np.take(values, labels)
 
 
 def sky_and_ground(height_px: int, width_px: int, horizon_row: float) -> np.ndarray:

@@ -296,7 +296,7 @@ def view_images(tick: Tick) -> dict[Topic, np.ndarray]:
     field = (
         out.hard_field.potential
         if out.hard_field is not None
-        else np.take(out.hard_potential.astype(np.float32), labels)
+        else render.gather_values(out.hard_potential, labels)
     )
     bias = (out.decision.guidance_bias + out.decision.control_set_bias).astype(np.float32)
     combined, _ = render.scalar_image(render.symlog(field + bias[None, :]), render.POTENTIAL_LUT)

@@ -43,6 +43,13 @@ def test_headless_layers_never_import_viser():
     assert not {m for m in loaded if m.split(".")[0] == "viser"}
 
 
+def test_recording_never_imports_viser():
+    modules = "isp_studio.recording.writer, isp_studio.recording.reader, isp_studio.recording.replay"
+    loaded = _modules_after_import(modules)
+    assert "isp_studio.recording.replay" in loaded
+    assert not {m for m in loaded if m.split(".")[0] == "viser" or m.startswith("isp_studio.panels")}
+
+
 def test_the_forbidden_pattern_catches_what_it_should():
     assert FORBIDDEN_IN_ISP.search("import viser\n")
     assert FORBIDDEN_IN_ISP.search("from pymunk import Space\n")

@@ -96,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=_port, default=8080, help="port (default 8080)")
     serve.add_argument("--seed", type=_non_negative_int, default=0)
     serve.add_argument("--agents", type=_non_negative_int, default=None)
+    serve.add_argument(
+        "--replay", metavar="FILE.mcap", default=None, help="open a recording for replay"
+    )
 
     run = sub.add_parser("run", help="run one scenario headless and print its metrics")
     run.add_argument("--scenario", required=True)
@@ -247,6 +250,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
             f"unknown scenario {args.scenario!r} (one of: {', '.join(sim2d.SCENARIOS)})"
         )
     preset = load_preset(args.preset)
+    replay = None
+    if args.replay is not None:
+        from .recording.reader import read_recording
+        from .recording.writer import RecordingError
+
+        try:  # bad input is refused before the studio starts
+            replay = read_recording(args.replay).path
+        except RecordingError as err:
+            raise UsageError(str(err)) from None
     return serve(
         preset=preset,
         scenario=args.scenario,
@@ -254,6 +266,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         agents=args.agents,
         host=args.host,
         port=args.port,
+        replay=replay,
     )
 
 

@@ -29,6 +29,8 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +49,7 @@ from .panels import (
     PresetsPanel,
     ProfilesPanel,
     Published,
+    Record,
     Reset,
     SetSpeed,
     SimCommand,
@@ -58,7 +61,11 @@ from .panels import (
     WorldPanel,
 )
 from .panels.commands import SPEED_MAX, SPEED_MIN
+from .panels.recording_panel import RecordingPanel
 from .presets import MAX_PRESET_BYTES, PRESETS_DIR, Preset
+from .recording.reader import Recording
+from .recording.source import ReplaySource, opening_params
+from .recording.writer import Recorder, RecordingError, RunInfo
 from .runtime import Session, Tick
 
 logger = logging.getLogger(__name__)
@@ -90,6 +97,24 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def default_recordings_dir() -> Path:
+    """The per-user folder recordings go to (`recordings` in platformdirs' data folder)."""
+    import platformdirs
+
+    return platformdirs.user_data_path("isp-studio") / "recordings"
+
+
+def recording_path(folder: Path, scenario: str, seed: int) -> Path:
+    """A new file in `folder`: `<scenario>-seed<N>-<UTC time>.mcap` (numbered if taken)."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    path = folder / f"{scenario}-seed{seed}-{stamp}.mcap"
+    number = 2
+    while path.exists():
+        path = folder / f"{scenario}-seed{seed}-{stamp}-{number}.mcap"
+        number += 1
+    return path
+
+
 def _one_line(err: BaseException) -> str:
     text = " ".join(str(err).split())
     return f"{type(err).__name__}: {text}" if text else type(err).__name__
@@ -106,6 +131,8 @@ class SimLoop:
         preset_name: for the metrics.
         playing: start running (True) or paused.
         speed: multiple of real time, clipped into [SPEED_MIN, SPEED_MAX].
+        recordings_dir: where `Record` writes its files (created when first needed).
+        preset: the preset the studio started with, attached to recordings.
 
     Raises:
         sim2d.UnknownScenarioError, ValueError: from building the first Session.
@@ -123,14 +150,22 @@ class SimLoop:
         preset_name: str = "default",
         playing: bool = True,
         speed: float = 1.0,
+        recordings_dir: Path | None = None,
+        preset: Preset | None = None,
     ) -> None:
         self._params = params
         self._commands = commands
+        self._recordings_dir = recordings_dir
+        self._preset = preset if preset is not None else Preset(preset_name)
+        self._recorder: Recorder | None = None
+        self._recorded: str | None = None
+        self._recording_error: str | None = None
         self._out = out
         self._preset_name = preset_name
         self._playing = playing
         self._speed = float(min(max(speed, SPEED_MIN), SPEED_MAX))
         self._steps_pending = 0
+        self._recording_frames = 0
         self._error: str | None = None
         self._run_id = 0
         self._last: Tick | None = None
@@ -178,6 +213,12 @@ class SimLoop:
     # -- the thread ---------------------------------------------------------------------------
 
     def _run(self) -> None:
+        try:
+            self._loop()
+        finally:
+            self._stop_recording()
+
+    def _loop(self) -> None:
         due = time.monotonic()
         while not self._stop.is_set():
             commands = self._commands.drain()
@@ -223,10 +264,46 @@ class SimLoop:
         if isinstance(command, Switch):
             self._new_session(command.scenario, command.seed, command.agents)
             return True
+        if isinstance(command, Record):
+            if command.on:
+                self._start_recording()
+            else:
+                self._stop_recording()
+            return True
         logger.warning("unknown sim command %r", command)
         return False
 
+    def _start_recording(self) -> None:
+        """Restart the run and record it from its first frame (one file per run)."""
+        old = self._session
+        self._new_session(old.scenario, old.seed, old.agents)
+        s = self._session
+        if self._recordings_dir is None:
+            self._recording_error = "this studio has no recordings folder"
+            return
+        path = recording_path(self._recordings_dir, s.scenario, s.seed)
+        info = RunInfo(s.scenario, s.seed, s.agents, replace(self._preset, params=s.params))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._recorder = Recorder(path, info)
+        except (OSError, RecordingError) as err:
+            self._recording_error = str(err)
+            logger.warning("cannot record: %s", err)
+            return
+        self._recording_error = None
+
+    def _stop_recording(self) -> None:
+        recorder, self._recorder = self._recorder, None
+        if recorder is None:
+            return
+        recorder.close()
+        self._recorded = str(recorder.path)
+        self._recording_frames = recorder.frames
+        self._recording_error = recorder.error
+
     def _new_session(self, scenario: str, seed: int, agents: int | None) -> None:
+        # A recording holds one run: a new run ends it.
+        self._stop_recording()
         try:
             session = Session(
                 self._params.get(),
@@ -265,8 +342,14 @@ class SimLoop:
         self._error = None
         self._last = tick
         self._tick_times.append((time.monotonic(), session.world.t_s))
+        recorder = self._recorder
+        if recorder is not None:
+            recorder.record(session, tick)  # never raises; an error stops the recording
+            if not recorder.active:
+                self._stop_recording()
         if session.done:
             self._playing = False
+            self._stop_recording()
         self._publish()
 
     def _make_status(self) -> SimStatus:
@@ -286,6 +369,12 @@ class SimLoop:
             done=s.done,
             error=self._error,
             run_id=self._run_id,
+            recording=str(self._recorder.path) if self._recorder is not None else None,
+            recorded=self._recorded,
+            recording_frames=(
+                self._recorder.frames if self._recorder is not None else self._recording_frames
+            ),
+            recording_error=self._recording_error,
         )
 
     def _publish(self) -> None:
@@ -444,6 +533,9 @@ class Studio:
         presets_dir: where presets are listed, loaded and saved.
         playing: start the sim running.
         speed: multiple of real time.
+        recordings_dir: where Record writes and Open recording lists (default: the user's
+            data folder, `default_recordings_dir()`).
+        replay: a recording to open at start (`serve --replay`).
 
     Call `start()` to run the threads and `stop()` to end them (the server is the caller's).
     """
@@ -459,10 +551,17 @@ class Studio:
         presets_dir: Path = PRESETS_DIR,
         playing: bool = True,
         speed: float = 1.0,
+        recordings_dir: Path | None = None,
+        replay: Path | None = None,
     ) -> None:
         self.server = server
         self.params = ParamsSlot(preset.params)
         self.commands = CommandQueue()
+        self.recordings_dir = (
+            recordings_dir if recordings_dir is not None else default_recordings_dir()
+        )
+        self._replay_at_start = replay
+        self.replay = ReplaySource(self.params.get, on_opened=self._on_recording_opened)
         self._published: LatestSlot[Published] = LatestSlot()
         self.sim = SimLoop(
             params=self.params,
@@ -474,6 +573,8 @@ class Studio:
             preset_name=preset.name,
             playing=playing,
             speed=speed,
+            recordings_dir=self.recordings_dir,
+            preset=preset,
         )
 
         gui = server.gui
@@ -516,6 +617,18 @@ class Studio:
         )
         self.profiles_panel = ProfilesPanel(gui, views, width_px=camera.width_px)
         self.curves_panel = CurvesPanel(gui, views, preset.params)
+        with gui.add_folder("Recording"):
+            self.recording_panel = RecordingPanel(
+                server,
+                gui,
+                views,
+                commands=self.commands,
+                source=self.replay,
+                recordings_dir=self.recordings_dir,
+                notify=self._notify_all,
+                width_px=camera.width_px,
+                height_px=camera.height_px,
+            )
         server.on_client_connect(self.world_panel.on_connect)
         # After every control exists: it watches all of them.
         self.echoes = viser_fixes.EchoReconciler(server)
@@ -531,6 +644,7 @@ class Studio:
                 self.views_panel.prepare,
                 deferred(self.profiles_panel.draw),
                 deferred(self.world_panel.draw),
+                deferred(self.recording_panel.draw),
             ),
             params_watchers=(
                 self.params_panel.refresh,
@@ -538,13 +652,22 @@ class Studio:
                 self.curves_panel.on_params,
                 self.world_panel.on_params,
             ),
-            housekeeping=(self.echoes.run_due, MemoryTrimmer()),
+            housekeeping=(self.echoes.run_due, MemoryTrimmer(), self.recording_panel.draw_replay),
         )
 
     def _on_preset_loaded(self, preset: Preset) -> None:
         # A loaded preset is the new baseline: its values become current and unchanged.
         self.params_panel.set_baseline(preset.params)
         self.params_panel.apply(preset.params)
+
+    def _on_recording_opened(self, recording: Recording) -> None:
+        # The replay thread: the recording's parameters become current and the baseline (as a
+        # loaded preset's do), so the count starts at 0 and every change shows what it does;
+        # the live sim pauses so that the replay has the cores.
+        params = opening_params(recording)
+        self.params_panel.set_baseline(params)
+        self.params_panel.apply(params)
+        self.commands.post(Play(False))
 
     def _on_upload_refused(self, client_id: int, filename: str, size_bytes: int) -> None:
         # viser's event loop: only GUI assignments and a notification.
@@ -564,13 +687,17 @@ class Studio:
         self.commands.post(command)
 
     def start(self) -> None:
-        """Start the sim and display threads."""
+        """Start the sim, replay and display threads (and open `replay`, if given)."""
         self.sim.start()
+        self.replay.start()
         self.display.start()
+        if self._replay_at_start is not None:
+            self.recording_panel.open(self._replay_at_start)
 
     def stop(self) -> None:
-        """Stop and join the sim and display threads (the viser server keeps running)."""
+        """Stop and join the threads (the viser server keeps running; a recording is closed)."""
         self.sim.stop()
+        self.replay.stop()
         self.display.stop()
 
 
@@ -625,6 +752,7 @@ def serve(
     host: str = "127.0.0.1",
     port: int = 8080,
     presets_dir: Path = PRESETS_DIR,
+    replay: Path | None = None,
 ) -> int:
     """Run the studio until Ctrl-C or SIGTERM; returns the exit code (0).
 
@@ -654,6 +782,7 @@ def serve(
             seed=seed,
             agents=agents,
             presets_dir=presets_dir,
+            replay=replay,
         )
         studio.start()
         shown_host = "127.0.0.1" if host in ("0.0.0.0", "::") else host

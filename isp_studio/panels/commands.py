@@ -5,7 +5,7 @@ alone owns the Session and so the pymunk Space (docs/architecture.md, "Threads o
 The two ways across are defined here:
 
 - `CommandQueue`: callbacks `post()` frozen commands (`Play`, `Step`, `Reset`, `Switch`,
-  `SetSpeed`); the sim thread drains them between ticks, in posting order.
+  `SetSpeed`, `Record`); the sim thread drains them between ticks, in posting order.
 - `ParamsSlot`: one immutable `Params` snapshot. `update(fn)` applies `fn(old) -> new` under a
   lock, so two concurrent slider callbacks cannot lose each other's change (a plain get/replace/
   set would); the sim thread reads `get()` once per tick.
@@ -67,7 +67,15 @@ class SetSpeed:
     factor: float
 
 
-SimCommand = Play | Step | Reset | Switch | SetSpeed
+@dataclass(frozen=True)
+class Record:
+    """Start (True) or stop (False) recording. Starting restarts the run: one file per run,
+    from its first frame, so that a replay with the recorded parameters decides alike."""
+
+    on: bool
+
+
+SimCommand = Play | Step | Reset | Switch | SetSpeed | Record
 
 
 @dataclass(frozen=True)
@@ -84,6 +92,10 @@ class SimStatus:
         done: the goal was reached or time ran out (the sim paused itself).
         error: the last tick's exception as one line, or None.
         run_id: increases with every new session (reset or switch).
+        recording: the file being recorded into, or None.
+        recorded: the last file a recording was closed into (None before the first).
+        recording_frames: frames written into the current (or last) recording.
+        recording_error: why the last recording stopped early or could not start, or None.
     """
 
     scenario: str
@@ -96,6 +108,10 @@ class SimStatus:
     done: bool = False
     error: str | None = None
     run_id: int = 0
+    recording: str | None = None
+    recorded: str | None = None
+    recording_frames: int = 0
+    recording_error: str | None = None
 
 
 @dataclass(frozen=True)

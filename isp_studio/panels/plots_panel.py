@@ -58,6 +58,36 @@ def _spike(width: int, column: int, lo: float, hi: float) -> np.ndarray:
     return out
 
 
+def add_profile_plot(
+    gui: viser.GuiApi,
+    series: tuple[dict, ...],
+    *,
+    title: str,
+    width_px: int,
+    accel_label: str,
+) -> viser.GuiUplotHandle:
+    """A uPlot chart over the image columns: potentials on an arcsinh axis (left), the
+    series with `"scale": "accel"` on a fixed [-1.1, 1.1] axis (right), zeros to start."""
+    x = np.arange(width_px, dtype=np.float64)
+    zeros = np.zeros(width_px)
+    return gui.add_uplot(
+        data=(x, *([zeros] * (len(series) - 1))),
+        series=series,  # type: ignore[arg-type]
+        title=title,
+        scales={
+            **_X_SCALE,
+            "y": {"distr": 4, "asinh": 1.0},
+            "accel": {"auto": False, "range": (-1.1, 1.1)},
+        },
+        axes=(
+            {"label": "image column (0 = left)"},
+            {"label": "potential (arcsinh axis)"},
+            {"side": 1, "scale": "accel", "label": accel_label, "grid": {"show": False}},
+        ),
+        aspect=1.3,
+    )
+
+
 class ProfilesPanel:
     """Per-column profiles of the band (Algorithms 1 and 2) as one uPlot chart."""
 
@@ -81,29 +111,13 @@ class ProfilesPanel:
 
     def __init__(self, gui: viser.GuiApi, panel: viser.PanelHandle, *, width_px: int = 640) -> None:
         self._drawn_tick: object = None
-        x = np.arange(width_px, dtype=np.float64)
-        zeros = np.zeros(width_px)
         with panel.add_tab("Profiles", viser.Icon.CHART_LINE):
-            self._gui_plot = gui.add_uplot(
-                data=(x, *([zeros] * (len(self._SERIES) - 1))),
-                series=self._SERIES,  # type: ignore[arg-type]
+            self._gui_plot = add_profile_plot(
+                gui,
+                self._SERIES,
                 title="band profiles",
-                scales={
-                    **_X_SCALE,
-                    "y": {"distr": 4, "asinh": 1.0},
-                    "accel": {"auto": False, "range": (-1.1, 1.1)},
-                },
-                axes=(
-                    {"label": "image column (0 = left)"},
-                    {"label": "potential (arcsinh axis)"},
-                    {
-                        "side": 1,
-                        "scale": "accel",
-                        "label": "a_max / markers",
-                        "grid": {"show": False},
-                    },
-                ),
-                aspect=1.3,
+                width_px=width_px,
+                accel_label="a_max / markers",
             )
             gui.add_markdown(
                 "Band profile p (min or mean over the band), eroded M_θ, H = M_θ + F_B^d + "

@@ -1,0 +1,150 @@
+"""The studio's Record / Stop and replay, on a real viser server (160×120 camera, 4× speed)."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import viser
+from waiting import wait_until
+
+from isp_studio.cli import main
+from isp_studio.isp.params import Params
+from isp_studio.panels import Play, Record
+from isp_studio.presets import Preset
+from isp_studio.recording.reader import read_recording
+from isp_studio.recording.replay import Replay
+from isp_studio.recording.source import PlayReplay, Seek, StepReplay
+from isp_studio.server import Studio, quiet_websockets
+
+quiet_websockets()
+
+SMALL = Params().replace("camera.width_px", 160).replace("camera.height_px", 120)
+FRAMES = 60
+
+
+def make_studio(recordings_dir: Path) -> tuple[Studio, viser.ViserServer]:
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    studio = Studio(
+        server,
+        preset=Preset("small", params=SMALL),
+        scenario="head_on",
+        playing=False,
+        speed=4.0,
+        recordings_dir=recordings_dir,
+    )
+    studio.start()
+    return studio, server
+
+
+@pytest.fixture
+def studio(tmp_path: Path) -> Iterator[Studio]:
+    before = set(threading.enumerate())
+    built, server = make_studio(tmp_path / "recordings")
+    try:
+        yield built
+    finally:
+        built.stop()
+        server.stop()
+    assert not built.replay.alive
+    wait_until(lambda: set(threading.enumerate()) <= before, timeout_s=5.0)
+
+
+def record_run(studio: Studio) -> Path:
+    studio.post(Record(True))
+    studio.post(Play(True))
+    wait_until(lambda: studio.sim.status.recording_frames >= FRAMES)
+    studio.post(Record(False))
+    wait_until(lambda: studio.sim.status.recorded is not None)
+    return Path(studio.sim.status.recorded)
+
+
+def test_record_stop_open_scrub_and_see_the_comparison_change(studio: Studio) -> None:
+    panel = studio.recording_panel.controls
+    path = record_run(studio)
+    frames = studio.sim.status.recording_frames
+    assert path.parent == studio.recordings_dir and path.name.startswith("head_on-seed0-")
+    # The name is shown, and the new file is offered for opening.
+    wait_until(lambda: path.name in panel["record_status"].content)
+    wait_until(lambda: panel["file"].value == path.name)
+    recording = read_recording(path)
+    assert len(recording.frames) == frames >= FRAMES
+    assert Replay(recording).run().differing == []
+
+    studio.recording_panel.open(path)
+    wait_until(lambda: studio.replay.latest().path == str(path))
+    assert not studio.sim.status.playing  # the live sim pauses for the replay
+    panel["timeline"].value = frames - 1  # scrub to the end, as a browser's slider does
+    wait_until(
+        lambda: studio.replay.latest().index == frames - 1 and not studio.replay.latest().busy
+    )
+    view = studio.replay.latest()
+    assert (view.differing, view.compared) == (0, frames)
+    wait_until(lambda: f"differing frames: 0 of {frames}" in panel["compare"].content)
+    assert panel["timeline"].max == frames - 1
+
+    # A change of α re-decides every frame; the count is what a headless replay gives.
+    studio.params_panel.controls["hard.alpha"].value = 5.0
+    expected = Replay(recording, studio.params.get()).run()
+    assert expected.differing, "α = 5 should change some decision of this run"
+    wait_until(lambda: not studio.replay.latest().busy and studio.replay.latest().differing > 0)
+    assert studio.replay.latest().differing == len(expected.differing)
+    wait_until(
+        lambda: (
+            f"differing frames: {len(expected.differing)} of {frames}" in panel["compare"].content
+        )
+    )
+
+    # Step and play move along the timeline; scrubbing back shows the running count so far.
+    studio.replay.post(Seek(0))
+    wait_until(lambda: studio.replay.latest().index == 0)
+    studio.replay.post(StepReplay())
+    wait_until(lambda: studio.replay.latest().index == 1)
+    first = expected.differing[0]
+    studio.replay.post(Seek(first))
+    wait_until(lambda: studio.replay.latest().index == first)
+    assert studio.replay.latest().differing == 1
+    studio.replay.post(PlayReplay(True))
+    wait_until(lambda: studio.replay.latest().index >= first + 5)
+    studio.replay.post(PlayReplay(False))
+    assert studio.display.errors == ()
+
+
+def test_a_bad_recording_is_refused_and_the_studio_keeps_its_replay(studio: Studio) -> None:
+    good = record_run(studio)
+    studio.recording_panel.open(good)
+    wait_until(lambda: studio.replay.latest().path == str(good))
+    bad = studio.recordings_dir / "bad.mcap"
+    bad.write_text("not a recording")
+    studio.recording_panel.open(bad)
+    wait_until(lambda: studio.replay.latest().error is not None)
+    view = studio.replay.latest()
+    assert "not an MCAP file" in view.error and view.path == str(good)
+    wait_until(lambda: "cannot open" in studio.recording_panel.controls["compare"].content)
+    assert studio.sim.alive and studio.display.alive
+
+
+def test_a_recordings_folder_that_cannot_be_made_stops_nothing(tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    studio, server = make_studio(blocker / "recordings")
+    try:
+        studio.post(Record(True))
+        wait_until(lambda: studio.sim.status.recording_error is not None)
+        assert studio.sim.status.recording is None
+        studio.post(Play(True))
+        wait_until(lambda: studio.sim.session.metrics.frames > 10)
+        assert studio.sim.alive
+    finally:
+        studio.stop()
+        server.stop()
+
+
+def test_serve_refuses_a_bad_replay_file_before_starting(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n")
+    assert main(["serve", "--replay", str(bad), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and str(bad) in err

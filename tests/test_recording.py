@@ -22,6 +22,7 @@ import foxglove
 import msgspec
 import numpy as np
 import pytest
+from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.reader import make_reader
 from mcap.records import Channel, Message
@@ -131,6 +132,40 @@ def test_a_recorded_head_on_run_reads_back_with_the_mcap_reader(recorded):
     )
     assert run["numpy_version"] == np.__version__ and run["foxglove_sdk_version"] != "unknown"
     assert preset_from_text(attachments[layout.PRESET_ATTACHMENT]).params == SMALL
+
+
+#: Fields of the foxglove schemas (https://docs.foxglove.dev/docs/visualization/message-schemas).
+FOXGLOVE_FIELDS = {
+    "foxglove.RawImage": {"timestamp", "frame_id", "width", "height", "encoding", "step", "data"},
+    "foxglove.CompressedImage": {"timestamp", "frame_id", "data", "format"},
+    "foxglove.SceneUpdate": {"deletions", "entities"},
+    "foxglove.FrameTransforms": {"transforms"},
+}
+
+
+def test_the_typed_channels_carry_the_foxglove_schema_definitions(recorded):
+    path, _ = recorded
+    with path.open("rb") as stream:
+        summary = make_reader(stream).get_summary()
+    checked = set()
+    for schema in summary.schemas.values():
+        if schema.encoding == "jsonschema":
+            definition = json.loads(schema.data)
+            assert definition["type"] == "object" and "$ref" not in definition, schema.name
+            continue
+        assert schema.encoding == "protobuf"
+        files = FileDescriptorSet.FromString(schema.data)
+        package, _, message = schema.name.partition(".")
+        (descriptor,) = [
+            m
+            for f in files.file
+            if f.package == package
+            for m in f.message_type
+            if m.name == message
+        ]
+        assert {field.name for field in descriptor.field} == FOXGLOVE_FIELDS[schema.name]
+        checked.add(schema.name)
+    assert checked == set(FOXGLOVE_FIELDS)
 
 
 def test_timestamps_are_simulation_time_and_profiles_write_minus_inf_as_null(recorded):

@@ -4,13 +4,13 @@ The crowd scenario (50 agents) at 640×480, headless. Three sessions run interle
 of each in turn (A B C A B C ...), so that machine drift affects all alike:
 
 - no recording (the baseline tick);
-- the default channels (views, profiles, metrics and world at 10 Hz, the replay core every
+- the default channels (views, profiles, metrics and world at 5 Hz, the replay core every
   frame);
 - the replay core only (`--record-channels none`);
 - every channel, depth too.
 
 `record` is the time of `Recorder.record` alone (including its periodic flush); a tick with
-recording costs tick + record. Display frames (one in three at 10 Hz of a 30 Hz camera) cost
+recording costs tick + record. Display frames (one in six at 5 Hz of a 30 Hz camera) cost
 more than the others, so the mean is reported beside the median: the mean is what a minute of
 recording costs on average. File sizes are per minute of simulated time.
 """

@@ -119,7 +119,7 @@ def test_a_recorded_head_on_run_reads_back_with_the_mcap_reader(recorded):
     for topic in (Topic.LABELS, Topic.FRAME, Topic.COMMAND, Topic.DEPTH):
         assert counts[topic] == frames, topic
     assert counts[Topic.PARAMS] == 1  # written when the snapshot changes: once here
-    display = math.ceil(frames / 3)  # 10 Hz of a 30 Hz camera
+    display = math.ceil(frames / 6)  # 5 Hz of a 30 Hz camera
     for group in (Group.VIEWS, Group.PROFILES, Group.METRICS, Group.WORLD):
         for topic in layout.GROUP_TOPICS[group]:
             assert counts[topic] == display, topic

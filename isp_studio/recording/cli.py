@@ -49,10 +49,10 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--record-hz",
         type=_positive_float,
-        default=10.0,
+        default=5.0,
         metavar="HZ",
         help="rate of the views, profiles, metrics and world channels in simulated time "
-        "(default 10; labels, odometry, command and parameters go in every frame)",
+        "(default 5; labels, odometry, command and parameters go in every frame)",
     )
     parser.add_argument(
         "--record-overwrite", action="store_true", help="replace an existing recording file"

@@ -81,7 +81,7 @@ class RecordOptions:
     """
 
     groups: frozenset[Group] = layout.DEFAULT_GROUPS
-    display_hz: float = 10.0
+    display_hz: float = 5.0
     flush_period_s: float = 1.0
     jpeg_quality: int = 80
 

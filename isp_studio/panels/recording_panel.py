@@ -141,6 +141,8 @@ class RecordingPanel:
         self._gui_compare = gui.add_markdown(compare_text(ReplayView(version=0)))
 
         with views.add_tab("Replay", viser.Icon.PLAYER_TRACK_NEXT):
+            # The comparison again beside the images it explains (the left column scrolls).
+            self._gui_tab_compare = gui.add_markdown(compare_text(ReplayView(version=0)))
             self._gui_image = gui.add_image(
                 render.blank(height_px, width_px),
                 label="recorded column (orange) · re-computed (green)",
@@ -301,7 +303,9 @@ class RecordingPanel:
                     self._gui_timeline.value = view.index
             self._playing = view.playing
             self._gui_play.label = "Pause replay" if view.playing else "Play replay"
-            self._gui_compare.content = compare_text(view)
+            text = compare_text(view)
+            self._gui_compare.content = text
+            self._gui_tab_compare.content = text
             if image is not None:
                 self._gui_image.image = image
             if plot is not None:

@@ -75,7 +75,7 @@ def test_record_stop_open_scrub_and_see_the_comparison_change(studio: Studio) ->
 
     studio.recording_panel.open(path)
     wait_until(lambda: studio.replay.latest().path == str(path))
-    assert not studio.sim.status.playing  # the live sim pauses for the replay
+    wait_until(lambda: not studio.sim.status.playing)  # the live sim pauses for the replay
     panel["timeline"].value = frames - 1  # scrub to the end, as a browser's slider does
     wait_until(
         lambda: studio.replay.latest().index == frames - 1 and not studio.replay.latest().busy

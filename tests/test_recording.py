@@ -46,10 +46,13 @@ SMALL_PRESET = Preset(name="small", params=SMALL)
 ALL_GROUPS = frozenset(Group)
 
 
-def record(path: Path, *, groups=ALL_GROUPS, duration_s=DURATION_S, **kwargs) -> Session:
+def record(
+    path: Path, *, groups=ALL_GROUPS, duration_s=DURATION_S, view_step=2, **kwargs
+) -> Session:
     session = Session(SMALL, "head_on", 0, preset="small")
     info = RunInfo(scenario="head_on", seed=0, agents=None, preset=SMALL_PRESET)
-    with Recorder(path, info, RecordOptions(groups=groups), **kwargs) as recorder:
+    options = RecordOptions(groups=groups, view_step=view_step)
+    with Recorder(path, info, options, **kwargs) as recorder:
         while session.metrics.sim_time_s < duration_s - 1e-9:
             recorder.record(session, session.tick())
     assert recorder.error is None
@@ -103,7 +106,8 @@ def test_a_recorded_head_on_run_reads_back_with_the_mcap_reader(recorded):
                 )
             elif topics[channel.topic] == "foxglove.CompressedImage":
                 image = cv2.imdecode(np.frombuffer(decoded.data, np.uint8), cv2.IMREAD_COLOR)
-                assert image.shape == (HEIGHT, WIDTH, 3) and decoded.format == "jpeg"
+                # Views keep every other row and column by default (RecordOptions.view_step).
+                assert image.shape == (HEIGHT // 2, WIDTH // 2, 3) and decoded.format == "jpeg"
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
         attachments = {a.name: a.data for a in reader.iter_attachments()}
 
@@ -333,13 +337,13 @@ def test_a_run_killed_while_recording_reads_back_up_to_the_last_flush(tmp_path, 
         stderr=subprocess.DEVNULL,
     )
     try:
-        sizes = []
+        # Kill once the first flush and a periodic one (1 s later) are readable in the file.
+        seen = 0
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and process.poll() is None:
-            size = path.stat().st_size if path.exists() else 0
-            if not sizes or size != sizes[-1]:
-                sizes.append(size)
-            if len([s for s in sizes if s > 0]) >= 3:  # the first flush and two periodic ones
+            if path.exists():
+                seen = max(seen, _count_frames_streaming(path)[0])
+            if seen >= 2:
                 break
             time.sleep(0.05)
         assert process.poll() is None, "the run ended before it could be killed"
@@ -347,7 +351,7 @@ def test_a_run_killed_while_recording_reads_back_up_to_the_last_flush(tmp_path, 
     finally:
         process.wait(timeout=10)
     frames, truncated = _count_frames_streaming(path)
-    assert truncated and frames >= 2
+    assert truncated and frames >= seen >= 2  # what was flushed stays readable
     with pytest.raises(RecordingError, match="truncated after"):
         read_recording(path)
     recording = read_recording(path, partial=True)
@@ -407,6 +411,18 @@ def test_the_replay_core_is_recorded_with_every_optional_group_off(tmp_path):
     assert set(recording.topics) == set(layout.CORE_TOPICS)
     assert len(recording.frames) == session.metrics.frames == 30
     assert Replay(recording).run().differing == []
+
+
+def test_views_at_view_step_1_have_the_camera_size(tmp_path):
+    path = tmp_path / "full.mcap"
+    record(path, groups=frozenset({Group.VIEWS}), duration_s=0.1, view_step=1)
+    with path.open("rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        shapes = {
+            cv2.imdecode(np.frombuffer(decoded.data, np.uint8), cv2.IMREAD_COLOR).shape
+            for _, _, _, decoded in reader.iter_decoded_messages(topics=[Topic.COMBINED])
+        }
+    assert shapes == {(HEIGHT, WIDTH, 3)}
 
 
 def test_channel_groups_parse_and_name_what_is_unknown():

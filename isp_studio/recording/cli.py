@@ -28,7 +28,7 @@ def _groups(text: str) -> frozenset[Any]:
 
 def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     """Add `--record FILE.mcap` and its options to `isp-studio run`."""
-    from ..cli import _positive_float
+    from ..cli import _positive_float, _positive_int
     from .layout import DEFAULT_GROUPS, Group
 
     parser.add_argument(
@@ -53,6 +53,14 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="HZ",
         help="rate of the views, profiles, metrics and world channels in simulated time "
         "(default 5; labels, odometry, command and parameters go in every frame)",
+    )
+    parser.add_argument(
+        "--record-view-step",
+        type=_positive_int,
+        default=2,
+        metavar="N",
+        help="the view images keep every N-th row and column (default 2: 320×240 views of a "
+        "640×480 camera; 1: full size, about 4× the cost)",
     )
     parser.add_argument(
         "--record-overwrite", action="store_true", help="replace an existing recording file"
@@ -88,7 +96,9 @@ def run_recorded(args: argparse.Namespace, session: Any, preset: Any) -> dict[st
     """
     from .writer import Recorder, RecordOptions, RunInfo
 
-    options = RecordOptions(groups=args.record_channels, display_hz=args.record_hz)
+    options = RecordOptions(
+        groups=args.record_channels, display_hz=args.record_hz, view_step=args.record_view_step
+    )
     info = RunInfo(
         scenario=session.scenario, seed=session.seed, agents=session.agents, preset=preset
     )

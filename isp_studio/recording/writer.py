@@ -78,18 +78,25 @@ class RecordOptions:
             simulated time; the replay core is recorded every frame whatever this says.
         flush_period_s: wall time between flushes (what a crash can lose at most).
         jpeg_quality: quality of the view images (0-100).
+        view_step: the views keep every `view_step`-th row and column (2: a 640×480 camera's
+            views are 320×240). Colouring and JPEG-encoding three full 640×480 views cost
+            about 8 ms a display frame on the 2-core machine; the label image, which replay
+            reads, is always recorded whole.
     """
 
     groups: frozenset[Group] = layout.DEFAULT_GROUPS
     display_hz: float = 5.0
     flush_period_s: float = 1.0
     jpeg_quality: int = 80
+    view_step: int = 2
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.display_hz) and self.display_hz > 0):
             raise ValueError(f"display_hz must be a finite number > 0, got {self.display_hz}")
         if not (math.isfinite(self.flush_period_s) and self.flush_period_s > 0):
             raise ValueError(f"flush_period_s must be > 0, got {self.flush_period_s}")
+        if self.view_step < 1:
+            raise ValueError(f"view_step must be >= 1, got {self.view_step}")
         if not 0 <= self.jpeg_quality <= 100:
             raise ValueError(f"jpeg_quality must be in [0, 100], got {self.jpeg_quality}")
 
@@ -122,6 +129,7 @@ def run_metadata(info: RunInfo, options: RecordOptions) -> dict[str, str]:
         "preset": info.preset.name,
         "channels": ",".join(sorted(group.value for group in options.groups)),
         "display_hz": repr(options.display_hz),
+        "view_step": str(options.view_step),
         "isp_studio_version": _version("isp-studio"),
         "numpy_version": np.__version__,
         "opencv_version": cv2.__version__,
@@ -182,8 +190,13 @@ def scene_update(snapshot: WorldSnapshot, palette: np.ndarray) -> SceneUpdate:
     """
     t = _stamp(snapshot.t_s)
 
+    colours: dict[int, Color] = {}
+
     def colour(label: int) -> Color:
-        return _rgba(palette[label] if label < palette.shape[0] else np.array([128, 128, 128]))
+        if label not in colours:
+            rgb = palette[label] if label < palette.shape[0] else np.array([128, 128, 128])
+            colours[label] = _rgba(rgb)
+        return colours[label]
 
     def entity(entity_id: str, **primitives: Any) -> SceneEntity:
         return SceneEntity(timestamp=t, frame_id=layout.WORLD_FRAME, id=entity_id, **primitives)
@@ -286,25 +299,38 @@ def frame_transforms(snapshot: WorldSnapshot, mount_height_m: float) -> FrameTra
     )
 
 
-def view_images(tick: Tick) -> dict[Topic, np.ndarray]:
-    """The τ, hard field and F* views of `tick` as RGB images, coloured as the studio does."""
-    labels = tick.frame.labels
+def view_images(tick: Tick, step: int = 1) -> dict[Topic, np.ndarray]:
+    """The τ, hard field and F* views of `tick` as RGB images, coloured as the studio does.
+
+    Args:
+        tick: the tick to draw.
+        step: keep every `step`-th row and column (nearest neighbour: a label image keeps its
+            values); 2 draws a 640×480 camera's views at 320×240, a quarter of the cost.
+    """
+    labels = tick.frame.labels[::step, ::step]
     out = tick.output
     tau = render.gather(render.tau_colors(out.tau_s), labels)
     hard_colors, _ = render.table_colors(render.symlog(out.hard_potential), render.POTENTIAL_LUT)
     hard = render.gather(hard_colors, labels)
     field = (
-        out.hard_field.potential
+        out.hard_field.potential[::step, ::step]
         if out.hard_field is not None
         else render.gather_values(out.hard_potential, labels)
     )
     bias = (out.decision.guidance_bias + out.decision.control_set_bias).astype(np.float32)
-    combined, _ = render.scalar_image(render.symlog(field + bias[None, :]), render.POTENTIAL_LUT)
+    combined, _ = render.scalar_image(
+        render.symlog(field + bias[None, ::step]), render.POTENTIAL_LUT
+    )
+
+    def scaled(column: int) -> int:
+        return column // step if column >= 0 else -1
+
+    band = out.band
     render.draw_overlay(
         combined,
-        band=out.band,
-        chosen_column=tick.command.column,
-        desired_column=tick.command.desired_column,
+        band=slice(band.start // step, max(band.start // step + 1, -(-band.stop // step))),
+        chosen_column=scaled(tick.command.column),
+        desired_column=scaled(tick.command.desired_column),
     )
     return {Topic.TAU: tau, Topic.HARD_FIELD: hard, Topic.COMBINED: combined}
 
@@ -502,7 +528,7 @@ class Recorder:
             if count > self._palette.shape[0]:
                 self._palette = render.label_palette(max(count, 2 * self._palette.shape[0]))
             quality = [cv2.IMWRITE_JPEG_QUALITY, self.options.jpeg_quality]
-            for topic, rgb in view_images(tick).items():
+            for topic, rgb in view_images(tick, self.options.view_step).items():
                 ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), quality)
                 if not ok:
                     raise RuntimeError(f"JPEG encoding of {topic} failed")

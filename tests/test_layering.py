@@ -44,10 +44,15 @@ def test_headless_layers_never_import_viser():
 
 
 def test_recording_never_imports_viser():
-    modules = "isp_studio.recording.writer, isp_studio.recording.reader, isp_studio.recording.replay"
+    modules = ", ".join(
+        f"isp_studio.recording.{name}" for name in ("writer", "reader", "replay", "source")
+    )
     loaded = _modules_after_import(modules)
-    assert "isp_studio.recording.replay" in loaded
-    assert not {m for m in loaded if m.split(".")[0] == "viser" or m.startswith("isp_studio.panels")}
+    assert "isp_studio.recording.source" in loaded
+    viser_or_panels = {
+        m for m in loaded if m.split(".")[0] == "viser" or m.startswith("isp_studio.panels")
+    }
+    assert not viser_or_panels
 
 
 def test_the_forbidden_pattern_catches_what_it_should():

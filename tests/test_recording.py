@@ -22,6 +22,8 @@ import foxglove
 import msgspec
 import numpy as np
 import pytest
+from foxglove.channels import RawImageChannel
+from foxglove.messages import RawImage
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.reader import make_reader
@@ -430,3 +432,50 @@ def test_channel_groups_parse_and_name_what_is_unknown():
     assert layout.parse_groups("none") == frozenset()
     with pytest.raises(ValueError, match=r"'bogus'.*depth"):
         layout.parse_groups("views,bogus")
+
+
+def test_a_camera_recording_made_by_another_tool_replays(tmp_path, capsys):
+    """Only what docs/recording.md asks of other tools: the metadata record, label images and
+    camera frames with equal log times (no command, no parameters, no preset)."""
+    path = tmp_path / "camera.mcap"
+    context = foxglove.Context()
+    labels_channel = RawImageChannel(Topic.LABELS, context=context)
+    frame_channel = foxglove.Channel(
+        Topic.FRAME,
+        schema={"type": "object"},
+        message_encoding="json",
+        context=context,
+    )
+    labels = np.zeros((HEIGHT, WIDTH), dtype="<u2")
+    with foxglove.open_mcap(path, context=context) as writer:
+        writer.write_metadata(layout.METADATA_RUN, {"schema_version": "1"})
+        for index in range(20):
+            labels[40:80, 60 + index : 70 + 2 * index] = 1  # an object growing in view
+            t_ns = index * 50_000_000  # a 20 Hz camera
+            labels_channel.log(
+                RawImage(
+                    width=WIDTH,
+                    height=HEIGHT,
+                    encoding="mono16",
+                    step=2 * WIDTH,
+                    data=labels.tobytes(),
+                ),
+                log_time=t_ns,
+            )
+            frame = {
+                "frame": index,
+                "t_s": t_ns / 1e9,
+                "dt_s": 0.05,
+                "desired_bearing_rad": 0.0,
+                "desired_accel": 0.5,
+                "speed_mps": 2.0,
+                "heading_rad": 0.0,
+            }
+            frame_channel.log(json.dumps(frame).encode(), log_time=t_ns)
+    recording = read_recording(path)
+    assert len(recording.frames) == 20 and recording.preset_yaml is None
+    assert np.array_equal(recording.frames[-1].labels(), labels)
+    assert main(["replay", str(path), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert (result["frames"], result["compared_frames"]) == (20, 0)
+    assert result["chosen_column_differs_frac"] is None and result["accel_rms_diff"] is None

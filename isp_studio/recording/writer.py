@@ -20,7 +20,7 @@ import math
 import platform
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
@@ -109,7 +109,6 @@ class RunInfo:
     seed: int
     agents: int | None
     preset: Preset
-    extra: dict[str, str] = field(default_factory=dict)
 
 
 def _version(distribution: str) -> str:
@@ -136,7 +135,6 @@ def run_metadata(info: RunInfo, options: RecordOptions) -> dict[str, str]:
         "foxglove_sdk_version": _version("foxglove-sdk"),
         "python_version": platform.python_version(),
         "recorded_at_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        **info.extra,
     }
 
 

@@ -10,11 +10,9 @@ import re
 from pathlib import Path
 
 import pytest
-import viser
+from recorded_studio import SMALL, make_studio
 
 from isp_studio.browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT, control_id, pump, wait_for_studio
-from isp_studio.isp.params import Params
-from isp_studio.presets import Preset
 from isp_studio.recording.reader import read_recording
 from isp_studio.recording.replay import Replay
 from isp_studio.server import Studio, quiet_websockets
@@ -23,8 +21,6 @@ playwright_api = pytest.importorskip("playwright.sync_api")
 
 pytestmark = pytest.mark.browser
 
-SMALL = Params().replace("camera.width_px", 160).replace("camera.height_px", 120)
-
 
 def _page_text(page) -> str:
     return page.evaluate("() => document.body.innerText")
@@ -32,16 +28,7 @@ def _page_text(page) -> str:
 
 def test_record_stop_open_scrub_and_compare_in_chromium(tmp_path: Path) -> None:
     quiet_websockets()
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    studio = Studio(
-        server,
-        preset=Preset("small", params=SMALL),
-        scenario="head_on",
-        playing=False,
-        speed=4.0,
-        recordings_dir=tmp_path / "recordings",
-    )
-    studio.start()
+    studio, server = make_studio(tmp_path / "recordings")
     try:
         with playwright_api.sync_playwright() as playwright:
             browser = playwright.chromium.launch(

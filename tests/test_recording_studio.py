@@ -7,36 +7,17 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import viser
+from recorded_studio import FRAMES, make_studio
 from waiting import wait_until
 
 from isp_studio.cli import main
-from isp_studio.isp.params import Params
 from isp_studio.panels import Play, Record
-from isp_studio.presets import Preset
 from isp_studio.recording.reader import read_recording
 from isp_studio.recording.replay import Replay
 from isp_studio.recording.source import PlayReplay, Seek, StepReplay
 from isp_studio.server import Studio, quiet_websockets
 
 quiet_websockets()
-
-SMALL = Params().replace("camera.width_px", 160).replace("camera.height_px", 120)
-FRAMES = 60
-
-
-def make_studio(recordings_dir: Path) -> tuple[Studio, viser.ViserServer]:
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    studio = Studio(
-        server,
-        preset=Preset("small", params=SMALL),
-        scenario="head_on",
-        playing=False,
-        speed=4.0,
-        recordings_dir=recordings_dir,
-    )
-    studio.start()
-    return studio, server
 
 
 @pytest.fixture

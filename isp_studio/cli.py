@@ -119,6 +119,7 @@ def _add_presets_dir(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser (one subcommand per verb)."""
     from . import __version__, sim2d
+    from .recording.cli import add_record_arguments, add_replay_parser
 
     def agents(text: str) -> int:
         value = _non_negative_int(text)
@@ -168,6 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     serve.add_argument("--agents", type=agents, default=None, metavar="N", help=agents_help)
     _add_presets_dir(serve)
+    serve.add_argument(
+        "--replay", metavar="FILE.mcap", default=None, help="open a recording for replay"
+    )
 
     run = add_command("run", help="run one scenario headless and print its metrics")
     run.add_argument(
@@ -188,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--json", action="store_true", help="print one JSON object")
     _add_presets_dir(run)
+    add_record_arguments(run)
 
     sweep = add_command(
         "sweep", help="run a preset over scenarios × seeds in parallel and print a table"
@@ -267,6 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
     diff.add_argument("b", metavar="B", help=f"the new preset: {PRESET_HELP}")
     _add_presets_dir(diff)
 
+    add_replay_parser(sub)
+
     imp = add_command("import-ros", help="convert the reference ROS parameter files into a preset")
     imp.add_argument(
         "field_params",
@@ -328,7 +335,16 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"argument --duration-s: {args.scenario} ends at its time limit of {limit_s:g} s, "
             f"got {args.duration_s:g}"
         )
-    metrics = session.run(duration_s=args.duration_s)
+    if args.record is not None:
+        from .recording.cli import run_recorded
+        from .recording.writer import RecordingError
+
+        try:
+            metrics = run_recorded(args, session, preset)
+        except RecordingError as err:
+            raise UsageError(str(err)) from None
+    else:
+        metrics = session.run(duration_s=args.duration_s)
     if args.json:
         print(json.dumps(json_safe({k: metrics[k] for k in METRIC_KEYS}), allow_nan=False))
     else:
@@ -346,6 +362,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
     _check_agents(args.scenario, args.agents)
     folders = _presets(args)
     preset = load_preset(args.preset, folders)
+    replay = None
+    if args.replay is not None:
+        from .recording.reader import read_recording
+        from .recording.writer import RecordingError
+
+        try:  # bad input is refused before the studio starts
+            replay = read_recording(args.replay).path
+        except RecordingError as err:
+            raise UsageError(str(err)) from None
     return serve(
         preset=preset,
         scenario=args.scenario,
@@ -354,6 +379,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         host=args.host,
         port=args.port,
         presets_dir=folders,
+        replay=replay,
     )
 
 
@@ -447,6 +473,13 @@ def cmd_import_ros(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    """`isp-studio replay FILE.mcap`: re-decide recorded frames (`recording.cli`)."""
+    from .recording.cli import cmd_replay as replay
+
+    return replay(args)
+
+
 COMMANDS = {
     "serve": cmd_serve,
     "run": cmd_run,
@@ -454,6 +487,7 @@ COMMANDS = {
     "check": cmd_check,
     "diff": cmd_diff,
     "import-ros": cmd_import_ros,
+    "replay": cmd_replay,
 }
 
 

@@ -31,6 +31,8 @@ class Spec:
     """What one parameter is: its bounds, unit, help text and, for a closed choice, the choices.
 
     `lo`/`hi` are inclusive unless `lo_open`/`hi_open` say otherwise. `step` is the slider step.
+    `log` marks a parameter that spans decades: a search (`isp-studio tune`) samples it on a log
+    scale, from `lo` (one `step` when `lo` is 0, where a log scale cannot start) to `hi`.
     """
 
     help: str
@@ -41,6 +43,7 @@ class Spec:
     hi_open: bool = False
     step: float | None = None
     choices: tuple[str, ...] | None = None
+    log: bool = False
 
 
 def param(default: Any, spec: Spec) -> Any:
@@ -132,8 +135,12 @@ class ShapeSection(_Section):
     )
     range_min: float = param(0.0, Spec("lower bound of the range", lo=-1000.0, hi=1000.0, step=0.1))
     range_max: float = param(1.0, Spec("upper bound of the range", lo=-1000.0, hi=1000.0, step=0.1))
-    alpha: float = param(1.0, Spec("shape α (scale)", lo=0.0, lo_open=True, hi=1000.0, step=0.1))
-    beta: float = param(1.0, Spec("shape β (exponent)", lo=0.0, lo_open=True, hi=1000.0, step=0.05))
+    alpha: float = param(
+        1.0, Spec("shape α (scale)", lo=0.0, lo_open=True, hi=1000.0, step=0.1, log=True)
+    )
+    beta: float = param(
+        1.0, Spec("shape β (exponent)", lo=0.0, lo_open=True, hi=1000.0, step=0.05, log=True)
+    )
 
     def _check(self) -> None:
         if self.range_min > self.range_max:
@@ -166,7 +173,14 @@ class HardParams(ShapeSection):
     )
     alpha: float = param(
         25.0,
-        Spec("α: scale of the potential near the range", lo=0.0, lo_open=True, hi=500.0, step=0.5),
+        Spec(
+            "α: scale of the potential near the range",
+            lo=0.0,
+            lo_open=True,
+            hi=500.0,
+            step=0.5,
+            log=True,
+        ),
     )
     beta: float = param(
         1.0,
@@ -176,6 +190,7 @@ class HardParams(ShapeSection):
             lo_open=True,
             hi=10.0,
             step=0.05,
+            log=True,
         ),
     )
 
@@ -192,10 +207,11 @@ class SoftParams(ShapeSection):
         # (C_h ≈ -5 with the default hard shape) is worth steering around. 0.2 let the guidance
         # outweigh every finite hazard and the vehicle only braked (slalom: 6 collisions).
         0.02,
-        Spec("α: steepness of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.005),
+        Spec("α: steepness of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.005, log=True),
     )
     beta: float = param(
-        1.0, Spec("β: asymmetry of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.05)
+        1.0,
+        Spec("β: asymmetry of the logistic", lo=0.0, lo_open=True, hi=100.0, step=0.05, log=True),
     )
 
 
@@ -214,10 +230,10 @@ class AccelShapeParams(ShapeSection):
         1.0, Spec("full throttle (normalised acceleration)", lo=0.0, hi=1.0, step=0.05)
     )
     alpha: float = param(
-        0.8, Spec("α: steepness of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05)
+        0.8, Spec("α: steepness of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05, log=True)
     )
     beta: float = param(
-        1.0, Spec("β: asymmetry of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05)
+        1.0, Spec("β: asymmetry of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05, log=True)
     )
 
 
@@ -228,7 +244,9 @@ class AccelShapeParams(ShapeSection):
 class ControlParams(_Section):
     """Algorithms 1 and 2: band, erosion, gains, guidance and control-set biases."""
 
-    k_p: float = param(1.0, Spec("K_P: gain on the potential p", lo=0.0, hi=100.0, step=0.05))
+    k_p: float = param(
+        1.0, Spec("K_P: gain on the potential p", lo=0.0, hi=100.0, step=0.05, log=True)
+    )
     k_d: float = param(
         0.0, Spec("K_D: gain on the potential rate ṗ", lo=-100.0, hi=100.0, step=0.05)
     )
@@ -333,6 +351,7 @@ class ControlParams(_Section):
             lo=0.1,
             hi=30.0,
             step=0.1,
+            log=True,
         ),
     )
     inertia: float = param(
@@ -343,6 +362,7 @@ class ControlParams(_Section):
             lo=0.0,
             hi=100.0,
             step=0.05,
+            log=True,
         ),
     )
     yaw_decay_left: float = param(
@@ -377,6 +397,7 @@ class ControlParams(_Section):
             lo=0.0,
             hi=100.0,
             step=0.05,
+            log=True,
         ),
     )
     control_set_gain: float = param(
@@ -420,6 +441,7 @@ class PerceptionParams(_Section):
             lo=2,
             hi=120,
             step=1,
+            log=True,
         ),
     )
     memory_s: float = param(
@@ -431,6 +453,7 @@ class PerceptionParams(_Section):
             lo=0.05,
             hi=10.0,
             step=0.05,
+            log=True,
         ),
     )
     first_seen: str = param(
@@ -449,6 +472,7 @@ class PerceptionParams(_Section):
             lo=1.0,
             hi=100.0,
             step=0.5,
+            log=True,
         ),
     )
 

@@ -1,4 +1,4 @@
-"""`isp-studio serve | run | sweep | check | diff | import-ros`.
+"""`isp-studio serve | run | sweep | check | tune | compare | diff | import-ros`.
 
 Exit codes: 0 ok, 1 a regression expectation failed (or a sweep's run raised), 2 bad input
 (invalid preset, unknown scenario, bad flag or seed range), always with one line on stderr
@@ -13,6 +13,9 @@ import math
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
+
+from .tuning.commands import add_parsers as add_tuning_parsers
+from .tuning.commands import cmd_compare, cmd_tune
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -175,6 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("controller_params", metavar="CONTROLLER_PARAMS.yaml")
     imp.add_argument("--name", required=True)
     imp.add_argument("--overwrite", action="store_true")
+
+    add_tuning_parsers(sub)
     return parser
 
 
@@ -335,6 +340,8 @@ COMMANDS = {
     "check": cmd_check,
     "diff": cmd_diff,
     "import-ros": cmd_import_ros,
+    "tune": cmd_tune,
+    "compare": cmd_compare,
 }
 
 

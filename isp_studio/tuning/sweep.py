@@ -42,6 +42,7 @@ __all__ = [
     "make_jobs",
     "parse_scenarios",
     "parse_seed_range",
+    "run_job",
     "run_sweep",
     "summarise",
 ]
@@ -146,17 +147,23 @@ def make_jobs(
     ]
 
 
-def _run_job(indexed: tuple[int, SweepJob]) -> tuple[int, dict[str, Any], str | None]:
-    """Worker side: one run; an exception comes back as `Type: message`."""
-    index, job = indexed
+def run_job(job: SweepJob) -> RunResult:
+    """One run, in this process; an exception comes back as the result's `Type: message`."""
     try:
         session = runtime.Session(
             job.params, job.scenario, job.seed, agents=job.agents, preset=job.preset
         )
         metrics = session.run(duration_s=job.duration_s)
     except Exception as error:  # reported with its run; the other runs go on
-        return index, {}, f"{type(error).__name__}: {error}"
-    return index, {key: metrics[key] for key in runtime.METRIC_KEYS}, None
+        return RunResult(job, {}, f"{type(error).__name__}: {error}")
+    return RunResult(job, {key: metrics[key] for key in runtime.METRIC_KEYS})
+
+
+def _run_job(indexed: tuple[int, SweepJob]) -> tuple[int, dict[str, Any], str | None]:
+    """Worker side of `run_sweep`: `run_job` with the job's index."""
+    index, job = indexed
+    result = run_job(job)
+    return index, result.metrics, result.error
 
 
 def run_sweep(

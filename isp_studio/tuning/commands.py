@@ -1,0 +1,190 @@
+"""The `tune` and `compare` subcommands: their parsers and what they run.
+
+`cli.build_parser` calls `add_parsers`; `cli.COMMANDS` maps the verbs to `cmd_tune` and
+`cmd_compare`. Bad input raises `cli.UsageError` (one line, exit code 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+__all__ = ["add_parsers", "cmd_compare", "cmd_tune"]
+
+
+def add_parsers(sub: Any) -> None:
+    """Add `tune` and `compare` to the subcommands of the `isp-studio` parser."""
+    from ..cli import _positive_int, _scenario_list, _seed_range
+    from .space import DEFAULT_KEYS
+
+    tune = sub.add_parser(
+        "tune",
+        help="search a preset's parameters with Optuna under its promises",
+        description="Search the parameters of BASE with Optuna: its regression promises are "
+        "constraints, the objective is the mean time to goal (a missed goal costs its time + "
+        "30 s). The best feasible trial is written as preset NEW in the user presets folder "
+        "once its regression block, on a seed the study did not use, passes check --perturb 5. "
+        "Re-running the same command resumes the study; other machines join it with the same "
+        "--storage and --study.",
+    )
+    tune.add_argument("base", nargs="?", metavar="BASE", help="the preset to start from")
+    tune.add_argument("--name", metavar="NEW", help="the preset to write")
+    tune.add_argument(
+        "--params",
+        metavar="KEY,...",
+        default=None,
+        help="keys to tune, each optionally narrowed as KEY=LO:HI; 'all' for every tunable key "
+        f"(default: {','.join(DEFAULT_KEYS)})",
+    )
+    tune.add_argument(
+        "--scenarios",
+        type=_scenario_list,
+        default=None,
+        metavar="S,...",
+        help="scenarios (default: those of BASE's regression block)",
+    )
+    tune.add_argument(
+        "--seeds", type=_seed_range, default=range(0, 5), metavar="A-B", help="default 0-4"
+    )
+    tune.add_argument("--trials", type=_positive_int, default=50, metavar="N", help="default 50")
+    tune.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="worker processes on this machine (default: one per core)",
+    )
+    tune.add_argument(
+        "--storage",
+        metavar="URL",
+        default=None,
+        help="postgresql+psycopg://user@host:port/db to share the study between machines "
+        "(default: a journal file per study in the user data folder)",
+    )
+    tune.add_argument("--study", metavar="NAME", default=None, help="study name (default: NEW)")
+    tune.add_argument(
+        "--report",
+        action="store_true",
+        help="print the study's best trials and parameter importances and write its plots",
+    )
+    tune.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    compare = sub.add_parser(
+        "compare", help="two presets over the same runs: metrics, differing seeds, a plot"
+    )
+    compare.add_argument("a", metavar="A")
+    compare.add_argument("b", metavar="B")
+    compare.add_argument(
+        "--scenarios",
+        type=_scenario_list,
+        default=None,
+        metavar="S,...",
+        help="scenarios (default: those of A's and B's regression blocks)",
+    )
+    compare.add_argument(
+        "--seeds", type=_seed_range, default=range(100, 105), metavar="A-B", help="default 100-104"
+    )
+    compare.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="worker processes (default: one per core)",
+    )
+    compare.add_argument("--json", action="store_true", help="one JSON object, no table")
+    compare.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """`isp-studio tune`: run (or resume) a study and write its best preset; or `--report`."""
+    from ..cli import EXIT_FAILED, EXIT_OK, UsageError
+    from ..presets import PRESETS_DIR, check_name, list_presets, load_preset
+    from . import paths
+    from .space import parse_params
+    from .storage import StorageError
+    from .tune import (
+        TuneConfig,
+        TuneError,
+        check_seeds,
+        check_study_name,
+        journal_file,
+        plan_scenarios,
+        run_study,
+        write_result,
+        written_by,
+    )
+    from .workers import default_workers
+
+    try:
+        if args.report:
+            from .report import report
+
+            if args.study is None:
+                raise UsageError("tune --report needs --study NAME")
+            return report(check_study_name(args.study), args.storage)
+        if args.base is None or args.name is None:
+            raise UsageError("tune needs BASE and --name NEW (or --report --study NAME)")
+        name = check_name(args.name, "--name")
+        if name in list_presets(PRESETS_DIR):
+            raise UsageError(f"--name: {name!r} is a shipped preset; choose another name")
+        study_name = check_study_name(args.study or name)
+        base = load_preset(args.base)
+        try:
+            dims, params_text = parse_params(args.params)
+        except ValueError as err:
+            raise UsageError(f"--params: {err}") from None
+        presets_dir = paths.user_presets_dir()
+        target = presets_dir / f"{name}.yaml"
+        if target.exists() and not written_by(target, study_name):
+            raise UsageError(
+                f"--name: {target} exists and was not written by study {study_name!r}; "
+                "choose another name or remove it"
+            )
+        config = TuneConfig(
+            base_name=base.name,
+            base_params=base.params,
+            dims=dims,
+            params_text=params_text,
+            plans=plan_scenarios(base, args.scenarios),
+            seeds=check_seeds(args.seeds),
+            trials=args.trials,
+            study_name=study_name,
+            storage_url=args.storage,
+            studies_dir=paths.studies_dir(),
+        )
+        workers = default_workers() if args.workers is None else args.workers
+        where = journal_file(config) or "PostgreSQL"
+        print(
+            f"study {study_name} ({where}): {len(dims)} parameters, "
+            f"{len(config.plans)} scenarios × {len(config.seeds)} seeds per trial, "
+            f"{config.trials} trials, {workers} workers",
+            file=sys.stderr,
+        )
+        study = run_study(config, workers=workers, progress=not args.no_progress)
+        path = write_result(
+            config, study, name, presets_dir, workers=workers, progress=not args.no_progress
+        )
+    except (TuneError, StorageError) as err:
+        raise UsageError(str(err)) from None
+    if path is None:
+        return EXIT_FAILED
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """`isp-studio compare A B`: see `tuning.compare`."""
+    from .compare import run_compare
+    from .workers import default_workers
+
+    workers = default_workers() if args.workers is None else args.workers
+    return run_compare(
+        args.a,
+        args.b,
+        scenarios=args.scenarios,
+        seeds=args.seeds,
+        workers=workers,
+        as_json=args.json,
+        progress=not args.no_progress,
+    )

@@ -99,17 +99,15 @@ def add_parsers(sub: Any) -> None:
 def cmd_tune(args: argparse.Namespace) -> int:
     """`isp-studio tune`: run (or resume) a study and write its best preset; or `--report`."""
     from ..cli import EXIT_FAILED, EXIT_OK, UsageError
-    from ..presets import PRESETS_DIR, check_name, list_presets, load_preset
+    from ..presets import PRESETS_DIR, check_name, list_presets
     from . import paths
-    from .space import parse_params
     from .storage import StorageError
     from .tune import (
-        TuneConfig,
         TuneError,
-        check_seeds,
         check_study_name,
         journal_file,
-        plan_scenarios,
+        make_config,
+        prepare_study,
         run_study,
         write_result,
         written_by,
@@ -128,37 +126,29 @@ def cmd_tune(args: argparse.Namespace) -> int:
         name = check_name(args.name, "--name")
         if name in list_presets(PRESETS_DIR):
             raise UsageError(f"--name: {name!r} is a shipped preset; choose another name")
-        study_name = check_study_name(args.study or name)
-        base = load_preset(args.base)
-        try:
-            dims, params_text = parse_params(args.params)
-        except ValueError as err:
-            raise UsageError(f"--params: {err}") from None
+        config = make_config(
+            args.base,
+            name,
+            params=args.params,
+            scenarios=args.scenarios,
+            seeds=args.seeds,
+            trials=args.trials,
+            storage_url=args.storage,
+            study_name=args.study,
+        )
         presets_dir = paths.user_presets_dir()
         target = presets_dir / f"{name}.yaml"
-        if target.exists() and not written_by(target, study_name):
+        if target.exists() and not written_by(target, config.study_name):
             raise UsageError(
-                f"--name: {target} exists and was not written by study {study_name!r}; "
+                f"--name: {target} exists and was not written by study {config.study_name!r}; "
                 "choose another name or remove it"
             )
-        config = TuneConfig(
-            base_name=base.name,
-            base_params=base.params,
-            dims=dims,
-            params_text=params_text,
-            plans=plan_scenarios(base, args.scenarios),
-            seeds=check_seeds(args.seeds),
-            trials=args.trials,
-            study_name=study_name,
-            storage_url=args.storage,
-            studies_dir=paths.studies_dir(),
-        )
+        prepare_study(config)  # refuses a study started with other settings, before any output
         workers = default_workers() if args.workers is None else args.workers
-        where = journal_file(config) or "PostgreSQL"
         print(
-            f"study {study_name} ({where}): {len(dims)} parameters, "
-            f"{len(config.plans)} scenarios × {len(config.seeds)} seeds per trial, "
-            f"{config.trials} trials, {workers} workers",
+            f"study {config.study_name} ({journal_file(config) or 'PostgreSQL'}): "
+            f"{len(config.dims)} parameters, {len(config.plans)} scenarios × "
+            f"{len(config.seeds)} seeds per trial, {config.trials} trials, {workers} workers",
             file=sys.stderr,
         )
         study = run_study(config, workers=workers, progress=not args.no_progress)

@@ -1,10 +1,10 @@
 """`isp-studio tune --report --study NAME`: what a study found.
 
 Prints the study's settings, its trials by state, the best feasible trials with their values
-and parameters, and the parameter importances (`optuna.importance.get_param_importances`, the
-fANOVA default, over the complete trials); writes the optimisation history and a
-parallel-coordinate plot as PNG files beside the study's journal (or in the studies folder for
-a PostgreSQL study) and prints their paths.
+and parameters, and the parameter importances over the complete trials
+(`optuna.importance.get_param_importances`, Optuna's default evaluator: PED-ANOVA in Optuna 5);
+writes the optimisation history and a parallel-coordinate plot as PNG files in the studies
+folder and prints their paths.
 """
 
 from __future__ import annotations
@@ -113,13 +113,15 @@ def report(study_name: str, storage_url: str | None, stream: TextIO | None = Non
             for key, value in trial.params.items()
         )
         print(f"  #{trial.number:<4} {trial.value:8.3f}  {values}", file=out)
-    if len(complete) >= 2 and complete[0].params:
+    if len(complete) < 2 or not complete[0].params:
+        print("\nparameter importances need at least 2 complete trials", file=out)
+    elif len({t.value for t in complete}) == 1:
+        print("\nparameter importances: every complete trial has the same value", file=out)
+    else:
         importances = optuna.importance.get_param_importances(study)
-        print("\nparameter importances (fANOVA over the complete trials):", file=out)
+        print("\nparameter importances (Optuna's default evaluator, PED-ANOVA):", file=out)
         for key, value in importances.items():
             print(f"  {key:<40} {value:.3f}", file=out)
-    else:
-        print("\nparameter importances need at least 2 complete trials", file=out)
     if complete:
         for path in write_plots(study, paths.studies_dir()):
             print(f"wrote {path}", file=out)

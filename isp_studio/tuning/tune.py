@@ -70,6 +70,7 @@ __all__ = [
     "TuneError",
     "feasible_trials",
     "held_out_seed",
+    "make_config",
     "plan_scenarios",
     "prepare_study",
     "run_cost",
@@ -254,6 +255,47 @@ def check_seeds(seeds: Sequence[int]) -> tuple[int, ...]:
             f"them), got up to {max(seeds)}"
         )
     return tuple(seeds)
+
+
+def make_config(
+    base_ref: str,
+    name: str,
+    *,
+    params: str | None = None,
+    scenarios: Sequence[str] | None = None,
+    seeds: Sequence[int] = range(0, 5),
+    trials: int = 50,
+    storage_url: str | None = None,
+    study_name: str | None = None,
+) -> TuneConfig:
+    """The study `isp-studio tune BASE --name NAME ...` runs (arguments as the flags).
+
+    Raises:
+        PresetError: for an invalid or missing BASE.
+        TuneError: for bad `--params`, seeds beyond the tuning range or a bad study name.
+    """
+    from ..presets import load_preset
+    from . import paths
+    from .space import parse_params
+
+    study = check_study_name(study_name or name)
+    base = load_preset(base_ref)
+    try:
+        dims, params_text = parse_params(params)
+    except ValueError as err:
+        raise TuneError(f"--params: {err}") from None
+    return TuneConfig(
+        base_name=base.name,
+        base_params=base.params,
+        dims=dims,
+        params_text=params_text,
+        plans=plan_scenarios(base, scenarios),
+        seeds=check_seeds(seeds),
+        trials=trials,
+        study_name=study,
+        storage_url=storage_url,
+        studies_dir=paths.studies_dir(),
+    )
 
 
 # ----------------------------------------------------------------------------------------------

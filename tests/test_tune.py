@@ -1,0 +1,439 @@
+"""`isp-studio tune` and `compare` (`isp_studio.tuning`): the search space from the declarations,
+promises as constraints, reproducible and resumable studies, worker processes sharing a journal
+file or a real PostgreSQL server, a worker killed mid-trial, the written preset, compare.
+
+The studies are tiny (2-8 trials) on open_road with a 96×64 camera: one full run is about
+0.3 s here, one cut to 3 s of simulated time about 0.1 s.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pwd
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import optuna
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from optuna.trial import TrialState
+from waiting import wait_until
+
+from isp_studio import cli
+from isp_studio.isp.params import declarations
+from isp_studio.presets import load_preset
+from isp_studio.runtime import Session
+from isp_studio.tuning import paths, space, tune
+from isp_studio.tuning.storage import WORKER_ATTR, journal_path, open_storage
+
+CAMERA = "camera: {width_px: 96, height_px: 64}\n"
+
+
+def write_base(folder: Path, name: str, regression: str, extra: str = "") -> Path:
+    path = folder / f"{name}.yaml"
+    path.write_text(
+        f"schema_version: 1\nname: {name}\ndescription: test base\n{CAMERA}{extra}"
+        f"regression:\n{regression}",
+        encoding="utf-8",
+    )
+    return path
+
+
+#: Full open_road runs (the compare tests).
+FULL = "- {scenario: open_road, seed: 100, expect: {collisions: 0, time_to_goal_s: '<=20'}}\n"
+#: open_road cut to 4 s: 12 m of path in that time needs a cruise speed above about 4.1 m/s.
+CUT = (
+    "- {scenario: open_road, seed: 100, duration_s: 4,"
+    " expect: {collisions: 0, path_length_m: '>=12'}}\n"
+)
+#: open_road cut to 3 s: cheap runs that never reach the goal.
+SHORT = "- {scenario: open_road, seed: 100, duration_s: 3, expect: {collisions: 0}}\n"
+#: open_road cut to 6 s: trials long enough to kill a worker in the middle of one.
+SIX = "- {scenario: open_road, seed: 100, duration_s: 6, expect: {collisions: 0}}\n"
+
+
+@pytest.fixture
+def data_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A private user data folder (platformdirs reads XDG_DATA_HOME; workers inherit it)."""
+    home = tmp_path / "data"
+    monkeypatch.setenv("XDG_DATA_HOME", str(home))
+    return home / "isp-studio"
+
+
+def load(study_name: str, url: str | None = None) -> optuna.Study:
+    storage = open_storage(url, study_name, paths.studies_dir())
+    return optuna.load_study(study_name=study_name, storage=storage)
+
+
+def finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    return study.get_trials(states=(TrialState.COMPLETE, TrialState.PRUNED))
+
+
+# ----------------------------------------------------------------------------------------------
+# The search space
+
+
+LEAVES = {leaf.path: leaf for leaf in declarations()}
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.sets(st.sampled_from(space.tunable_keys()), min_size=1), st.integers(0, 2**31))
+def test_the_space_follows_the_declarations_and_every_sample_is_valid(keys, seed) -> None:
+    dims = space.search_space(sorted(keys))
+    assert [d.path for d in dims] == [p for p in LEAVES if p in keys]  # declaration order
+    for dim in dims:
+        spec = LEAVES[dim.path].spec
+        if spec.choices is not None:
+            assert dim.choices == spec.choices
+            continue
+        assert dim.log == spec.log
+        assert (dim.low > spec.lo) if spec.lo_open else (dim.low >= spec.lo)
+        assert (dim.high < spec.hi) if spec.hi_open else (dim.high <= spec.hi)
+        assert dim.low < dim.high
+        if dim.log:
+            assert dim.low > 0.0
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=seed))
+    trial = study.ask()
+    params = space.suggest(trial, dims, load_preset("default").params)  # validates on build
+    flat = params.flat()
+    for dim in dims:
+        value = flat[dim.path]
+        if dim.choices is not None:
+            assert value in dim.choices
+        else:
+            assert dim.low <= value <= dim.high
+            assert isinstance(value, LEAVES[dim.path].kind)
+
+
+def test_default_all_and_narrowed_spaces() -> None:
+    dims, text = space.parse_params(None)
+    assert [d.path for d in dims] == [p for p in LEAVES if p in space.DEFAULT_KEYS]
+    assert set(space.DEFAULT_KEYS) <= set(space.tunable_keys())
+    everything, _ = space.parse_params("all")
+    assert not any(d.path.startswith(space.ROBOT_KEYS) for d in everything)
+    assert {d.path for d in everything} >= {"control.band_reduce", "perception.estimator"}
+    (k_p,), text = space.parse_params("control.k_p=0.5:2")
+    assert (k_p.low, k_p.high, k_p.log) == (0.5, 2.0, True)
+    assert text == "control.k_p=0.5:2.0"
+    with pytest.raises(ValueError, match=r"did you mean control\.k_p"):
+        space.parse_params("control.kp")
+    with pytest.raises(ValueError, match="inside"):
+        space.parse_params("control.k_p=0:200")
+    with pytest.raises(ValueError, match="a choice cannot be narrowed"):
+        space.parse_params("control.band_reduce=0:1")
+
+
+# ----------------------------------------------------------------------------------------------
+# One worker, in this process: constraints, the result, reproducibility, resume
+
+
+def tune_args(base: Path, name: str, *more: str) -> list[str]:
+    return ["tune", str(base), "--name", name, "--seeds", "0", "--no-progress", *more]
+
+
+def test_constraints_count_broken_promises_and_the_best_feasible_trial_is_written(
+    tmp_path: Path, data_home: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = write_base(tmp_path, "base", CUT)
+    args = ["--params", "vehicle.cruise_speed_mps=1:12", "--trials", "4", "--workers", "1"]
+    assert cli.main(tune_args(base, "fast", *args)) == 0
+
+    study = load("fast")
+    trials = study.get_trials(states=(TrialState.COMPLETE,))
+    key = "open_road: path_length_m >=12"
+    assert all(set(t.constraints) == {"open_road: collisions 0", key} for t in trials)
+    # Each constraint is the number of runs that broke the promise: replay every trial's run.
+    params = load_preset(str(base)).params
+    for trial in trials:
+        run = Session(
+            params.replace("vehicle.cruise_speed_mps", trial.params["vehicle.cruise_speed_mps"]),
+            "open_road",
+            0,
+        ).run(duration_s=4)
+        assert trial.constraints[key] == float(run["path_length_m"] < 12)
+        assert trial.value == pytest.approx(tune.run_cost("open_road", run))
+    feasible = [t for t in trials if all(v <= 0 for v in t.constraints.values())]
+    assert feasible and len(feasible) < len(trials)  # this seeded study has both kinds
+    best = min(feasible, key=lambda t: t.value)
+
+    written = load_preset(str(data_home / "presets" / "fast.yaml"))
+    assert written.params.vehicle.cruise_speed_mps == pytest.approx(
+        best.params["vehicle.cruise_speed_mps"], rel=1e-3
+    )
+    assert written.params.camera == params.camera  # untuned keys are the base's
+    for words in (
+        "from base",
+        "study fast",
+        "vehicle.cruise_speed_mps",
+        "seeds 0",
+        f"#{best.number}",
+    ):
+        assert words in written.description
+    (entry,) = written.regression
+    assert (entry.scenario, entry.seed) == ("open_road", 100)
+    assert {m: str(e) for m, e in entry.expect.items()} == {
+        "collisions": "0",
+        "path_length_m": ">=12",
+    }
+    assert entry.duration_s == 4
+    # The written preset's block passed check --perturb 5 (its table is in the output).
+    out = capsys.readouterr().out
+    assert f"trial #{best.number} " in out and "1 native + 5 perturbed replays" in out
+    assert re.search(r"\nfast\s+open_road\s+100\s+-\s+PASS\s+6/6\n", out)
+    assert "1 passed, 0 failed" in out
+    assert out.rstrip().endswith(f"wrote {data_home / 'presets' / 'fast.yaml'}")
+
+
+def test_nothing_is_written_when_the_held_out_check_fails(
+    tmp_path: Path, data_home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import isp_studio.check
+
+    calls = []
+    monkeypatch.setattr(isp_studio.check, "run_check", lambda refs, **kw: calls.append(refs) or 1)
+    base = write_base(tmp_path, "base", SHORT)
+    assert cli.main(tune_args(base, "never", "--trials", "3", "--workers", "1")) == 1
+    assert len(calls) == tune.CANDIDATES  # the three best feasible trials, each refused
+    assert not (data_home / "presets" / "never.yaml").exists()
+
+
+def test_a_one_worker_study_is_reproducible_and_resumes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = write_base(tmp_path, "base", SHORT)
+
+    def study(trials: int) -> list[tuple[int, dict, float]]:
+        config = tune.make_config(str(base), "same", seeds=[0], trials=trials)
+        done = tune.run_study(config, workers=1, progress=False)
+        return [(t.number, t.params, t.value) for t in done.trials]
+
+    runs = []
+    for home in ("one", "two"):
+        monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / home))
+        runs.append(study(3))
+    assert runs[0] == runs[1]
+    assert len({tuple(sorted(p.items())) for _, p, _ in runs[0]}) == 3
+
+    # Resume: the same study with more trials adds trials, keeps the first ones.
+    trials = study(5)
+    assert trials[:3] == runs[1]
+    assert len(finished(load("same"))) == 5
+    assert len({tuple(sorted(p.items())) for _, p, _ in trials}) == 5  # nothing replayed
+
+    # Other settings on the same study: refused, nothing run.
+    capsys.readouterr()
+    assert cli.main(tune_args(base, "same", "--params", "control.k_p", "--trials", "6")) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "started with other settings" in err
+    assert len(load("same").trials) == 5
+
+    # The report of it: the trials, no importance to measure (every value is the same here).
+    assert cli.main(["tune", "--report", "--study", "same"]) == 0
+    out = capsys.readouterr().out
+    assert "trials: 5 complete" in out
+    assert "every complete trial has the same value" in out
+
+
+def test_the_report_ranks_importances_and_writes_plots(
+    data_home: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A study whose value depends on x only, in the journal file of its name."""
+    storage = open_storage(None, "synthetic", paths.studies_dir())
+    study = optuna.create_study(
+        study_name="synthetic", storage=storage, sampler=optuna.samplers.RandomSampler(seed=1)
+    )
+
+    def objective(trial: optuna.Trial) -> float:
+        x, _ = trial.suggest_float("x", -1, 1), trial.suggest_float("y", -1, 1)
+        trial.set_constraint("promise", 0.0 if x < 0.9 else 1.0)
+        return x * x
+
+    study.optimize(objective, n_trials=20)
+    assert cli.main(["tune", "--report", "--study", "synthetic"]) == 0
+    out = capsys.readouterr().out
+    lines = out.split("parameter importances")[1].splitlines()[1:3]
+    assert [line.split()[0] for line in lines] == ["x", "y"]
+    best = out.split("feasible trials")[1].splitlines()[1]
+    assert best.split()[0] == f"#{study.best_trial.number}"
+    for suffix in ("history", "parallel"):
+        png = paths.studies_dir() / f"synthetic-{suffix}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert png.stat().st_size > 10_000
+    assert cli.main(["tune", "--report", "--study", "missing"]) == 2
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--params", "control.kp"], "did you mean control.k_p"),
+        (["--seeds", "95-105"], "tuned on seeds 0-99"),
+        (["--storage", "sqlite:///x.db"], "expected postgresql+psycopg://"),
+        (["--study", "../up"], "--study: must match"),
+        (["--name", "default"], "is a shipped preset"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_code_2(
+    tmp_path: Path, data_home: Path, capsys: pytest.CaptureFixture[str], args, message
+) -> None:
+    base = write_base(tmp_path, "base", SHORT)
+    argv = ["tune", str(base), "--name", "x", "--trials", "1", *args]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "Traceback" not in err
+
+
+# ----------------------------------------------------------------------------------------------
+# Worker processes: a shared journal file, a real PostgreSQL server, a worker killed mid-trial
+
+
+def tune_process(base: Path, name: str, trials: int, *more: str) -> subprocess.Popen[str]:
+    """`isp-studio tune` with 2 workers, 2 open_road seeds of 6 s per trial (about 1 s)."""
+    argv = [sys.executable, "-m", "isp_studio.cli", "tune", str(base), "--name", name]
+    argv += ["--seeds", "0-1", "--trials", str(trials), "--workers", "2", "--no-progress"]
+    argv += ["--params", "vehicle.cruise_speed_mps=4:6", *more]
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def kill_a_worker_mid_trial(process: subprocess.Popen[str], name: str, url: str | None) -> int:
+    """SIGKILL the worker of the first running trial; return that trial's number."""
+
+    def running() -> optuna.trial.FrozenTrial | None:
+        if url is None and not journal_path(name, paths.studies_dir()).exists():
+            return None
+        try:
+            study = load(name, url)
+        except KeyError:  # not created yet
+            return None
+        trials = study.get_trials(states=(TrialState.RUNNING,))
+        return next((t for t in trials if WORKER_ATTR in t.user_attrs), None)
+
+    trial = wait_until(
+        running, 60.0, describe=lambda: process.stderr.read() if process.poll() else ""
+    )
+    host, _, pid = trial.user_attrs[WORKER_ATTR].rpartition(":")
+    assert host == socket.gethostname() and int(pid) != process.pid
+    os.kill(int(pid), signal.SIGKILL)
+    return trial.number
+
+
+def check_killed_study(process, name: str, url: str | None, killed: int, trials: int) -> None:
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 0, err
+    assert f"trials failed: #{killed}" in err
+    assert "wrote " in out
+    study = load(name, url)
+    states = {t.number: t.state for t in study.trials}
+    assert states[killed] == TrialState.FAILED
+    # Every trial recorded once, numbered 0..n-1, none left running, none lost.
+    assert sorted(states) == list(range(len(states)))
+    assert TrialState.RUNNING not in states.values()
+    assert trials <= len(finished(study)) <= trials + 1
+    workers = {t.user_attrs[WORKER_ATTR] for t in study.trials}
+    assert len(workers) >= 2
+
+
+def test_two_workers_share_a_journal_file_and_survive_a_killed_one(
+    tmp_path: Path, data_home: Path
+) -> None:
+    base = write_base(tmp_path, "base", SIX)
+    process = tune_process(base, "journal", 5)
+    killed = kill_a_worker_mid_trial(process, "journal", None)
+    check_killed_study(process, "journal", None, killed, 5)
+    assert journal_path("journal", paths.studies_dir()).stat().st_size > 0
+
+
+def _postgres_bin() -> Path:
+    found = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"))
+    assert found, "Debian's postgresql is missing: scripts/test.sh installs it"
+    return found[-1].parent
+
+
+@pytest.fixture(scope="module")
+def postgres_url():
+    """A real PostgreSQL server on a free loopback port, as the `postgres` user (initdb refuses
+    root), in a temporary folder it owns; stopped and removed at the end."""
+    bindir = _postgres_bin()
+    folder = Path(tempfile.mkdtemp(prefix="isp-pg-"))
+    folder.chmod(0o755)  # mkdtemp makes 0700: the postgres user must traverse it
+    data, sockets = folder / "data", folder / "sockets"
+    as_user: list[str] = []
+    if os.geteuid() == 0:
+        as_user = ["runuser", "-u", "postgres", "--"]
+        for sub in (data, sockets):
+            sub.mkdir()
+            shutil.chown(sub, pwd.getpwnam("postgres").pw_uid)
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+
+    def run(*argv: str) -> None:
+        subprocess.run([*as_user, *argv], check=True, capture_output=True, timeout=60)
+
+    run(str(bindir / "initdb"), "-D", str(data), "-A", "trust", "--no-sync", "-U", "postgres")
+    options = f"-p {port} -k {sockets} -c listen_addresses=127.0.0.1 -c fsync=off"
+    run(
+        str(bindir / "pg_ctl"),
+        "-D",
+        str(data),
+        "-l",
+        str(folder / "log"),
+        "-w",
+        "-o",
+        options,
+        "start",
+    )
+    try:
+        run(str(bindir / "createdb"), "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "isp")
+        yield f"postgresql+psycopg://postgres@127.0.0.1:{port}/isp"
+    finally:
+        run(str(bindir / "pg_ctl"), "-D", str(data), "-m", "fast", "-w", "stop")
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def test_two_workers_share_a_postgres_study_and_survive_a_killed_one(
+    tmp_path: Path, data_home: Path, postgres_url: str
+) -> None:
+    base = write_base(tmp_path, "base", SIX)
+    process = tune_process(base, "pg", 5, "--storage", postgres_url)
+    killed = kill_a_worker_mid_trial(process, "pg", postgres_url)
+    check_killed_study(process, "pg", postgres_url, killed, 5)
+    assert not journal_path("pg", paths.studies_dir()).exists()  # nothing in a journal file
+
+
+# ----------------------------------------------------------------------------------------------
+# compare
+
+
+def test_compare_shows_the_difference_and_fails_when_b_breaks_a_promise(
+    tmp_path: Path, data_home: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    regression = FULL
+    a = write_base(tmp_path, "slow", regression)
+    b = write_base(tmp_path, "fast", regression, "vehicle: {cruise_speed_mps: 5.5}\n")
+    c = write_base(tmp_path, "crawl", regression, "vehicle: {cruise_speed_mps: 2.0}\n")
+    argv = ["compare", str(a), str(b), "--seeds", "100", "--workers", "1", "--no-progress"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    row = next(line for line in out.splitlines() if "time to goal median" in line)
+    a_time, b_time, delta = (float(cell) for cell in row.strip("| ").split("|")[2:5])
+    assert b_time < a_time and delta == pytest.approx(b_time - a_time, abs=2e-3)
+    assert "B keeps every promise A keeps" in out
+    plot = Path(out.rsplit("wrote ", 1)[1].strip())
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # At 2 m/s the goal takes longer than the 20 s A promises: exit 1, the run named.
+    assert cli.main(["compare", str(a), str(c), "--seeds", "100", "--workers", "1", "--json"]) == 1
+    document = json.loads(capsys.readouterr().out)
+    (broken,) = document["broken"]
+    assert (broken["scenario"], broken["seed"]) == ("open_road", 100)
+    assert broken["promise"] == "time_to_goal_s <=20"
+    assert broken["a_value"] <= 20
+    assert broken["b_value"] is None or broken["b_value"] > 20  # null: never reached

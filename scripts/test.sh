@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up everything the tests need on a fresh machine, then run the whole suite, then replay the
 # shipped preset regressions a second time with AVX-512 dispatch off in numpy and OpenCV.
-# Debian's chromium drives the browser tests (Playwright never downloads a browser here).
+# Debian's chromium drives the browser tests (Playwright never downloads a browser here), Debian's
+# postgresql the tuning tests' database server.
 #
 # Why the second pass: numpy and OpenCV pick SIMD kernels per CPU, AVX-512 ones differ from the
 # AVX2 ones in the last bits, and a closed loop can turn a last-bit difference into another
@@ -19,6 +20,18 @@ if ! command -v chromium >/dev/null 2>&1; then
         apt-get install -y -qq chromium >/dev/null
     else
         echo "scripts/test.sh: Debian's chromium is missing: sudo apt-get install chromium" >&2
+        exit 2
+    fi
+fi
+
+# Debian's postgresql: tests/test_tune.py starts a real server (as the postgres user) for the
+# studies that workers on several machines would share.
+if ! compgen -G "/usr/lib/postgresql/*/bin/initdb" >/dev/null; then
+    if [ "$(id -u)" = 0 ]; then
+        apt-get update -qq
+        apt-get install -y -qq postgresql >/dev/null
+    else
+        echo "scripts/test.sh: Debian's postgresql is missing: sudo apt-get install postgresql" >&2
         exit 2
     fi
 fi

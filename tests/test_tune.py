@@ -18,6 +18,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import optuna
@@ -47,8 +48,6 @@ def write_base(folder: Path, name: str, regression: str, extra: str = "") -> Pat
     return path
 
 
-#: Full open_road runs (the compare tests).
-FULL = "- {scenario: open_road, seed: 100, expect: {collisions: 0, time_to_goal_s: '<=20'}}\n"
 #: open_road cut to 4 s: 12 m of path in that time needs a cruise speed above about 4.1 m/s.
 CUT = (
     "- {scenario: open_road, seed: 100, duration_s: 4,"
@@ -56,8 +55,6 @@ CUT = (
 )
 #: open_road cut to 3 s: cheap runs that never reach the goal.
 SHORT = "- {scenario: open_road, seed: 100, duration_s: 3, expect: {collisions: 0}}\n"
-#: open_road cut to 6 s: trials long enough to kill a worker in the middle of one.
-SIX = "- {scenario: open_road, seed: 100, duration_s: 6, expect: {collisions: 0}}\n"
 
 
 @pytest.fixture
@@ -68,8 +65,9 @@ def data_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return home / "isp-studio"
 
 
-def load(study_name: str, url: str | None = None) -> optuna.Study:
-    storage = open_storage(url, study_name, paths.studies_dir())
+def load(study_name: str, url: str | None = None, storage=None) -> optuna.Study:
+    """The study, from `storage` if given (one connection for many loads), else a new one."""
+    storage = storage or open_storage(url, study_name, paths.studies_dir())
     return optuna.load_study(study_name=study_name, storage=storage)
 
 
@@ -295,28 +293,31 @@ def test_bad_input_is_one_line_and_exit_code_2(
 
 
 def tune_process(base: Path, name: str, trials: int, *more: str) -> subprocess.Popen[str]:
-    """`isp-studio tune` with 2 workers, 2 open_road seeds of 6 s per trial (about 1 s)."""
+    """`isp-studio tune` with 2 workers, 4 open_road seeds of 3 s per trial (about 0.5 s)."""
     argv = [sys.executable, "-m", "isp_studio.cli", "tune", str(base), "--name", name]
-    argv += ["--seeds", "0-1", "--trials", str(trials), "--workers", "2", "--no-progress"]
+    argv += ["--seeds", "0-3", "--trials", str(trials), "--workers", "2", "--no-progress"]
     argv += ["--params", "vehicle.cruise_speed_mps=4:6", *more]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def kill_a_worker_mid_trial(process: subprocess.Popen[str], name: str, url: str | None) -> int:
+def kill_a_worker_mid_trial(
+    process: subprocess.Popen[str], name: str, url: str | None, storage=None
+) -> int:
     """SIGKILL the worker of the first running trial; return that trial's number."""
 
     def running() -> optuna.trial.FrozenTrial | None:
-        if url is None and not journal_path(name, paths.studies_dir()).exists():
-            return None
         try:
-            study = load(name, url)
+            study = load(name, url, storage)
         except KeyError:  # not created yet
             return None
         trials = study.get_trials(states=(TrialState.RUNNING,))
         return next((t for t in trials if WORKER_ATTR in t.user_attrs), None)
 
     trial = wait_until(
-        running, 60.0, describe=lambda: process.stderr.read() if process.poll() else ""
+        running,
+        60.0,
+        pause=lambda: time.sleep(0.05),
+        describe=lambda: process.stderr.read() if process.poll() is not None else "",
     )
     host, _, pid = trial.user_attrs[WORKER_ATTR].rpartition(":")
     assert host == socket.gethostname() and int(pid) != process.pid
@@ -324,14 +325,16 @@ def kill_a_worker_mid_trial(process: subprocess.Popen[str], name: str, url: str 
     return trial.number
 
 
-def check_killed_study(process, name: str, url: str | None, killed: int, trials: int) -> None:
+def check_killed_study(
+    process, name: str, url: str | None, killed: int, trials: int, storage=None
+) -> None:
     out, err = process.communicate(timeout=120)
     assert process.returncode == 0, err
-    assert f"trials failed: #{killed}" in err
+    assert f"ended with code -9; its trials failed: #{killed};" in err
     assert "wrote " in out
-    study = load(name, url)
+    study = load(name, url, storage)
     states = {t.number: t.state for t in study.trials}
-    assert states[killed] == TrialState.FAILED
+    assert states[killed] == TrialState.FAIL
     # Every trial recorded once, numbered 0..n-1, none left running, none lost.
     assert sorted(states) == list(range(len(states)))
     assert TrialState.RUNNING not in states.values()
@@ -343,10 +346,11 @@ def check_killed_study(process, name: str, url: str | None, killed: int, trials:
 def test_two_workers_share_a_journal_file_and_survive_a_killed_one(
     tmp_path: Path, data_home: Path
 ) -> None:
-    base = write_base(tmp_path, "base", SIX)
-    process = tune_process(base, "journal", 5)
-    killed = kill_a_worker_mid_trial(process, "journal", None)
-    check_killed_study(process, "journal", None, killed, 5)
+    base = write_base(tmp_path, "base", SHORT)
+    storage = open_storage(None, "journal", paths.studies_dir())  # the file the workers share
+    process = tune_process(base, "journal", 4)
+    killed = kill_a_worker_mid_trial(process, "journal", None, storage)
+    check_killed_study(process, "journal", None, killed, 4, storage)
     assert journal_path("journal", paths.studies_dir()).stat().st_size > 0
 
 
@@ -365,10 +369,11 @@ def postgres_url():
     folder.chmod(0o755)  # mkdtemp makes 0700: the postgres user must traverse it
     data, sockets = folder / "data", folder / "sockets"
     as_user: list[str] = []
+    for sub in (data, sockets):
+        sub.mkdir()
     if os.geteuid() == 0:
         as_user = ["runuser", "-u", "postgres", "--"]
         for sub in (data, sockets):
-            sub.mkdir()
             shutil.chown(sub, pwd.getpwnam("postgres").pw_uid)
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -384,7 +389,7 @@ def postgres_url():
         "-D",
         str(data),
         "-l",
-        str(folder / "log"),
+        str(sockets / "server.log"),
         "-w",
         "-o",
         options,
@@ -401,10 +406,14 @@ def postgres_url():
 def test_two_workers_share_a_postgres_study_and_survive_a_killed_one(
     tmp_path: Path, data_home: Path, postgres_url: str
 ) -> None:
-    base = write_base(tmp_path, "base", SIX)
-    process = tune_process(base, "pg", 5, "--storage", postgres_url)
-    killed = kill_a_worker_mid_trial(process, "pg", postgres_url)
-    check_killed_study(process, "pg", postgres_url, killed, 5)
+    base = write_base(tmp_path, "base", SHORT)
+    process = tune_process(base, "pg", 4, "--storage", postgres_url)
+    storage = open_storage(postgres_url, "pg", paths.studies_dir())
+    try:
+        killed = kill_a_worker_mid_trial(process, "pg", postgres_url, storage)
+        check_killed_study(process, "pg", postgres_url, killed, 4, storage)
+    finally:
+        storage.engine.dispose()  # close the pooled connections before the server stops
     assert not journal_path("pg", paths.studies_dir()).exists()  # nothing in a journal file
 
 
@@ -415,25 +424,33 @@ def test_two_workers_share_a_postgres_study_and_survive_a_killed_one(
 def test_compare_shows_the_difference_and_fails_when_b_breaks_a_promise(
     tmp_path: Path, data_home: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    regression = FULL
-    a = write_base(tmp_path, "slow", regression)
-    b = write_base(tmp_path, "fast", regression, "vehicle: {cruise_speed_mps: 5.5}\n")
-    c = write_base(tmp_path, "crawl", regression, "vehicle: {cruise_speed_mps: 2.0}\n")
+    a = write_base(tmp_path, "steady", CUT, "vehicle: {cruise_speed_mps: 5.0}\n")
+    b = write_base(tmp_path, "brisk", CUT, "vehicle: {cruise_speed_mps: 6.0}\n")
+    c = write_base(tmp_path, "crawl", CUT, "vehicle: {cruise_speed_mps: 2.0}\n")
     argv = ["compare", str(a), str(b), "--seeds", "100", "--workers", "1", "--no-progress"]
     assert cli.main(argv) == 0
     out = capsys.readouterr().out
-    row = next(line for line in out.splitlines() if "time to goal median" in line)
-    a_time, b_time, delta = (float(cell) for cell in row.strip("| ").split("|")[2:5])
-    assert b_time < a_time and delta == pytest.approx(b_time - a_time, abs=2e-3)
+    row = next(line for line in out.splitlines() if "path length median" in line)
+    a_m, b_m, delta = (float(cell) for cell in row.strip("| ").split("|")[2:5])
+    assert b_m > a_m >= 12 and delta == pytest.approx(b_m - a_m, abs=2e-3)
     assert "B keeps every promise A keeps" in out
     plot = Path(out.rsplit("wrote ", 1)[1].strip())
+    assert plot.parent == data_home / "compare"
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
-    # At 2 m/s the goal takes longer than the 20 s A promises: exit 1, the run named.
+    # At 2 m/s the ego covers less than the 12 m A promises in 4 s: exit 1, the run named.
     assert cli.main(["compare", str(a), str(c), "--seeds", "100", "--workers", "1", "--json"]) == 1
     document = json.loads(capsys.readouterr().out)
     (broken,) = document["broken"]
     assert (broken["scenario"], broken["seed"]) == ("open_road", 100)
-    assert broken["promise"] == "time_to_goal_s <=20"
-    assert broken["a_value"] <= 20
-    assert broken["b_value"] is None or broken["b_value"] > 20  # null: never reached
+    assert broken["promise"] == "path_length_m >=12"
+    assert broken["a_value"] >= 12 > broken["b_value"]
+    rows = {row["metric"]: row for row in document["rows"]}
+    assert rows["runs that broke a promise"] == {
+        "scenario": "open_road",
+        "metric": "runs that broke a promise",
+        "a": 0,
+        "b": 1,
+        "delta": 1,
+    }
+    assert document["differing"] == []  # same outcome: no contact, no goal, not stopped

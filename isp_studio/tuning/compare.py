@@ -5,8 +5,8 @@ scenario, and the promises every run must keep, are A's (`tune.plan_scenarios`: 
 and the expectations of A's first regression entry on the scenario, without the machine-dependent
 metrics), so B is judged by what A promises. The output is:
 
-- per scenario and metric (the sweep table's: runs with a collision, goals, time to goal, worst
-  min true TTC, τ error, and the runs that broke a promise) A, B and Δ = B − A;
+- per scenario and metric (the sweep table's: runs with a collision, goals, time to goal, path
+  length, worst min true TTC, τ error, and the runs that broke a promise) A, B and Δ = B − A;
 - the seeds where the outcome differs (contact, goal reached, stopped short);
 - every promise B breaks on a run where A keeps it: then the exit code is 1;
 - a PNG of one run's trajectories, A's and B's overlaid on the world: the first run whose
@@ -177,13 +177,19 @@ def _plot(job_a: SweepJob, job_b: SweepJob, path: Path) -> Path:
     return path
 
 
-def _cells(summary: ScenarioSummary, broken_runs: int) -> dict[str, float]:
+def _cells(
+    summary: ScenarioSummary, results: Sequence[RunResult], broken_runs: int
+) -> dict[str, float]:
+    import numpy as np
+
+    lengths = [r.metrics["path_length_m"] for r in results if r.error is None]
     return {
         "runs with a collision": summary.collision_runs,
         "goal reached": summary.reached if summary.goal_reachable else math.nan,
         "stopped short": summary.stopped_short,
         "time to goal median [s]": summary.time_to_goal_median_s,
         "time to goal max [s]": summary.time_to_goal_max_s,
+        "path length median [m]": float(np.median(lengths)) if lengths else math.nan,
         "worst min true TTC [s]": summary.worst_min_ttc_s,
         "τ error median": summary.tau_error_median,
         "runs that broke a promise": broken_runs,
@@ -284,8 +290,10 @@ def run_compare(
     summaries_b = {s.scenario: s for s in summarise(results_b)}
     rows = []
     for plan in plans:
-        cells_a = _cells(summaries_a[plan.scenario], broken_runs["a"][plan.scenario])
-        cells_b = _cells(summaries_b[plan.scenario], broken_runs["b"][plan.scenario])
+        runs_a = [r for r in results_a if r.job.scenario == plan.scenario]
+        runs_b = [r for r in results_b if r.job.scenario == plan.scenario]
+        cells_a = _cells(summaries_a[plan.scenario], runs_a, broken_runs["a"][plan.scenario])
+        cells_b = _cells(summaries_b[plan.scenario], runs_b, broken_runs["b"][plan.scenario])
         for metric in cells_a:
             va, vb = cells_a[metric], cells_b[metric]
             rows.append((plan.scenario, metric, va, vb, _delta(va, vb)))

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
 __all__ = [
     "HEARTBEAT_GRACE_S",
     "HEARTBEAT_INTERVAL_S",
+    "JOURNAL_LOCK_GRACE_S",
     "WORKER_ATTR",
     "StorageError",
     "fail_dead_trials",
@@ -42,6 +43,10 @@ __all__ = [
 HEARTBEAT_INTERVAL_S = 5
 #: A running trial without a heartbeat for this long is failed by the next worker to start one.
 HEARTBEAT_GRACE_S = 30
+#: A journal lock file not touched for this long belongs to a killed writer and is broken (Optuna's
+#: default, 30 s, stalls every other worker that long after a worker is killed while it writes;
+#: an append holds the lock for milliseconds).
+JOURNAL_LOCK_GRACE_S = 5
 #: Trial user attribute holding `"host:pid"` of the worker running it.
 WORKER_ATTR = "worker"
 
@@ -71,9 +76,8 @@ def open_storage(
         from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 
         path = str(journal_path(study_name, studies_dir))
-        return optuna.storages.journal.JournalStorage(
-            JournalFileBackend(path, lock_obj=JournalFileOpenLock(path))
-        )
+        lock = JournalFileOpenLock(path, grace_period=JOURNAL_LOCK_GRACE_S)
+        return optuna.storages.journal.JournalStorage(JournalFileBackend(path, lock_obj=lock))
     if not url.startswith(_RDB_SCHEMES):
         raise StorageError(
             f"--storage: expected postgresql+psycopg://user@host:port/db, got {url!r} "
@@ -135,7 +139,7 @@ def fail_dead_trials(storage: optuna.storages.BaseStorage, study_name: str) -> l
             continue
         trial_id = storage.get_trial_id_from_study_id_trial_number(study_id, trial.number)
         try:
-            storage.set_trial_state_values(trial_id, state=TrialState.FAILED)
+            storage.set_trial_state_values(trial_id, state=TrialState.FAIL)
         except UpdateFinishedTrialError:  # finished (or failed by another worker) in the meantime
             continue
         failed.append(trial.number)

@@ -52,7 +52,7 @@ from .. import sim2d
 from ..isp.params import ParamError, Params, from_flat
 from ..presets import NAME_PATTERN, Expectation, Preset, RegressionEntry
 from .space import Dimension, suggest
-from .storage import fail_dead_trials, journal_path, open_storage, record_worker
+from .storage import WORKER_ATTR, fail_dead_trials, journal_path, open_storage, record_worker
 from .sweep import UNREACHABLE_GOAL, SweepJob, run_job
 
 if TYPE_CHECKING:
@@ -419,8 +419,12 @@ def _worker_process(config: TuneConfig, worker_index: int) -> None:
 # The study
 
 
-def prepare_study(config: TuneConfig) -> optuna.Study:
+def prepare_study(
+    config: TuneConfig, storage: optuna.storages.BaseStorage | None = None
+) -> optuna.Study:
     """Create the study (or load it to resume), before any worker starts.
+
+    `storage` is the study's storage if already open (else one is opened).
 
     Raises:
         TuneError: if the study exists with other settings.
@@ -430,7 +434,7 @@ def prepare_study(config: TuneConfig) -> optuna.Study:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     settings = config.settings()
     study = optuna.create_study(
-        storage=config.storage(),
+        storage=storage or config.storage(),
         study_name=config.study_name,
         direction="minimize",
         load_if_exists=True,
@@ -512,8 +516,8 @@ def run_study(
     import optuna
 
     err = sys.stderr if progress_stream is None else progress_stream
-    study = prepare_study(config)
     storage = config.storage()
+    study = prepare_study(config, storage)
     fail_dead_trials(storage, config.study_name)
     bar = _Progress(config, study, progress, err)
     try:
@@ -541,6 +545,17 @@ def run_study(
     return optuna.load_study(study_name=config.study_name, storage=storage)
 
 
+def trials_of_worker(
+    study: optuna.Study, pid: int, state: optuna.trial.TrialState
+) -> list[optuna.trial.FrozenTrial]:
+    """The trials in `state` that a worker process of this host ran."""
+    import socket
+
+    worker = f"{socket.gethostname()}:{pid}"
+    trials = study.get_trials(deepcopy=False, states=(state,))
+    return [t for t in trials if t.user_attrs.get(WORKER_ATTR) == worker]
+
+
 def _watch(
     processes: Sequence[multiprocessing.process.BaseProcess],
     storage: optuna.storages.BaseStorage,
@@ -550,17 +565,20 @@ def _watch(
     err: TextIO,
 ) -> None:
     """Poll the workers: progress, and the trials of a worker that died."""
+    from optuna.trial import TrialState
+
     reported: set[int] = set()
     while any(process.is_alive() for process in processes):
         time.sleep(0.5)
         for index, process in enumerate(processes):
             if process.exitcode not in (None, 0) and index not in reported:
                 reported.add(index)
-                failed = fail_dead_trials(storage, config.study_name)
-                trials = ", ".join(f"#{n}" for n in failed) or "none"
+                fail_dead_trials(storage, config.study_name)  # unless another worker did
+                failed = trials_of_worker(study, process.pid, TrialState.FAIL)
+                trials = ", ".join(f"#{t.number}" for t in failed) or "none"
                 print(
                     f"isp-studio: tune worker {index} (pid {process.pid}) ended with code "
-                    f"{process.exitcode}; trials failed: {trials}; the others go on",
+                    f"{process.exitcode}; its trials failed: {trials}; the others go on",
                     file=err,
                 )
         bar.update(study)
@@ -670,8 +688,14 @@ def write_result(
         )
         with tempfile.TemporaryDirectory() as folder:
             path = save_preset(preset, Path(folder))
+            # At most one worker per scenario: a pool's start-up costs more than a few replays.
+            check_workers = min(workers, len(config.plans))
             code = run_check(
-                [str(path)], perturb=CHECK_PERTURB, workers=workers, progress=progress, stream=out
+                [str(path)],
+                perturb=CHECK_PERTURB,
+                workers=check_workers,
+                progress=progress,
+                stream=out,
             )
         if code == 0:
             return save_preset(preset, presets_dir, overwrite=True)

@@ -10,7 +10,14 @@ import argparse
 import sys
 import time
 
-from . import bench_entities, bench_headless, bench_pipeline, bench_studio, bench_sweep
+from . import (
+    bench_entities,
+    bench_headless,
+    bench_pipeline,
+    bench_studio,
+    bench_sweep,
+    bench_tune,
+)
 from .common import RESULTS_DIR, log, machine, write_json
 
 BENCHMARKS = {
@@ -19,6 +26,7 @@ BENCHMARKS = {
     "headless": bench_headless,
     "studio": bench_studio,
     "sweep": bench_sweep,
+    "tune": bench_tune,
 }
 
 

@@ -14,27 +14,20 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-if ! command -v chromium >/dev/null 2>&1; then
+apt_install() {  # apt_install PACKAGE: install a missing Debian package (root), or say how
     if [ "$(id -u)" = 0 ]; then
         apt-get update -qq
-        apt-get install -y -qq chromium >/dev/null
+        apt-get install -y -qq "$1" >/dev/null
     else
-        echo "scripts/test.sh: Debian's chromium is missing: sudo apt-get install chromium" >&2
+        echo "scripts/test.sh: Debian's $1 is missing: sudo apt-get install $1" >&2
         exit 2
     fi
-fi
+}
 
-# Debian's postgresql: tests/test_tune.py starts a real server (as the postgres user) for the
-# studies that workers on several machines would share.
-if ! compgen -G "/usr/lib/postgresql/*/bin/initdb" >/dev/null; then
-    if [ "$(id -u)" = 0 ]; then
-        apt-get update -qq
-        apt-get install -y -qq postgresql >/dev/null
-    else
-        echo "scripts/test.sh: Debian's postgresql is missing: sudo apt-get install postgresql" >&2
-        exit 2
-    fi
-fi
+command -v chromium >/dev/null 2>&1 || apt_install chromium
+# tests/test_tune.py starts a real PostgreSQL server (as the postgres user) for the studies that
+# workers on several machines would share.
+compgen -G "/usr/lib/postgresql/*/bin/initdb" >/dev/null || apt_install postgresql
 
 bash scripts/setup.sh
 

@@ -13,9 +13,36 @@ from typing import Any
 __all__ = ["add_parsers", "cmd_compare", "cmd_tune"]
 
 
+def _add_run_arguments(parser: argparse.ArgumentParser, scenarios_from: str, seeds: range) -> None:
+    """--scenarios, --seeds and --workers, as sweep has them."""
+    from ..cli import _positive_int, _scenario_list, _seed_range
+
+    parser.add_argument(
+        "--scenarios",
+        type=_scenario_list,
+        default=None,
+        metavar="S,...",
+        help=f"scenarios (default: those of {scenarios_from})",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=_seed_range,
+        default=seeds,
+        metavar="A-B",
+        help=f"default {seeds.start}-{seeds[-1]}",
+    )
+    parser.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="worker processes on this machine (default: one per core)",
+    )
+
+
 def add_parsers(sub: Any) -> None:
     """Add `tune` and `compare` to the subcommands of the `isp-studio` parser."""
-    from ..cli import _positive_int, _scenario_list, _seed_range
+    from ..cli import _positive_int
     from .space import DEFAULT_KEYS
 
     tune = sub.add_parser(
@@ -35,26 +62,10 @@ def add_parsers(sub: Any) -> None:
         metavar="KEY,...",
         default=None,
         help="keys to tune, each optionally narrowed as KEY=LO:HI; 'all' for every tunable key "
-        f"(default: {','.join(DEFAULT_KEYS)})",
+        f"(default: {', '.join(DEFAULT_KEYS)})",
     )
-    tune.add_argument(
-        "--scenarios",
-        type=_scenario_list,
-        default=None,
-        metavar="S,...",
-        help="scenarios (default: those of BASE's regression block)",
-    )
-    tune.add_argument(
-        "--seeds", type=_seed_range, default=range(0, 5), metavar="A-B", help="default 0-4"
-    )
+    _add_run_arguments(tune, "BASE's regression block", range(0, 5))
     tune.add_argument("--trials", type=_positive_int, default=50, metavar="N", help="default 50")
-    tune.add_argument(
-        "--workers",
-        type=_positive_int,
-        default=None,
-        metavar="N",
-        help="worker processes on this machine (default: one per core)",
-    )
     tune.add_argument(
         "--storage",
         metavar="URL",
@@ -75,23 +86,7 @@ def add_parsers(sub: Any) -> None:
     )
     compare.add_argument("a", metavar="A")
     compare.add_argument("b", metavar="B")
-    compare.add_argument(
-        "--scenarios",
-        type=_scenario_list,
-        default=None,
-        metavar="S,...",
-        help="scenarios (default: those of A's and B's regression blocks)",
-    )
-    compare.add_argument(
-        "--seeds", type=_seed_range, default=range(100, 105), metavar="A-B", help="default 100-104"
-    )
-    compare.add_argument(
-        "--workers",
-        type=_positive_int,
-        default=None,
-        metavar="N",
-        help="worker processes (default: one per core)",
-    )
+    _add_run_arguments(compare, "A's and B's regression blocks", range(100, 105))
     compare.add_argument("--json", action="store_true", help="one JSON object, no table")
     compare.add_argument("--no-progress", action="store_true", help="no progress bar")
 

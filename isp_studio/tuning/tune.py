@@ -309,11 +309,16 @@ def _objective(config: TuneConfig, trial: optuna.Trial) -> float:
     params = suggest(trial, config.dims, config.base_params)
     broken = dict.fromkeys(config.constraint_keys(), 0)
     costs: list[float] = []
+    totals = {"sim_time_s": 0.0, "run_wall_s": 0.0, "frames": 0}
     stopped = None
     for plan in config.plans:
         for seed in config.seeds:
             job = SweepJob(params, "trial", plan.scenario, seed, plan.agents, plan.duration_s)
             result = run_job(job)
+            if result.error is None:
+                totals["sim_time_s"] += result.metrics["sim_time_s"]
+                totals["run_wall_s"] += result.metrics["wall_time_s"]
+                totals["frames"] += result.metrics["frames"]
             for metric, expectation in plan.promises:
                 value = result.metrics.get(metric)
                 if result.error is not None or not expectation.check(value):
@@ -329,14 +334,22 @@ def _objective(config: TuneConfig, trial: optuna.Trial) -> float:
             if stopped is not None:
                 break
             if trial.should_prune():
+                _set_cost(trial, totals)
                 _set_constraints(trial, broken)
                 raise optuna.TrialPruned(f"mean cost {statistics.fmean(costs):.2f} s")
         if stopped is not None:
             trial.set_user_attr("stopped", stopped)
             break
     trial.set_user_attr("runs", len(costs))
+    _set_cost(trial, totals)
     _set_constraints(trial, broken)
     return statistics.fmean(costs)
+
+
+def _set_cost(trial: optuna.Trial, totals: dict[str, float]) -> None:
+    """What the trial cost: simulated seconds, run wall seconds and frames, summed over runs."""
+    for key, value in totals.items():
+        trial.set_user_attr(key, value)
 
 
 def _set_constraints(trial: optuna.Trial, broken: dict[str, int]) -> None:

@@ -306,7 +306,11 @@ def _objective(config: TuneConfig, trial: optuna.Trial) -> float:
     import optuna
 
     record_worker(trial)
-    params = suggest(trial, config.dims, config.base_params)
+    try:
+        params = suggest(trial, config.dims, config.base_params)
+    except ParamError as err:  # a cross-field rule of the declarations that sampling broke
+        _set_constraints(trial, dict.fromkeys(config.constraint_keys(), 1))
+        raise optuna.TrialPruned(f"the sampled parameters break {err}") from None
     broken = dict.fromkeys(config.constraint_keys(), 0)
     costs: list[float] = []
     totals = {"sim_time_s": 0.0, "run_wall_s": 0.0, "frames": 0}
@@ -494,7 +498,7 @@ class _Progress:
         hours = (time.perf_counter() - self._started) / 3600.0
         rate = (done - self._initial) / hours if hours > 0 else 0.0
         best = feasible_trials(study)
-        shown = f"best {best[0].value:.2f} s (#{best[0].number})" if best else "no feasible trial"
+        shown = f"best {best[0].value:.2f} s (#{best[0].number})" if best else "no feasible trial yet"
         self._bar.set_postfix_str(f"{shown}, {rate:.0f} trials/h", refresh=False)
         self._bar.refresh()
 

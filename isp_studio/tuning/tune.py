@@ -498,7 +498,9 @@ class _Progress:
         hours = (time.perf_counter() - self._started) / 3600.0
         rate = (done - self._initial) / hours if hours > 0 else 0.0
         best = feasible_trials(study)
-        shown = f"best {best[0].value:.2f} s (#{best[0].number})" if best else "no feasible trial yet"
+        shown = (
+            f"best {best[0].value:.2f} s (#{best[0].number})" if best else "no feasible trial yet"
+        )
         self._bar.set_postfix_str(f"{shown}, {rate:.0f} trials/h", refresh=False)
         self._bar.refresh()
 

@@ -58,6 +58,7 @@ from .panels import (
     WorldPanel,
 )
 from .panels.commands import SPEED_MAX, SPEED_MIN
+from .panels.tune_panel import TunePanel
 from .presets import MAX_PRESET_BYTES, PRESETS_DIR, Preset
 from .runtime import Session, Tick
 
@@ -511,6 +512,10 @@ class Studio:
                 presets_dir=presets_dir,
                 on_loaded=self._on_preset_loaded,
             )
+        with gui.add_folder("Tune", expand_by_default=False):
+            self.tune_panel = TunePanel(
+                gui, slot=self.params, promises_from=preset, scenario=scenario
+            )
         self.views_panel = ViewsPanel(
             gui, views, width_px=camera.width_px, height_px=camera.height_px
         )
@@ -569,7 +574,9 @@ class Studio:
         self.display.start()
 
     def stop(self) -> None:
-        """Stop and join the sim and display threads (the viser server keeps running)."""
+        """Stop and join the sim and display threads and a running study (the viser server keeps
+        running)."""
+        self.tune_panel.stop()
         self.sim.stop()
         self.display.stop()
 

@@ -454,3 +454,71 @@ def test_compare_shows_the_difference_and_fails_when_b_breaks_a_promise(
         "delta": 1,
     }
     assert document["differing"] == []  # same outcome: no contact, no goal, not stopped
+
+
+# ----------------------------------------------------------------------------------------------
+# The studio's Tune panel
+
+
+@pytest.fixture
+def studio(tmp_path: Path, data_home: Path):
+    import threading
+
+    import viser
+
+    from isp_studio.presets import Preset, save_preset
+    from isp_studio.server import Studio, quiet_websockets
+
+    quiet_websockets()
+    folder = tmp_path / "presets"
+    folder.mkdir()
+    save_preset(Preset(name="small", description="small camera"), folder)
+    before = set(threading.enumerate())
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    preset = load_preset(str(write_base(tmp_path, "small", SHORT)))
+    built = Studio(server, preset=preset, scenario="open_road", presets_dir=folder)
+    built.start()
+    try:
+        yield built
+    finally:
+        built.stop()
+        server.stop()
+    wait_until(lambda: set(threading.enumerate()) <= before, timeout_s=5.0)
+
+
+def test_the_tune_panel_runs_a_study_off_the_sim_thread_and_loads_the_best(studio) -> None:
+    panel = studio.tune_panel
+    panel.controls["seeds"].value = "0-99x"
+    assert not panel.start() and "refused" in panel.status_text
+    panel.controls["seeds"].value = "0"
+    panel.controls["params"].value = "vehicle.cruise_speed_mps=4:6"
+    panel.controls["trials"].value = 3
+    assert panel.start()
+    assert "running" in panel.status_text and ".journal" in panel.files_text
+    ticks = studio.sim.session.metrics.frames
+    wait_until(lambda: "finished" in panel.status_text, 60.0, describe=lambda: panel.status_text)
+    assert studio.sim.session.metrics.frames > ticks  # the sim kept ticking meanwhile
+    assert panel.trials_text.startswith("3 trials, best: #")
+    assert panel.trials_text.count("| complete |") == 3 and "| kept |" in panel.trials_text
+
+    study_name = panel.files_text.split("--study ")[1].rstrip("`")
+    best = tune.feasible_trials(load(study_name))[0]
+    assert panel.load_best()
+    assert studio.params.get().vehicle.cruise_speed_mps == pytest.approx(
+        best.params["vehicle.cruise_speed_mps"], rel=1e-3
+    )
+    assert studio.params.get().camera.width_px == 96  # the rest is the snapshot it started from
+
+
+def test_the_tune_panel_stops_a_study_and_its_trials_fail(studio) -> None:
+    panel = studio.tune_panel
+    panel.controls["seeds"].value = "0-3"
+    panel.controls["params"].value = "vehicle.cruise_speed_mps=4:6"
+    panel.controls["trials"].value = 100
+    assert panel.start()
+    study_name = panel.files_text.split("--study ")[1].rstrip("`")
+    wait_until(lambda: "| running |" in panel.trials_text, 60.0)
+    panel.stop()
+    assert not panel.running and "stopped" in panel.status_text
+    states = [t.state for t in load(study_name).trials]
+    assert TrialState.RUNNING not in states and TrialState.FAIL in states

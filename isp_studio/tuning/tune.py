@@ -40,6 +40,7 @@ import re
 import statistics
 import sys
 import tempfile
+import threading
 import time
 import types
 import zlib
@@ -476,23 +477,31 @@ def prepare_study(
 
 
 class _Progress:
-    """The stderr bar: trials finished, the best feasible value so far, trials per hour."""
+    """The stderr bar: trials finished, the best feasible value so far, trials per hour.
+
+    Disabled, it creates no tqdm bar at all (tqdm starts a monitor thread for every bar, even a
+    disabled one, and the studio must not leave threads behind).
+    """
 
     def __init__(self, config: TuneConfig, study: optuna.Study, enabled: bool, stream: TextIO):
         from tqdm import tqdm
 
         self._started = time.perf_counter()
         self._initial = finished_count(study)
-        self._bar = tqdm(
-            total=config.trials,
-            initial=min(self._initial, config.trials),
-            file=stream,
-            disable=None if enabled else True,
-            unit="trial",
-            leave=False,
-        )
+        self._bar = None
+        if enabled:
+            self._bar = tqdm(
+                total=config.trials,
+                initial=min(self._initial, config.trials),
+                file=stream,
+                disable=None,
+                unit="trial",
+                leave=False,
+            )
 
     def update(self, study: optuna.Study) -> None:
+        if self._bar is None or self._bar.disable:
+            return
         done = finished_count(study)
         self._bar.n = min(done, self._bar.total)
         hours = (time.perf_counter() - self._started) / 3600.0
@@ -505,7 +514,8 @@ class _Progress:
         self._bar.refresh()
 
     def close(self) -> None:
-        self._bar.close()
+        if self._bar is not None:
+            self._bar.close()
 
 
 def feasible_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
@@ -523,12 +533,26 @@ def run_study(
     workers: int,
     progress: bool = True,
     progress_stream: TextIO | None = None,
+    spawn: bool = False,
+    stop: threading.Event | None = None,
+    on_progress: Callable[[optuna.Study], None] | None = None,
 ) -> optuna.Study:
     """Prepare the study and run `workers` workers on it until it holds `config.trials`.
 
-    One worker runs in this process; more run in spawned processes. A worker process that dies
-    (killed) has its running trial failed at once and the others go on; if every worker dies
-    before the study is done, the study is returned as it is.
+    One worker runs in this process unless `spawn`; more always run in spawned processes. A
+    worker process that dies (killed) has its running trial failed at once and the others go
+    on; if every worker dies before the study is done, the study is returned as it is.
+
+    Args:
+        config: the study.
+        workers: worker processes.
+        progress: the stderr bar (`progress_stream`, default sys.stderr; shown on a terminal).
+        spawn: run even a single worker in a process of its own (the studio: its threads keep
+            the interpreter).
+        stop: when set, the workers are terminated and their running trials failed (spawned
+            workers only); the study stays resumable.
+        on_progress: called with the study about twice a second while spawned workers run, and
+            after every trial of an in-process worker.
     """
     import multiprocessing
 
@@ -539,9 +563,15 @@ def run_study(
     study = prepare_study(config, storage)
     fail_dead_trials(storage, config.study_name)
     bar = _Progress(config, study, progress, err)
+
+    def update(study: optuna.Study) -> None:
+        bar.update(study)
+        if on_progress is not None:
+            on_progress(study)
+
     try:
-        if workers == 1:
-            run_worker(config, 0, on_trial=bar.update)
+        if workers == 1 and not spawn:
+            run_worker(config, 0, on_trial=update)
         else:
             context = multiprocessing.get_context("spawn")
             processes = [
@@ -551,7 +581,7 @@ def run_study(
             for process in processes:
                 process.start()
             try:
-                _watch(processes, storage, config, study, bar, err)
+                _watch(processes, storage, config, study, update, err, stop)
             finally:
                 for process in processes:
                     if process.is_alive():
@@ -580,15 +610,19 @@ def _watch(
     storage: optuna.storages.BaseStorage,
     config: TuneConfig,
     study: optuna.Study,
-    bar: _Progress,
+    update: Callable[[optuna.Study], None],
     err: TextIO,
+    stop: threading.Event | None,
 ) -> None:
     """Poll the workers: progress, and the trials of a worker that died."""
     from optuna.trial import TrialState
 
     reported: set[int] = set()
     while any(process.is_alive() for process in processes):
-        time.sleep(0.5)
+        if stop is not None and stop.wait(0.5):
+            return
+        if stop is None:
+            time.sleep(0.5)
         for index, process in enumerate(processes):
             if process.exitcode not in (None, 0) and index not in reported:
                 reported.add(index)
@@ -600,7 +634,7 @@ def _watch(
                     f"{process.exitcode}; its trials failed: {trials}; the others go on",
                     file=err,
                 )
-        bar.update(study)
+        update(study)
 
 
 # ----------------------------------------------------------------------------------------------

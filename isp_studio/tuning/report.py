@@ -59,13 +59,16 @@ def write_plots(study: optuna.Study, folder: Path) -> list[Path]:
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         from optuna.visualization import matplotlib as plots
 
-        for suffix, draw in (
-            ("history", plots.plot_optimization_history),
-            ("parallel", plots.plot_parallel_coordinate),
+        for suffix, title, draw in (
+            ("history", "optimisation history (grey: infeasible)", plots.plot_optimization_history),
+            ("parallel", "parameters of the trials", plots.plot_parallel_coordinate),
         ):
             axes = draw(study)
             figure = axes.figure
-            figure.set_size_inches(10, 6)
+            figure.set_size_inches(11, 6)
+            # Optuna's own title sits under the feasible/infeasible legend of the parallel plot.
+            axes.set_title("")
+            axes.set_title(f"study {study.study_name}: {title}", pad=30, loc="left")
             figure.tight_layout()
             path = folder / f"{study.study_name}-{suffix}.png"
             figure.savefig(path, dpi=100)

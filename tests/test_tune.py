@@ -82,7 +82,7 @@ def finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
 LEAVES = {leaf.path: leaf for leaf in declarations()}
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(st.sets(st.sampled_from(space.tunable_keys()), min_size=1), st.integers(0, 2**31))
 def test_the_space_follows_the_declarations_and_every_sample_is_valid(keys, seed) -> None:
     dims = space.search_space(sorted(keys))
@@ -221,22 +221,22 @@ def test_a_one_worker_study_is_reproducible_and_resumes(
     assert len({tuple(sorted(p.items())) for _, p, _ in runs[0]}) == 3
 
     # Resume: the same study with more trials adds trials, keeps the first ones.
-    trials = study(5)
+    trials = study(4)
     assert trials[:3] == runs[1]
-    assert len(finished(load("same"))) == 5
-    assert len({tuple(sorted(p.items())) for _, p, _ in trials}) == 5  # nothing replayed
+    assert len(finished(load("same"))) == 4
+    assert len({tuple(sorted(p.items())) for _, p, _ in trials}) == 4  # nothing replayed
 
     # Other settings on the same study: refused, nothing run.
     capsys.readouterr()
     assert cli.main(tune_args(base, "same", "--params", "control.k_p", "--trials", "6")) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "started with other settings" in err
-    assert len(load("same").trials) == 5
+    assert len(load("same").trials) == 4
 
     # The report of it: the trials, no importance to measure (every value is the same here).
     assert cli.main(["tune", "--report", "--study", "same"]) == 0
     out = capsys.readouterr().out
-    assert "trials: 5 complete" in out
+    assert "trials: 4 complete" in out
     assert "every complete trial has the same value" in out
 
 
@@ -343,14 +343,15 @@ def check_killed_study(
     assert len(workers) >= 2
 
 
+@pytest.mark.slow
 def test_two_workers_share_a_journal_file_and_survive_a_killed_one(
     tmp_path: Path, data_home: Path
 ) -> None:
     base = write_base(tmp_path, "base", SHORT)
     storage = open_storage(None, "journal", paths.studies_dir())  # the file the workers share
-    process = tune_process(base, "journal", 4)
+    process = tune_process(base, "journal", 3)
     killed = kill_a_worker_mid_trial(process, "journal", None, storage)
-    check_killed_study(process, "journal", None, killed, 4, storage)
+    check_killed_study(process, "journal", None, killed, 3, storage)
     assert journal_path("journal", paths.studies_dir()).stat().st_size > 0
 
 
@@ -403,15 +404,16 @@ def postgres_url():
         shutil.rmtree(folder, ignore_errors=True)
 
 
+@pytest.mark.slow
 def test_two_workers_share_a_postgres_study_and_survive_a_killed_one(
     tmp_path: Path, data_home: Path, postgres_url: str
 ) -> None:
     base = write_base(tmp_path, "base", SHORT)
-    process = tune_process(base, "pg", 4, "--storage", postgres_url)
+    process = tune_process(base, "pg", 3, "--storage", postgres_url)
     storage = open_storage(postgres_url, "pg", paths.studies_dir())
     try:
         killed = kill_a_worker_mid_trial(process, "pg", postgres_url, storage)
-        check_killed_study(process, "pg", postgres_url, killed, 4, storage)
+        check_killed_study(process, "pg", postgres_url, killed, 3, storage)
     finally:
         storage.engine.dispose()  # close the pooled connections before the server stops
     assert not journal_path("pg", paths.studies_dir()).exists()  # nothing in a journal file

@@ -288,6 +288,20 @@ def test_bad_input_is_one_line_and_exit_code_2(
     assert err.count("\n") == 1 and message in err and "Traceback" not in err
 
 
+def test_compare_bad_input_is_one_line_and_exit_code_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = write_base(tmp_path, "base", SHORT)
+    for argv, message in (
+        (["compare", "missing", str(base)], "no preset named 'missing'"),
+        (["compare", str(base), str(base), "--scenarios", "moon"], "unknown scenario 'moon'"),
+        (["compare", str(base), str(base), "--seeds", "5-1"], "is empty"),
+    ):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err and "Traceback" not in err
+
+
 # ----------------------------------------------------------------------------------------------
 # Worker processes: a shared journal file, a real PostgreSQL server, a worker killed mid-trial
 

@@ -591,7 +591,15 @@ def run_study(
                 fail_dead_trials(storage, config.study_name)
     finally:
         bar.close()
-    return optuna.load_study(study_name=config.study_name, storage=storage)
+    study = optuna.load_study(study_name=config.study_name, storage=storage)
+    done = finished_count(study)
+    if done < config.trials and not (stop is not None and stop.is_set()):
+        print(
+            f"isp-studio: every worker ended with the study at {done} of {config.trials} "
+            "trials; re-run the command to resume it",
+            file=err,
+        )
+    return study
 
 
 def trials_of_worker(

@@ -17,9 +17,10 @@ makes) with the sampled parameters:
 - **Pruning.** The running mean is reported after every run; a `MedianPruner` stops a trial
   whose mean is worse than the median of earlier trials at the same run (after the first
   scenario's runs).
-- **Sampler.** TPE, seeded from the study's name (`sampler_seed`) plus the worker's index, with
-  `constant_liar` so parallel workers do not sample the same point: a one-worker study is
-  reproducible; several workers are not (their order is the operating system's).
+- **Sampler.** TPE with `constant_liar` (parallel workers do not sample the same point), seeded
+  from the study's name (`sampler_seed`), the worker's index and the trials the study held when
+  the worker started (`_sampler`): a new one-worker study is reproducible, a resumed one samples
+  new points, several workers are not reproducible (their order is the operating system's).
 - **Workers.** `--workers N` processes (spawned, OpenCV single-threaded, `workers.init_worker`)
   share the study through its storage (`tuning.storage`). The study is created once, before
   they start. A worker starts a trial only while fewer than `trials` trials are complete or

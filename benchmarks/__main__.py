@@ -17,6 +17,7 @@ from . import (
     bench_recording,
     bench_studio,
     bench_sweep,
+    bench_tune,
 )
 from .common import RESULTS_DIR, log, machine, write_json
 
@@ -27,6 +28,7 @@ BENCHMARKS = {
     "studio": bench_studio,
     "sweep": bench_sweep,
     "recording": bench_recording,
+    "tune": bench_tune,
 }
 
 

@@ -1,4 +1,4 @@
-"""`isp-studio serve | run | sweep | check | diff | import-ros`.
+"""`isp-studio serve | run | sweep | check | tune | compare | diff | import-ros`.
 
 Exit codes: 0 ok, 1 a regression expectation failed (or a sweep's run raised), 2 bad input
 (invalid preset, unknown scenario, bad flag or seed range), always with one line on stderr
@@ -16,6 +16,8 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from .report import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, format_value
+from .tuning.commands import add_parsers as add_tuning_parsers
+from .tuning.commands import cmd_compare, cmd_tune
 
 if TYPE_CHECKING:
     from .preset import PresetFolders
@@ -290,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     imp.add_argument("--overwrite", action="store_true", help="replace a user preset of that name")
     _add_presets_dir(imp)
+
+    add_tuning_parsers(sub)
     return parser
 
 
@@ -488,6 +492,8 @@ COMMANDS = {
     "diff": cmd_diff,
     "import-ros": cmd_import_ros,
     "replay": cmd_replay,
+    "tune": cmd_tune,
+    "compare": cmd_compare,
 }
 
 

@@ -63,6 +63,7 @@ from .panels import (
 )
 from .panels.commands import SPEED_MAX, SPEED_MIN
 from .panels.recording_panel import RecordingPanel
+from .panels.tune_panel import TunePanel
 from .preset import MAX_PRESET_BYTES, Preset, Where
 from .recording.reader import Recording
 from .recording.source import ReplaySource, opening_params
@@ -615,6 +616,10 @@ class Studio:
                 presets_dir=presets_dir,
                 on_loaded=self._on_preset_loaded,
             )
+        with gui.add_folder("Tune", expand_by_default=False):
+            self.tune_panel = TunePanel(
+                gui, slot=self.params, promises_from=preset, scenario=scenario
+            )
         self.views_panel = ViewsPanel(
             gui, views, width_px=camera.width_px, height_px=camera.height_px
         )
@@ -697,7 +702,9 @@ class Studio:
             self.recording_panel.open(self._replay_at_start)
 
     def stop(self) -> None:
-        """Stop and join the threads (the viser server keeps running; a recording is closed)."""
+        """Stop and join the threads and a running study (the viser server keeps running; a
+        recording is closed)."""
+        self.tune_panel.stop()
         self.sim.stop()
         self.replay.stop()
         self.display.stop()

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up everything the tests need on a fresh machine, then run the whole suite, then replay the
 # shipped preset regressions a second time with AVX-512 dispatch off in numpy and OpenCV.
-# Debian's chromium drives the browser tests (Playwright never downloads a browser here).
+# Debian's chromium drives the browser tests (Playwright never downloads a browser here), Debian's
+# postgresql the tuning tests' database server.
 #
 # Why the second pass: numpy and OpenCV pick SIMD kernels per CPU, AVX-512 ones differ from the
 # AVX2 ones in the last bits, and a closed loop can turn a last-bit difference into another
@@ -14,15 +15,20 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-if ! command -v chromium >/dev/null 2>&1; then
+apt_install() {  # apt_install PACKAGE: install a missing Debian package (root), or say how
     if [ "$(id -u)" = 0 ]; then
         apt-get update -qq
-        apt-get install -y -qq chromium >/dev/null
+        apt-get install -y -qq "$1" >/dev/null
     else
-        echo "scripts/test.sh: Debian's chromium is missing: sudo apt-get install chromium" >&2
+        echo "scripts/test.sh: Debian's $1 is missing: sudo apt-get install $1" >&2
         exit 2
     fi
-fi
+}
+
+command -v chromium >/dev/null 2>&1 || apt_install chromium
+# tests/test_tune.py starts a real PostgreSQL server (as the postgres user) for the studies that
+# workers on several machines would share.
+compgen -G "/usr/lib/postgresql/*/bin/initdb" >/dev/null || apt_install postgresql
 
 bash scripts/setup.sh --test
 

@@ -32,7 +32,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
-
 from typing import Any
 
 import viser

@@ -26,13 +26,19 @@ def _modules_after_import(module: str) -> set[str]:
 def test_importing_the_library_loads_neither_viser_nor_pymunk():
     loaded = _modules_after_import("isp_studio.isp")
     assert not {m for m in loaded if m.split(".")[0] in ("viser", "pymunk")}
-    assert not {m for m in loaded if m.startswith(("isp_studio.sim2d", "isp_studio.runtime",
-                                                  "isp_studio.panels", "isp_studio.server"))}
+    assert not {
+        m
+        for m in loaded
+        if m.startswith(
+            ("isp_studio.sim2d", "isp_studio.runtime", "isp_studio.panels", "isp_studio.server")
+        )
+    }
 
 
 def test_no_file_under_isp_imports_viser_pymunk_or_a_layer_above():
     offenders = [
-        path.name for path in (PACKAGE / "isp").rglob("*.py")
+        path.name
+        for path in (PACKAGE / "isp").rglob("*.py")
         if FORBIDDEN_IN_ISP.search(path.read_text(encoding="utf-8"))
     ]
     assert offenders == []

@@ -13,8 +13,15 @@ WIDTH, HEIGHT, FX = 640, 480, 320.0  # 90° horizontal field of view
 DT_S = 1.0 / 30.0
 
 
-def render_box(depth_m: float, *, label: int = 1, half_width_m: float = 0.9,
-               top_m: float = 0.5, bottom_m: float = 1.0, centre_m: float = 0.0) -> np.ndarray:
+def render_box(
+    depth_m: float,
+    *,
+    label: int = 1,
+    half_width_m: float = 0.9,
+    top_m: float = 0.5,
+    bottom_m: float = 1.0,
+    centre_m: float = 0.0,
+) -> np.ndarray:
     """A frontal box at `depth_m` under the pinhole model, pixel-centre coverage."""
     labels = np.zeros((HEIGHT, WIDTH), dtype=np.uint16)
     centres_v = np.arange(HEIGHT) + 0.5
@@ -28,16 +35,26 @@ def render_box(depth_m: float, *, label: int = 1, half_width_m: float = 0.9,
     return labels
 
 
-def frame_of(labels: np.ndarray, *, t_s: float = 0.0, theta_d: float = 0.0,
-             a_d: float = 0.5) -> Frame:
+def frame_of(
+    labels: np.ndarray, *, t_s: float = 0.0, theta_d: float = 0.0, a_d: float = 0.5
+) -> Frame:
     depth = np.where(labels > 0, 1.0, np.inf).astype(np.float32)
-    return Frame(labels=labels, depth_m=depth, t_s=t_s, dt_s=DT_S,
-                 desired_bearing_rad=theta_d, desired_accel=a_d)
+    return Frame(
+        labels=labels,
+        depth_m=depth,
+        t_s=t_s,
+        dt_s=DT_S,
+        desired_bearing_rad=theta_d,
+        desired_accel=a_d,
+    )
 
 
 def test_free_frame_follows_the_guidance_exactly():
-    out = run_pipeline(frame_of(np.zeros((HEIGHT, WIDTH), np.uint16), theta_d=0.2, a_d=0.4),
-                       Params(), initial_state())
+    out = run_pipeline(
+        frame_of(np.zeros((HEIGHT, WIDTH), np.uint16), theta_d=0.2, a_d=0.4),
+        Params(),
+        initial_state(),
+    )
     assert out.command.steer_rad == 0.2
     assert out.command.accel == pytest.approx(0.4)
     assert not out.command.blocked
@@ -116,8 +133,9 @@ def test_band_only_path_gives_the_same_command_as_the_full_frame():
         full_state, band_state = full.state, band.state
         assert band.hard_field is None
         assert full.command == band.command
-        np.testing.assert_array_equal(full.control_set.eroded_potential,
-                                      band.control_set.eroded_potential)
+        np.testing.assert_array_equal(
+            full.control_set.eroded_potential, band.control_set.eroded_potential
+        )
 
 
 def test_inputs_are_not_mutated_and_state_is_new():

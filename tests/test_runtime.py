@@ -15,22 +15,36 @@ from isp_studio.isp.params import Params
 from isp_studio.runtime import METRIC_KEYS, Session
 
 REQUIRED_KEYS = {
-    "scenario", "preset", "seed", "collisions", "reached_goal", "time_to_goal_s", "min_ttc_s",
-    "min_clearance_m", "path_length_m", "frames", "sim_time_s", "wall_time_s",
-    "pipeline_ms_median", "pipeline_ms_p95", "tau_rel_error_median",
+    "scenario",
+    "preset",
+    "seed",
+    "collisions",
+    "reached_goal",
+    "time_to_goal_s",
+    "min_ttc_s",
+    "min_clearance_m",
+    "path_length_m",
+    "frames",
+    "sim_time_s",
+    "wall_time_s",
+    "pipeline_ms_median",
+    "pipeline_ms_p95",
+    "tau_rel_error_median",
 }
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "isp_studio.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "isp_studio.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_same_seed_gives_the_same_commands_bit_for_bit():
     def commands(seed: int) -> list[tuple[float, float]]:
         session = Session(Params(), "crowd", seed, agents=30)
-        return [(t.command.steer_rad, t.command.accel) for t in
-                (session.tick() for _ in range(120))]
+        return [
+            (t.command.steer_rad, t.command.accel) for t in (session.tick() for _ in range(120))
+        ]
 
     assert commands(3) == commands(3)
     assert commands(3) != commands(4)
@@ -39,8 +53,11 @@ def test_same_seed_gives_the_same_commands_bit_for_bit():
 def test_two_runs_with_one_seed_give_identical_metrics():
     def metrics() -> dict:
         m = Session(Params(), "crossing", 1).run(duration_s=6.0)
-        return {k: v for k, v in m.items() if k not in ("wall_time_s", "pipeline_ms_median",
-                                                        "pipeline_ms_p95")}
+        return {
+            k: v
+            for k, v in m.items()
+            if k not in ("wall_time_s", "pipeline_ms_median", "pipeline_ms_p95")
+        }
 
     assert metrics() == metrics()
 
@@ -55,7 +72,10 @@ def test_metric_keys_are_the_contract():
 
 def test_json_safe_writes_null_for_non_finite():
     assert json_safe({"a": math.inf, "b": [math.nan, 1.0], "c": 2}) == {
-        "a": None, "b": [None, 1.0], "c": 2}
+        "a": None,
+        "b": [None, 1.0],
+        "c": 2,
+    }
 
 
 @pytest.mark.slow
@@ -100,8 +120,9 @@ def test_default_stops_short_in_the_cul_de_sac(seed):
 def test_crowd_of_200_is_mostly_collision_free():
     # 10 of 10 seeds were collision-free when this was written (see the closing note); five
     # keep CI short, "most" means at least four.
-    free = [Session(Params(), "crowd", seed, agents=200).run()["collisions"] == 0
-            for seed in range(5)]
+    free = [
+        Session(Params(), "crowd", seed, agents=200).run()["collisions"] == 0 for seed in range(5)
+    ]
     assert sum(free) >= 4
 
 

@@ -13,8 +13,7 @@ import math
 import sys
 from typing import Any
 
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
+from ..report import EXIT_BAD_INPUT, EXIT_OK
 
 
 def _groups(text: str) -> frozenset[Any]:

@@ -94,8 +94,8 @@ def add_parsers(sub: Any) -> None:
 def cmd_tune(args: argparse.Namespace) -> int:
     """`isp-studio tune`: run (or resume) a study and write its best preset; or `--report`."""
     from ..cli import UsageError
-    from ..report import EXIT_FAILED, EXIT_OK
     from ..preset import SHIPPED_PRESETS_DIR, check_name, list_presets
+    from ..report import EXIT_FAILED, EXIT_OK
     from . import paths
     from .storage import StorageError
     from .tune import (

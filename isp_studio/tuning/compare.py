@@ -24,13 +24,11 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from ..preset import Preset, load_preset
+from ..report import EXIT_FAILED, EXIT_OK
 from .sweep import RunResult, ScenarioSummary, SweepJob, make_jobs, run_sweep, summarise
 from .tune import ScenarioPlan, plan_scenarios
 
 __all__ = ["Broken", "outcome", "run_compare", "trajectory"]
-
-EXIT_OK = 0
-EXIT_FAILED = 1
 
 
 def outcome(metrics: dict[str, Any]) -> str:

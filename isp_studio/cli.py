@@ -275,6 +275,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_presets_dir(diff)
 
     add_replay_parser(sub)
+    add_tuning_parsers(sub)
+    for name in ("replay", "tune", "compare"):
+        # Registered by their packages: the same epilog and --presets-dir as the others.
+        command = sub.choices[name]
+        command.epilog = _EPILOG
+        command.formatter_class = argparse.RawDescriptionHelpFormatter
+        _add_presets_dir(command)
 
     imp = add_command("import-ros", help="convert the reference ROS parameter files into a preset")
     imp.add_argument(
@@ -292,8 +299,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     imp.add_argument("--overwrite", action="store_true", help="replace a user preset of that name")
     _add_presets_dir(imp)
-
-    add_tuning_parsers(sub)
     return parser
 
 

@@ -49,9 +49,10 @@ def test_scenarios_are_choices_and_preset_help_gives_the_lookup_order() -> None:
         action
         for parser in commands.values()
         for action in parser._actions
-        if action.dest in ("preset", "presets", "a", "b")
+        if action.dest in ("preset", "presets", "a", "b", "base")
     ]
-    assert len(preset_args) == 6  # serve, run, sweep, check, diff A and B
+    # serve, run, sweep, check, diff A and B, replay, tune BASE, compare A and B
+    assert len(preset_args) == 10
     for action in preset_args:
         assert "user presets folder and then in the presets shipped" in action.help
         assert "path to a .yaml file" in action.help

@@ -72,11 +72,14 @@ def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
         "replay",
         help="re-decide the frames of a recording, open loop, and count the differences",
     )
-    replay.add_argument("file", metavar="FILE.mcap")
+    from ..cli import PRESET_HELP
+
+    replay.add_argument("file", metavar="FILE.mcap", help="the recording (an MCAP file)")
     replay.add_argument(
         "--preset",
         default=None,
-        help="preset name or path to re-decide with (default: the recording's own parameters)",
+        help=f"the preset to re-decide with: {PRESET_HELP} (default: the recording's own "
+        "parameters)",
     )
     replay.add_argument("--json", action="store_true", help="print one JSON object")
     replay.add_argument(
@@ -118,7 +121,7 @@ def _format(value: Any) -> str:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """`isp-studio replay`: the disagreement of re-decided frames with the recording."""
-    from ..cli import json_safe
+    from ..cli import _presets, json_safe
     from ..preset import load_preset
     from .reader import read_recording
     from .replay import Replay
@@ -126,7 +129,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     try:
         recording = read_recording(args.file, partial=args.partial)
-        preset = load_preset(args.preset) if args.preset is not None else None
+        preset = load_preset(args.preset, _presets(args)) if args.preset is not None else None
         replay = Replay(recording, None if preset is None else preset.params)
         tally = replay.run()
     except RecordingError as err:

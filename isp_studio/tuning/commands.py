@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from typing import Any
 
 __all__ = ["add_parsers", "cmd_compare", "cmd_tune"]
@@ -42,20 +43,25 @@ def _add_run_arguments(parser: argparse.ArgumentParser, scenarios_from: str, see
 
 def add_parsers(sub: Any) -> None:
     """Add `tune` and `compare` to the subcommands of the `isp-studio` parser."""
-    from ..cli import _positive_int
+    from ..cli import PRESET_HELP, _positive_int
     from .space import DEFAULT_KEYS
 
     tune = sub.add_parser(
         "tune",
         help="search a preset's parameters with Optuna under its promises",
-        description="Search the parameters of BASE with Optuna: its regression promises are "
-        "constraints, the objective is the mean time to goal (a missed goal costs its time + "
-        "30 s). The best feasible trial is written as preset NEW in the user presets folder "
-        "once its regression block, on a seed the study did not use, passes check --perturb 5. "
-        "Re-running the same command resumes the study; other machines join it with the same "
-        "--storage and --study.",
+        description=textwrap.fill(
+            "Search the parameters of BASE with Optuna: its regression promises are "
+            "constraints, the objective is the mean time to goal (a missed goal costs its time + "
+            "30 s). The best feasible trial is written as preset NEW in the user presets folder "
+            "once its regression block, on a seed the study did not use, passes check --perturb 5. "
+            "Re-running the same command resumes the study; other machines join it with the same "
+            "--storage and --study.",
+            width=88,
+        ),
     )
-    tune.add_argument("base", nargs="?", metavar="BASE", help="the preset to start from")
+    tune.add_argument(
+        "base", nargs="?", metavar="BASE", help=f"the preset to start from: {PRESET_HELP}"
+    )
     tune.add_argument("--name", metavar="NEW", help="the preset to write")
     tune.add_argument(
         "--params",
@@ -84,8 +90,10 @@ def add_parsers(sub: Any) -> None:
     compare = sub.add_parser(
         "compare", help="two presets over the same runs: metrics, differing seeds, a plot"
     )
-    compare.add_argument("a", metavar="A")
-    compare.add_argument("b", metavar="B")
+    compare.add_argument("a", metavar="A", help=f"the reference preset: {PRESET_HELP}")
+    compare.add_argument(
+        "b", metavar="B", help=f"the preset that must keep A's promises: {PRESET_HELP}"
+    )
     _add_run_arguments(compare, "A's and B's regression blocks", range(100, 105))
     compare.add_argument("--json", action="store_true", help="one JSON object, no table")
     compare.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -93,10 +101,9 @@ def add_parsers(sub: Any) -> None:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """`isp-studio tune`: run (or resume) a study and write its best preset; or `--report`."""
-    from ..cli import UsageError
+    from ..cli import UsageError, _presets
     from ..preset import SHIPPED_PRESETS_DIR, check_name, list_presets
     from ..report import EXIT_FAILED, EXIT_OK
-    from . import paths
     from .storage import StorageError
     from .tune import (
         TuneError,
@@ -131,8 +138,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
             trials=args.trials,
             storage_url=args.storage,
             study_name=args.study,
+            presets=_presets(args),
         )
-        presets_dir = paths.user_presets_dir()
+        presets_dir = _presets(args).user
+        presets_dir.mkdir(parents=True, exist_ok=True)
         target = presets_dir / f"{name}.yaml"
         if target.exists() and not written_by(target, config.study_name):
             raise UsageError(
@@ -161,6 +170,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """`isp-studio compare A B`: see `tuning.compare`."""
+    from ..cli import _presets
     from .compare import run_compare
     from .workers import default_workers
 
@@ -173,4 +183,5 @@ def cmd_compare(args: argparse.Namespace) -> int:
         workers=workers,
         as_json=args.json,
         progress=not args.no_progress,
+        presets=_presets(args),
     )

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from ..preset import Preset, load_preset
+from ..preset import Preset, Where, load_preset
 from ..report import EXIT_FAILED, EXIT_OK
 from .sweep import RunResult, ScenarioSummary, SweepJob, make_jobs, run_sweep, summarise
 from .tune import ScenarioPlan, plan_scenarios
@@ -221,8 +221,10 @@ def run_compare(
     progress: bool = True,
     plot_dir: Path | None = None,
     stream: TextIO | None = None,
+    presets: Where = None,
 ) -> int:
-    """Compare B against A; print the table (or JSON) and write the plot.
+    """Compare B against A (looked up in `presets`, see `preset.Where`); print the table (or
+    JSON) and write the plot.
 
     Returns:
         1 if B breaks a promise on a run where A keeps it, else 0.
@@ -233,7 +235,7 @@ def run_compare(
     from . import paths
 
     out = sys.stdout if stream is None else stream
-    a, b = load_preset(a_ref), load_preset(b_ref)
+    a, b = load_preset(a_ref, presets), load_preset(b_ref, presets)
     if scenarios is None:
         names = [e.scenario for e in (*a.regression, *b.regression)]
         scenarios = list(dict.fromkeys(names)) or None

@@ -52,7 +52,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from .. import sim2d
 from ..isp.params import ParamError, Params, from_flat
-from ..preset import NAME_PATTERN, Expectation, Preset, RegressionEntry
+from ..preset import NAME_PATTERN, Expectation, Preset, RegressionEntry, Where
 from .space import Dimension, suggest
 from .storage import WORKER_ATTR, fail_dead_trials, journal_path, open_storage, record_worker
 from .sweep import UNREACHABLE_GOAL, SweepJob, run_job
@@ -269,8 +269,10 @@ def make_config(
     trials: int = 50,
     storage_url: str | None = None,
     study_name: str | None = None,
+    presets: Where = None,
 ) -> TuneConfig:
-    """The study `isp-studio tune BASE --name NAME ...` runs (arguments as the flags).
+    """The study `isp-studio tune BASE --name NAME ...` runs (arguments as the flags; BASE is
+    looked up in `presets`, see `preset.Where`).
 
     Raises:
         PresetError: for an invalid or missing BASE.
@@ -281,7 +283,7 @@ def make_config(
     from .space import parse_params
 
     study = check_study_name(study_name or name)
-    base = load_preset(base_ref)
+    base = load_preset(base_ref, presets)
     try:
         dims, params_text = parse_params(params)
     except ValueError as err:

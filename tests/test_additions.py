@@ -16,6 +16,7 @@ rules are exercised where the pipeline uses them, with the parts those files lea
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -31,6 +32,7 @@ from isp_studio.isp.course import (
     course_weight,
     miss_ratio,
     on_collision_course,
+    size_ratio,
 )
 from isp_studio.isp.frame import Frame
 from isp_studio.isp.params import Params
@@ -41,8 +43,10 @@ from isp_studio.isp.pipeline import (
     _block_sides,
     _collision_course,
     _course_accel_cap,
+    _course_tau,
     _edge_memory,
     _snapped,
+    estimate_tau,
     initial_state,
     run_pipeline,
 )
@@ -522,11 +526,14 @@ class TestCollisionCourse:
         # ω, m = 12.5·ω: 0 (w = 1), 5 for ω = 0.4 (passes, w = 0) and -1.5 for ω = -0.12,
         # inside margin 1.6's band [1.2, 2.0]: w = (2.0 − 1.5)/0.8 = 0.625. A pipeline that
         # fitted the image bearing alone would see a constant bearing and give w = 1 in every
-        # row; one that subtracted the heading would store atan(u) - heading.
+        # row; one that subtracted the heading would store atan(u) - heading. The ego's radius
+        # 0.85 m makes it as wide as the object (size_ratio = (0.85/1.7)·(2/4)/0.25 = 1), so
+        # the threshold is the margin itself.
         labels = label_image(8, 4, range(0, 2), range(1, 3))
         potential, rate = np.array([0.0, -3.0]), np.array([0.0, 0.0])
         tau = np.array([np.inf, TAU])
         params = Params().replace("control.course_margin", margin)
+        params = params.replace("vehicle.radius_m", 0.85)
         state = initial_state(labels=2)
         for k in range(5):
             heading = turn_rad_s * k * DT_S
@@ -637,11 +644,12 @@ class TestCourseAccelCap:
         # The weight as _collision_course computes it feeds the cap: the inward drift m = -1.5
         # (the ego turning at -0.12 rad/s past a fixed object, see above) with margin 1.6 has
         # w = 0.625; the object's p = -3 (k_p = 1, k_d = 0): c = tanh(0.4·3) and the cap
-        # 1 − 0.625·(1 − tanh 1.2).
+        # 1 − 0.625·(1 − tanh 1.2). The ego as wide as the object (radius 0.85 m, see above).
         labels = label_image(8, 4, range(0, 2), range(1, 3))
         potential, rate = np.array([0.0, -3.0]), np.array([0.0, 0.0])
         tau = np.array([np.inf, TAU])
         params = Params().replace("control.course_margin", 1.6)
+        params = params.replace("vehicle.radius_m", 0.85)
         state = initial_state(labels=2)
         for k in range(5):
             weight, _, state = course_of(
@@ -991,3 +999,113 @@ def test_run_pipeline_holds_the_side_a_near_object_left_by():
         else:
             assert outs[1].state.edge_hold_s == (0.0, 0.0)
             assert outs[1].command.column == 1
+
+
+# 4. The coasted τ of a cut label, for the course test ------------------------------------------
+
+
+def coasting_state(coasted: float, age: float) -> PipelineState:
+    """A state for labels 0..2 whose label 1 was last measured `age` s ago, τ now `coasted`."""
+    state = initial_state(labels=3)
+    return replace(
+        state,
+        coasted_tau_s=np.array([np.nan, coasted, np.nan]),
+        coast_age_s=np.array([np.inf, age, np.inf]),
+    )
+
+
+def cut_scales(cut: bool):
+    """Scales of label 1 in an 8×8 image, touching the bottom row when `cut`; label 2 absent."""
+    rows = range(4, 8) if cut else range(3, 7)
+    return measure_label_scales(label_image(8, 8, range(2, 4), rows), max_label=2)
+
+
+class TestCoastedCourseTau:
+    @pytest.mark.parametrize(
+        ("coasted", "age", "expected"),
+        [
+            (1.2, 0.3, 1.2),  # measured 1.5 s 0.3 s ago: predicted 1.2 s now
+            (1.2, 1.0, 1.2),  # age = memory_s (1 s): still used
+            (1.2, 1.05, 0.0),  # older than memory_s: no prediction, the blocked τ = 0 stays
+            (0.05, 0.3, DT_S),  # predicted below one frame interval: floored at dt
+            (-0.1, 0.3, DT_S),  # measured 0.2 s, contact predicted 0.1 s ago: floored at dt
+            (-0.4, 0.3, 0.0),  # measured −0.1 s (receding): stays receding, no prediction
+            (np.inf, 0.3, 0.0),  # measured not approaching: nothing to predict
+        ],
+    )
+    def test_a_cut_label_takes_its_latest_measurement_advanced(self, coasted, age, expected):
+        # Rule (_course_tau): a label cut by the top or bottom edge gets max(coasted, dt) when
+        # its measurement is at most memory_s old and was approaching (coasted + age > 0);
+        # otherwise its τ (0: blocked) is kept. A rule without the approaching test would floor
+        # the receding rows at dt (on course); one without the age test would use row 3.
+        params = Params()
+        tau = np.array([np.inf, 0.0, np.inf])
+        got = _course_tau(tau, cut_scales(True), coasting_state(coasted, age), params, dt_s=DT_S)
+        assert got[[0, 2]].tolist() == [np.inf, np.inf]
+        assert got[1] == pytest.approx(expected, abs=1e-12)
+
+    def test_an_uncut_label_keeps_its_tau(self):
+        # Rule: only cut labels are predicted; a measured one keeps its own τ (here 3 s, while
+        # the coasted value is 1.2 s).
+        tau = np.array([np.inf, 3.0, np.inf])
+        state = coasting_state(1.2, 0.3)
+        got = _course_tau(tau, cut_scales(False), state, Params(), dt_s=DT_S)
+        assert got.tolist() == tau.tolist()
+
+    def test_estimate_tau_coasts_the_latest_measurement_at_minus_one(self):
+        # Rule (estimate_tau): a measured label's coasted τ is its τ with age 0; every later
+        # frame without a measurement lowers it by dt and raises the age by dt. Label 1 grows
+        # 4 → 5 rows with the ego still (two-frame τ = Δt·s_{k−1}/(s_k − s_{k−1}) = 0.1·4/1 =
+        # 0.4 s), then is cut by the bottom row for two frames.
+        params = Params().replace("perception.estimator", "two_frame")
+        params = params.replace("perception.min_scale_px", 1.0)
+        state = initial_state(window_frames=2, labels=3)
+        images = [range(2, 6), range(2, 7), range(3, 8), range(3, 8)]
+        coasted, ages = [], []
+        for rows in images:
+            scales = measure_label_scales(label_image(8, 8, range(2, 4), rows), max_label=2)
+            _, _, state = estimate_tau(scales, state, params, dt_s=DT_S)
+            coasted.append(float(state.coasted_tau_s[1]))
+            ages.append(float(state.coast_age_s[1]))
+        assert np.isnan(coasted[0]) and ages[0] == math.inf  # first seen: no τ yet
+        assert coasted[1] == pytest.approx(0.4, abs=1e-12) and ages[1] == 0.0
+        assert coasted[2:] == pytest.approx([0.3, 0.2], abs=1e-12)
+        assert ages[2:] == pytest.approx([0.1, 0.2], abs=1e-12)
+
+
+# 5. The contact threshold scales with the object's size -----------------------------------------
+
+
+class TestSizeRatio:
+    def test_the_ratio_is_ego_radius_over_typical_height_times_height_over_half_width(self):
+        # Rule (size_ratio): ρ = (r_ego/1.7)·(h/fx)/a. h = 34 px, fx = 320, a = 0.05:
+        # (0.5/1.7)·(34/320)/0.05 = 0.625 (34/320 = 0.10625, /0.05 = 2.125, ·0.5/1.7 = 0.625).
+        got = size_ratio(
+            np.array([np.nan, 34.0, 34.0]),
+            np.array([np.nan, 0.05, 0.0]),
+            fx_px=320.0,
+            ego_radius_m=0.5,
+        )
+        assert np.isnan(got[0]) and np.isnan(got[2])  # absent; zero width
+        assert got[1] == pytest.approx(0.625, abs=1e-12)
+
+    @pytest.mark.parametrize(
+        ("size", "weight"),
+        [
+            (1.0, 0.625),  # as wide as the ego: threshold = margin 1.6, band [1.2, 2.0]
+            (np.nan, 0.625),  # unknown size: as wide as the ego
+            (3.0, 1.0),  # narrow (a person): threshold 1.6·(1 + 3)/2 = 3.2, band [2.4, 4.0]
+            (0.4, 0.0),  # wide (a car): threshold 1.12, band [0.84, 1.4]: |m| = 1.5 beyond
+            (0.6, 0.15625),  # threshold 1.28, band [0.96, 1.6]: (1.6 − 1.5)/0.64
+        ],
+    )
+    def test_the_threshold_is_the_margin_times_one_plus_the_ratio_over_two(self, size, weight):
+        # Rule (course_weight): M = margin·(1 + ρ)/2 and w = clip((1.25·M − |m|)/(0.5·M), 0,
+        # 1), here for the inward drift |m| = 1.5 of the tests above. Without the ratio every
+        # row would be 0.625; with (1 + ρ) instead of (1 + ρ)/2 the first row would be 1.
+        u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
+        tau = np.array([np.inf, TAU])
+        inward = bearing_rate(history_of(-0.12), DT_S)  # m = -1.5
+        got = course_weight(tau, u, a, inward, margin=1.6, size=np.array([np.nan, size]))
+        assert got[0] == 0.0
+        assert got[1] == pytest.approx(weight, abs=1e-9)

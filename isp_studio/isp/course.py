@@ -13,10 +13,11 @@ r and using Ż/Z = −1/τ:
     m = L_c / r = τ · u̇ / a
 
 where u̇ is the image motion of the object's centre with the ego's own rotation taken out
-(u̇ = (1 + u²)·φ̇, φ the bearing in a heading-stabilised frame). |m| below
-`1 + r_ego/r_obj` means contact; `control.course_margin` is that threshold. A static object
-beside the path has u̇ = u/τ, so m = u/a, its offset in its own half-widths: it passes when
-that exceeds the margin. No depth is needed.
+(u̇ = (1 + u²)·φ̇, φ the bearing in a heading-stabilised frame). |m| below `1 + r_ego/r_obj`
+means contact: `course_weight` estimates r_ego/r_obj from the object's image height
+(`size_ratio`) and scales `control.course_margin`, the threshold for an object as wide as the
+ego, by (1 + r_ego/r_obj)/2. A static object beside the path has u̇ = u/τ, so m = u/a, its
+offset in its own half-widths: it passes when that exceeds the threshold. No depth is needed.
 """
 
 from __future__ import annotations
@@ -111,6 +112,27 @@ def miss_ratio(
 COURSE_SOFTNESS = 0.25
 
 
+#: The height of a typical object [m] (a standing person; cars and boxes are 1.5 m, poles 2 m):
+#: with it an object's image height gives the ego's half-width in the object's own half-widths
+#: (`size_ratio`) without any depth.
+TYPICAL_OBJECT_HEIGHT_M = 1.7
+
+
+def size_ratio(
+    height_px: np.ndarray, half_width: np.ndarray, *, fx_px: float, ego_radius_m: float
+) -> np.ndarray:
+    """ρ = r_ego / r_obj per label, estimated from the image: (r_ego/H)·(h/a).
+
+    An object of height H at depth Z spans h = H·f/Z pixels and half-width a = r_obj/Z (focal
+    units), so r_ego/r_obj = (r_ego/H)·(h/f)/a for any Z. H is not measurable from one camera;
+    `TYPICAL_OBJECT_HEIGHT_M` stands in for it (a person gives 1.4, a car 0.55 and a pole 4.7
+    with the default ego). NaN where either extent is missing or the half-width is 0.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = (ego_radius_m / TYPICAL_OBJECT_HEIGHT_M) * (height_px / fx_px) / half_width
+    return np.where(np.isfinite(ratio) & (half_width > 0), ratio, np.nan)
+
+
 def course_weight(
     tau_s: np.ndarray,
     u: np.ndarray,
@@ -118,13 +140,18 @@ def course_weight(
     stabilised_rate: np.ndarray,
     *,
     margin: float,
+    size: np.ndarray | None = None,
 ) -> np.ndarray:
     """(L,) in [0, 1]: how surely each object is on a collision course with the ego's path.
 
-    1 where the predicted miss at contact |m| (`miss_ratio`) is at most
-    margin·(1 − COURSE_SOFTNESS), 0 where it is at least margin·(1 + COURSE_SOFTNESS), linear
-    between; 0 for objects that are not approaching or not measured, and everywhere when
-    `margin` is 0. Continuous in every input, so a last-bit change moves it by as little.
+    Contact happens when the miss at contact is below r_obj + r_ego, i.e. |m| < 1 + ρ with
+    ρ = r_ego/r_obj (`size_ratio`; 1 when `size` is None or NaN). The threshold per object is
+    M = margin·(1 + ρ)/2: `margin` itself for an object as wide as the ego, more for a narrow
+    one (a person, a pole), less for a wide one (a car). The weight is 1 where |m|
+    (`miss_ratio`) is at most M·(1 − COURSE_SOFTNESS), 0 where it is at least
+    M·(1 + COURSE_SOFTNESS), linear between; 0 for objects that are not approaching or not
+    measured, and everywhere when `margin` is 0. Continuous in every input, so a last-bit
+    change moves it by as little.
 
     Objects in the path now count too: the pipeline applies their cap to the chosen command, so
     an obstacle ahead slows the ego while the field steers it around.
@@ -132,7 +159,10 @@ def course_weight(
     miss = np.abs(np.nan_to_num(miss_ratio(tau_s, u, half_width, stabilised_rate), nan=np.inf))
     if margin <= 0.0:
         return np.zeros(miss.shape)
-    lo, hi = margin * (1.0 - COURSE_SOFTNESS), margin * (1.0 + COURSE_SOFTNESS)
+    threshold = np.full(miss.shape, float(margin))
+    if size is not None:
+        threshold *= 0.5 * (1.0 + np.nan_to_num(size, nan=1.0))
+    lo, hi = threshold * (1.0 - COURSE_SOFTNESS), threshold * (1.0 + COURSE_SOFTNESS)
     return np.clip((hi - miss) / (hi - lo), 0.0, 1.0)
 
 
@@ -143,6 +173,8 @@ def on_collision_course(
     stabilised_rate: np.ndarray,
     *,
     margin: float,
+    size: np.ndarray | None = None,
 ) -> np.ndarray:
     """(L,) bool: the objects with a course weight above 0 (`course_weight`), for display."""
-    return course_weight(tau_s, u, half_width, stabilised_rate, margin=margin) > 0.0
+    weight = course_weight(tau_s, u, half_width, stabilised_rate, margin=margin, size=size)
+    return weight > 0.0

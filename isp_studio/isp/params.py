@@ -287,7 +287,8 @@ class ControlParams(_Section):
         Spec(
             "an object whose predicted miss distance at contact is below this many of its "
             "half-widths is on a collision course and limits the acceleration in every "
-            "column (0 = off)",
+            "column; for an object as wide as the ego, scaled by (1 + r_ego/r_obj)/2 with "
+            "r_ego/r_obj estimated from the object's image height (0 = off)",
             lo=0.0,
             hi=20.0,
             step=0.1,

@@ -40,7 +40,13 @@ from .control import (
     sd_control,
     yaw_decay_weights,
 )
-from .course import COURSE_WINDOW_FRAMES, band_centroids, bearing_rate, course_weight
+from .course import (
+    COURSE_WINDOW_FRAMES,
+    band_centroids,
+    bearing_rate,
+    course_weight,
+    size_ratio,
+)
 from .field import ISPField, _trusted
 from .field import _finish as _round_field
 from .frame import Frame
@@ -81,6 +87,10 @@ class PipelineState:
             object left the image there (`control.edge_memory_s`).
         odometry: the ego's recent poses and the labels' camera bearings, for the "odometry"
             τ estimator (None until it first runs).
+        coasted_tau_s: (L,) each label's latest measured τ, advanced at τ̇ = −1 (constant
+            velocity) over the frames since; NaN where never measured. The τ of a label whose
+            scale cannot be measured now (cut by the image edge), for the course test.
+        coast_age_s: (L,) time since that measurement [s] (+inf where never measured).
     """
 
     scale_history: np.ndarray
@@ -90,6 +100,8 @@ class PipelineState:
     edge_side: np.ndarray | None = None
     edge_hold_s: tuple[float, float] = (0.0, 0.0)
     odometry: Odometry | None = None
+    coasted_tau_s: np.ndarray | None = None
+    coast_age_s: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -193,7 +205,21 @@ def _grown(state: PipelineState, labels: int, window: int) -> PipelineState:
             _resized(odometry.heading_rad[:, np.newaxis], window, 1)[:, 0],
             _resized(odometry.bearing_rad, window, size),
         )
-    return PipelineState(history, tau, state.frames, bearings, odometry=odometry)
+    coasted, age = state.coasted_tau_s, state.coast_age_s
+    if coasted is None or age is None:
+        coasted, age = np.full(size, np.nan), np.full(size, np.inf)
+    elif coasted.shape[0] != size:
+        coasted = np.concatenate([coasted, np.full(size - coasted.shape[0], np.nan)])
+        age = np.concatenate([age, np.full(size - age.shape[0], np.inf)])
+    return PipelineState(
+        history,
+        tau,
+        state.frames,
+        bearings,
+        odometry=odometry,
+        coasted_tau_s=coasted,
+        coast_age_s=age,
+    )
 
 
 def estimate_tau(
@@ -267,11 +293,21 @@ def estimate_tau(
     rate = tau_rate(tau, prev, dt_s)
     rate[first_seen] = 0.0
     remembered = np.where(visible, tau, np.nan)
+    fresh = measured & ~first_seen
+    assert state.coasted_tau_s is not None and state.coast_age_s is not None  # _grown
+    coasted = np.where(fresh, tau, state.coasted_tau_s - dt_s)
+    age = np.where(fresh, 0.0, state.coast_age_s + dt_s)
     return (
         tau,
         rate,
         PipelineState(
-            history, remembered, state.frames + 1, state.bearing_history, odometry=odometry
+            history,
+            remembered,
+            state.frames + 1,
+            state.bearing_history,
+            odometry=odometry,
+            coasted_tau_s=coasted,
+            coast_age_s=age,
         ),
     )
 
@@ -442,7 +478,7 @@ def run_pipeline(
 
     course, hazards, next_state = _collision_course(
         labels[band] if runs is None else band_runs,
-        tau,
+        _course_tau(tau, scales, next_state, params, dt_s=frame.dt_s),
         next_state,
         params,
         camera=camera,
@@ -534,6 +570,31 @@ def _check_frame(frame: Frame) -> None:
             raise ValueError(f"frame.{name} must be finite, got {value!r}")
 
 
+def _course_tau(
+    tau: np.ndarray, scales: LabelScales, state: PipelineState, params: Params, *, dt_s: float
+) -> np.ndarray:
+    """τ for the collision-course test: `tau`, except for labels cut by the top or bottom edge.
+
+    Such a label is blocked (τ = 0) because its scale is not measurable, and with τ = 0 the
+    course test has nothing to predict with (m = τ·u̇/a needs τ > 0). A person a metre ahead
+    walking into the path is cut exactly then. Its τ is predicted instead from its latest
+    measurement at constant velocity (τ̇ = −1) while that is at most `perception.memory_s`
+    old and was approaching, floored at one frame interval (contact is near, not past); older,
+    receding or never measured: 0, no course weight, as before.
+    """
+    assert state.coasted_tau_s is not None and state.coast_age_s is not None  # _grown
+    count = scales.area_px.shape[0]
+    cut = np.zeros(tau.shape[0], dtype=bool)
+    cut[:count] = (scales.area_px > 0) & (scales.touches_top | scales.touches_bottom)
+    cut[0] = False
+    recent = cut & (state.coast_age_s <= params.perception.memory_s)
+    # Approaching when measured (τ then = coasted + age > 0); a receding label stays receding.
+    recent &= np.isfinite(state.coasted_tau_s) & (state.coasted_tau_s + state.coast_age_s > 0.0)
+    course_tau = tau.copy()
+    course_tau[recent] = np.maximum(state.coasted_tau_s[recent], dt_s)
+    return course_tau
+
+
 def _collision_course(
     band_labels: np.ndarray | _LabelRuns,
     tau: np.ndarray,
@@ -581,7 +642,12 @@ def _collision_course(
             previous[:, : state.bearing_history.shape[1]] = state.bearing_history
     history = np.concatenate([previous[1:], bearing[None, :]], axis=0)
     rate = bearing_rate(history, frame.dt_s)
-    weight = course_weight(tau, u, half_width, rate, margin=params.control.course_margin)
+    height = np.full(size, np.nan)
+    height[: scales.height_px.shape[0]] = scales.height_px
+    ratio = size_ratio(height, half_width, fx_px=camera.fx_px, ego_radius_m=params.vehicle.radius_m)
+    weight = course_weight(
+        tau, u, half_width, rate, margin=params.control.course_margin, size=ratio
+    )
     return weight, hazards, replace(state, bearing_history=history)
 
 

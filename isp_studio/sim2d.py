@@ -106,6 +106,9 @@ MIN_CLOSING_MPS = 1e-9
 #: Time budget of the crowd scenario assumes this cruise speed [m/s] (the default of
 #: VehicleParams), so a preset's tuned cruise speed does not change the scenario itself.
 NOMINAL_CRUISE_MPS = 4.0
+#: The guidance's wanted speed with the goal behind, as a fraction of the cruise speed (see
+#: `World.guidance`).
+AWAY_SPEED_FRAC = 0.25
 
 # ----------------------------------------------------------------------------------------------
 # Bodies.
@@ -1961,13 +1964,17 @@ class World:
 
         θ_d is the bearing of the goal centre relative to the heading, in (-pi, pi], positive to
         the left; a_d = clip(speed_gain_per_s·(v_wanted - speed), -1, 1) with v_wanted the cruise
-        speed, or 0 once the goal has been reached.
+        speed times clip(1 + cos θ_d, AWAY_SPEED_FRAC, 1), or 0 once the goal has been reached.
+        The factor is 1 while the goal is ahead (|θ_d| <= 90°) and falls to AWAY_SPEED_FRAC as
+        it comes behind: a vehicle heading away from its goal (pushed aside, escorting a car
+        that blocks the turn it wants) slows down to turn instead of cruising on.
         """
         vehicle = self._params.vehicle
         bearing = _wrap_angle(
             math.atan2(self._goal_xy[1] - self._y_m, self._goal_xy[0] - self._x_m) - self._angle_rad
         )
-        wanted_mps = 0.0 if self._reached_goal else vehicle.cruise_speed_mps
+        away = min(max(1.0 + math.cos(bearing), AWAY_SPEED_FRAC), 1.0)
+        wanted_mps = 0.0 if self._reached_goal else vehicle.cruise_speed_mps * away
         accel = min(max(vehicle.speed_gain_per_s * (wanted_mps - self._speed_mps), -1.0), 1.0)
         return bearing, accel
 

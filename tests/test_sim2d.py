@@ -215,6 +215,26 @@ def test_frame_guidance_and_camera_resize() -> None:
     assert world.frame().labels.shape == (96, 160)
 
 
+@pytest.mark.parametrize(
+    ("goal_xy", "factor"),
+    [
+        ((10.0, 0.0), 1.0),  # ahead: cos 0 = 1, 1 + 1 clipped to 1
+        ((0.0, 10.0), 1.0),  # at 90°: 1 + cos 90° = 1
+        ((-5.0, 5.0 * math.sqrt(3.0)), 0.5),  # at 120°: 1 + cos 120° = 0.5
+        ((-10.0, 0.0), sim2d.AWAY_SPEED_FRAC),  # behind: 1 + cos 180° = 0 clipped to 0.25
+    ],
+)
+def test_guidance_wants_less_speed_as_the_goal_comes_behind(goal_xy, factor) -> None:
+    # Rule (World.guidance): v_wanted = cruise·clip(1 + cos θ_d, AWAY_SPEED_FRAC, 1), a_d =
+    # clip(speed_gain·(v_wanted − v), −1, 1). Cruise 4 m/s, gain 1, at 1.5 m/s: a_d = 4·factor −
+    # 1.5 = 1 (2.5 clipped), 1, 0.5 and −0.5. Without the factor every row would be 1.
+    world = sim2d.World.empty(PARAMS, 0, goal_xy=goal_xy, ego_speed_mps=1.5)
+    _, accel = world.guidance()
+    wanted = VEHICLE.cruise_speed_mps * factor
+    assert accel == pytest.approx(min(max(VEHICLE.speed_gain_per_s * (wanted - 1.5), -1), 1))
+    assert accel == pytest.approx({1.0: 1.0, 0.5: 0.5, sim2d.AWAY_SPEED_FRAC: -0.5}[factor])
+
+
 # ----------------------------------------------------------------------------------------------
 # Collisions and ground truth.
 

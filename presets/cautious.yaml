@@ -6,13 +6,15 @@ description: |-
   default 0.7). Otherwise the defaults (odometry τ, guidance_gain 0.5).
 
   Tuned by hand on seeds 0-4 of crossing, head_on and cul_de_sac (isp-studio sweep --preset
-  cautious --seeds 0-4): no contact, every crossing and head_on goal, a stop short in cul_de_sac;
-  the minimum true TTC in crossing stays at 1.4 s or more (the defaults: 0.1-0.8 s). The price:
-  it does not squeeze through the slalom.
+  cautious --seeds 0-4): no contact, every crossing and head_on goal, a stop short in cul_de_sac.
+  Re-checked on crossing seeds 0-9 after the collision-course test began to scale its threshold
+  with each object's size: the minimum true TTC in crossing is 0.55-2.26 s (median 1.4 s; the
+  defaults: 0.16-2.9 s), no longer 1 s on every seed. The price: it does not squeeze through the
+  slalom.
 
   The regression block replays seeds the tuning never used (100 and up) and states promises: no
   contact; the goal within twice the route length over the cruise speed (30 s); a true TTC of at
-  least 1 s in crossing; a stop short in cul_de_sac.
+  least 0.5 s in crossing; a stop short in cul_de_sac.
 hard:
   translation: 0.0
   range_min: 0.0
@@ -70,6 +72,6 @@ vehicle:
   speed_gain_per_s: 1.0
   radius_m: 0.5
 regression:
-- {scenario: crossing, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, min_ttc_s: '>=1.0'}}
-- {scenario: crossing, seed: 101, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, min_ttc_s: '>=1.0'}}
+- {scenario: crossing, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, min_ttc_s: '>=0.5'}}
+- {scenario: crossing, seed: 101, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=30, min_ttc_s: '>=0.5'}}
 - {scenario: cul_de_sac, seed: 100, expect: {collisions: 0, stopped_short: true}}

@@ -30,7 +30,7 @@ from waiting import wait_until
 
 from isp_studio import cli
 from isp_studio.isp.params import declarations
-from isp_studio.preset import load_preset
+from isp_studio.preset import PRESETS_DIR_ENV, load_preset
 from isp_studio.runtime import Session
 from isp_studio.tuning import paths, space, tune
 from isp_studio.tuning.storage import WORKER_ATTR, journal_path, open_storage
@@ -59,9 +59,11 @@ SHORT = "- {scenario: open_road, seed: 100, duration_s: 3, expect: {collisions: 
 
 @pytest.fixture
 def data_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """A private user data folder (platformdirs reads XDG_DATA_HOME; workers inherit it)."""
+    """A private user data folder (platformdirs reads XDG_DATA_HOME; workers inherit it), whose
+    `presets` is the user presets folder (where tune writes and every command looks names up)."""
     home = tmp_path / "data"
     monkeypatch.setenv("XDG_DATA_HOME", str(home))
+    monkeypatch.setenv(PRESETS_DIR_ENV, str(home / "isp-studio" / "presets"))
     return home / "isp-studio"
 
 

@@ -3,11 +3,10 @@
 Everything here is pure numpy/OpenCV: arrays in, new `H×W×3` RGB uint8 arrays out (what viser's
 `add_image(format="jpeg")` wants). No viser import, so it can be benchmarked and tested alone.
 
-How `-inf` is drawn (STYLE.md, "colormap normalisation over -inf"): a colormap never sees an
-infinity. Every lookup table reserves index 0 for `NEG_INF_RGB` (magenta); finite values are
-normalised over the *finite* values only and mapped onto indices 1..255, and `-inf` pixels are
-sent to index 0 afterwards. So a hard constraint can never be confused with the darkest or
-brightest end of the colormap.
+How `-inf` is drawn: a colormap never sees an infinity. Every lookup table reserves index 0 for
+`NEG_INF_RGB` (magenta); finite values are normalised over the *finite* values only and mapped onto
+indices 1..255, and `-inf` pixels are sent to index 0 afterwards. So a hard constraint can never be
+confused with the darkest or brightest end of the colormap.
 
 Speed (measured on the 2-core box, 480×640): OpenCV does every per-pixel step. `applyColorMap`
 with a user lookup table costs about 0.2 ms, `convertScaleAbs` 0.05 ms, `minMaxLoc` with a mask

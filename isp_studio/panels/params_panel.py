@@ -1,10 +1,10 @@
 """One control per declared parameter, generated from `params.declarations()`.
 
-Nothing here names a parameter: the folders, the kind of control, its bounds, step, unit and
-hint all come from the declarations (STYLE.md: one declaration per parameter). A change swaps
-the one `Params` snapshot in the `ParamsSlot` (validated by `Params.replace`); an invalid value
-is refused, the error is shown, and the control goes back to the last good value. The sim
-thread picks the new snapshot up on its next tick.
+Nothing here names a parameter: the folders, the kind of control, its bounds, step, unit and hint
+all come from the declarations (one declaration per parameter, in `isp/params.py`). A change swaps
+the one `Params` snapshot in the `ParamsSlot` (validated by `Params.replace`); an invalid value is
+refused, the error is shown, and the control goes back to the last good value. The sim thread picks
+the new snapshot up on its next tick.
 
 Which control a leaf gets (`control_kind`):
 

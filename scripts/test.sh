@@ -11,7 +11,8 @@
 # perturbations (`isp-studio check --perturb 5`), so a regression that holds on one CPU's bits
 # only fails here, not on a user's machine. The exit code is 0 only if every pass succeeds.
 # Arguments go to pytest (the first pass). tests/test_user_path.py runs beside it, in the
-# background, and is folded into the last line.
+# background, and is folded into the last line; ruff (lint and format) runs first and counts as
+# one more check.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -51,6 +52,13 @@ cleanup() {
     rm -rf "$log" "$regressions_log" "$user_path_log" "$user_path_tmp"
 }
 trap cleanup EXIT
+
+# The house style first (seconds): ruff's lint rules and formatting over the code.
+lint=0
+code=(isp_studio tests benchmarks)
+.venv/bin/ruff check --quiet "${code[@]}" || lint=1
+.venv/bin/ruff format --check --quiet "${code[@]}" || lint=1
+[ "$lint" -eq 0 ] && echo "scripts/test.sh: ruff check and ruff format --check: clean"
 
 suite=0
 .venv/bin/python -m pytest "${color[@]}" --ignore=tests/test_user_path.py "$@" | tee "$log" ||
@@ -104,12 +112,13 @@ r_failed=$(count failed "$regressions_log")
 if [ "$suite" -ne 0 ] && [ "$p_failed" -eq 0 ]; then p_failed=1; fi  # e.g. interrupted
 if [ "$user_path" -ne 0 ] && [ "$u_failed" -eq 0 ]; then u_failed=1; fi
 if [ "$regressions" -ne 0 ] && [ "$r_failed" -eq 0 ]; then r_failed=1; fi
-passed=$((p_passed + u_passed + r_passed))
-failed=$((p_failed + u_failed + r_failed))
+passed=$((p_passed + u_passed + r_passed + 1 - lint))
+failed=$((p_failed + u_failed + r_failed + lint))
 echo "$passed passed, $failed failed in $((SECONDS - started)) s" \
-    "(pytest: $p_passed passed, $p_failed failed; the user's path: $u_passed passed," \
-    "$u_failed failed; shipped regressions without AVX-512, 5 perturbations: $r_passed passed," \
-    "$r_failed failed)"
-if [ "$suite" -ne 0 ] || [ "$user_path" -ne 0 ] || [ "$regressions" -ne 0 ]; then
+    "(ruff: $([ "$lint" -eq 0 ] && echo clean || echo "NOT clean"); pytest: $p_passed passed," \
+    "$p_failed failed; the user's path: $u_passed passed, $u_failed failed; shipped regressions" \
+    "without AVX-512, 5 perturbations: $r_passed passed, $r_failed failed)"
+if [ "$suite" -ne 0 ] || [ "$user_path" -ne 0 ] || [ "$regressions" -ne 0 ] || [ "$lint" -ne 0 ]
+then
     exit 1
 fi

@@ -619,13 +619,14 @@ def _collision_course(
         u, half_width = _band_centroids(band_labels, labels=size, camera=camera)
     else:
         u, half_width = band_centroids(band_labels, labels=size, camera=camera)
+    # Each label's image height, NaN where absent: the hazard margins and the size ratio.
+    height = np.full(size, np.nan)
+    height[: scales.height_px.shape[0]] = scales.height_px
     hazards = None
     margin_frac = params.control.margin_height_frac
     in_band = np.flatnonzero(np.isfinite(u) & (potential[:size] < 0))
     if margin_frac > 0 and in_band.size:
-        height = np.zeros(size)
-        height[: scales.height_px.shape[0]] = np.nan_to_num(scales.height_px, nan=0.0)
-        margin = margin_frac * height[in_band]
+        margin = margin_frac * np.nan_to_num(height[in_band], nan=0.0)
         centre = camera.cx_px - u[in_band] * camera.fx_px - 0.5
         half = half_width[in_band] * camera.fx_px
         hazards = Hazards(
@@ -642,8 +643,6 @@ def _collision_course(
             previous[:, : state.bearing_history.shape[1]] = state.bearing_history
     history = np.concatenate([previous[1:], bearing[None, :]], axis=0)
     rate = bearing_rate(history, frame.dt_s)
-    height = np.full(size, np.nan)
-    height[: scales.height_px.shape[0]] = scales.height_px
     ratio = size_ratio(height, half_width, fx_px=camera.fx_px, ego_radius_m=params.vehicle.radius_m)
     weight = course_weight(
         tau, u, half_width, rate, margin=params.control.course_margin, size=ratio

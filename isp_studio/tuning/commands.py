@@ -127,6 +127,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         if args.base is None or args.name is None:
             raise UsageError("tune needs BASE and --name NEW (or --report --study NAME)")
         name = check_name(args.name, "--name")
+        folders = _presets(args)
         if name in list_presets(SHIPPED_PRESETS_DIR):
             raise UsageError(f"--name: {name!r} is a shipped preset; choose another name")
         config = make_config(
@@ -138,9 +139,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
             trials=args.trials,
             storage_url=args.storage,
             study_name=args.study,
-            presets=_presets(args),
+            presets=folders,
         )
-        presets_dir = _presets(args).user
+        presets_dir = folders.user
         presets_dir.mkdir(parents=True, exist_ok=True)
         target = presets_dir / f"{name}.yaml"
         if target.exists() and not written_by(target, config.study_name):

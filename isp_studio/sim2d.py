@@ -1883,6 +1883,13 @@ class World:
     def render(
         self, camera_params: CameraParams | None = None
     ) -> tuple[np.ndarray, np.ndarray, dict[int, float]]:
+        """Render the ego camera: `render_spans` without the column spans."""
+        labels, depth, true_tau_s, _ = self.render_spans(camera_params)
+        return labels, depth, true_tau_s
+
+    def render_spans(
+        self, camera_params: CameraParams | None = None
+    ) -> tuple[np.ndarray, np.ndarray, dict[int, float], np.ndarray]:
         """Render the ego camera (default: the camera of the current params).
 
         One ray per column from the ego centre along heading + bearing(col), long enough for a
@@ -1897,6 +1904,10 @@ class World:
             true_tau_s: per visible label, Z at the label's nearest column divided by the closing
                 speed along the optical axis, -(v_obj - v_ego)·forward (translation only);
                 +inf when it is not approaching.
+            column_span_px: (W, 2) the exact [v_top, v_bot] of each visible column's object,
+                clipped to [0, H], NaN for columns without a painted row: what a soft
+                segmentation mask gives at the object's top and bottom edge, the pixels
+                there partly covered (`Frame.column_span_px`).
         """
         cam_params = self._params.camera if camera_params is None else camera_params
         rig = self._camera_rig(cam_params)
@@ -1931,7 +1942,9 @@ class World:
         depth = np.where(covered, depth_col.astype(np.float32), np.float32(np.inf))
 
         true_tau_s = self._true_tau(labels_col[visible], depth_col[visible])
-        return labels, depth, true_tau_s
+        span = np.stack([np.clip(v_top, 0.0, height), np.clip(v_bot, 0.0, height)], axis=1)
+        span[~visible] = np.nan
+        return labels, depth, true_tau_s, span
 
     def _true_tau(self, labels: np.ndarray, depths_m: np.ndarray) -> dict[int, float]:
         """τ per label from the depth at its nearest column and the closing speed.
@@ -1980,7 +1993,7 @@ class World:
 
     def frame(self) -> Frame:
         """Render the camera and fill the guidance: the pipeline's input for this tick."""
-        labels, depth_m, true_tau_s = self.render()
+        labels, depth_m, true_tau_s, span = self.render_spans()
         desired_bearing_rad, desired_accel = self.guidance()
         return Frame(
             labels=labels,
@@ -1992,6 +2005,7 @@ class World:
             speed_mps=self._speed_mps,
             heading_rad=self.heading_rad,
             true_tau_s=true_tau_s,
+            column_span_px=span,
         )
 
     # ------------------------------------------------------------------------------------------

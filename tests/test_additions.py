@@ -45,6 +45,7 @@ from isp_studio.isp.pipeline import (
     _course_accel_cap,
     _course_tau,
     _edge_memory,
+    _side_memory,
     _snapped,
     estimate_tau,
     initial_state,
@@ -1109,3 +1110,120 @@ class TestSizeRatio:
         got = course_weight(tau, u, a, inward, margin=1.6, size=np.array([np.nan, size]))
         assert got[0] == 0.0
         assert got[1] == pytest.approx(weight, abs=1e-9)
+
+
+# 6. Objects cut by, or gone through, a side edge keep their course weight ----------------------
+
+
+def side_state(
+    *, weight: float, age: float, at_side: int, exited: bool, coasted: float, coast_age: float
+) -> PipelineState:
+    """A state for labels 0..2: label 1 was last seen whole `age` s ago with course weight
+    `weight`, touched side `at_side` (-1, 0, +1) in the previous frame, and its τ coasts at
+    `coasted`, last measured `coast_age` s ago."""
+    return replace(
+        initial_state(labels=3),
+        edge_side=np.array([0, at_side, 0], dtype=np.int8),
+        course_weight=np.array([0.0, weight, 0.0]),
+        course_age_s=np.array([np.inf, age, np.inf]),
+        exited_side=np.array([False, exited, False]),
+        coasted_tau_s=np.array([np.nan, coasted, np.nan]),
+        coast_age_s=np.array([np.inf, coast_age, np.inf]),
+    )
+
+
+def side_scales(cols: range | None):
+    """Scales of label 1 over `cols` of an 8×8 image (rows 3..6, no top or bottom cut), or of
+    an image without it (None)."""
+    labels = np.zeros((8, 8), dtype=np.uint16)
+    if cols is not None:
+        labels = label_image(8, 8, cols, range(3, 7))
+    return measure_label_scales(labels, max_label=2)
+
+
+class TestSideMemory:
+    def test_a_label_cut_by_a_side_keeps_the_larger_weight(self):
+        # Rule: at the side edge the weight is max(now, last whole); the remembered weight is
+        # not overwritten by the cut one, and its age grows by dt.
+        state = side_state(weight=0.6, age=0.0, at_side=0, exited=False, coasted=2.0, coast_age=0)
+        tau = np.array([np.inf, 2.0, np.inf])
+        for now, used in [(0.1, 0.6), (0.8, 0.8)]:
+            course = np.array([0.0, now, 0.0])
+            weight, got_tau, nxt = _side_memory(
+                course, tau, side_scales(range(0, 2)), state, state, Params(), dt_s=DT_S
+            )
+            assert weight.tolist() == [0.0, used, 0.0]
+            assert got_tau.tolist() == tau.tolist()  # in view: its own τ
+            assert nxt.course_weight[1] == 0.6 and nxt.course_age_s[1] == DT_S
+            assert not nxt.exited_side[1]
+
+    def test_a_label_seen_whole_takes_its_own_weight_and_resets_the_memory(self):
+        state = side_state(weight=0.6, age=0.5, at_side=-1, exited=False, coasted=2.0, coast_age=0)
+        course = np.array([0.0, 0.1, 0.0])
+        tau = np.array([np.inf, 2.0, np.inf])
+        weight, _, nxt = _side_memory(
+            course, tau, side_scales(range(2, 4)), state, state, Params(), dt_s=DT_S
+        )
+        assert weight[1] == 0.1
+        assert nxt.course_weight[1] == 0.1 and nxt.course_age_s[1] == 0.0
+
+    @pytest.mark.parametrize(
+        ("at_side", "exited", "age", "coasted", "coast_age", "weight", "tau"),
+        [
+            (1, False, 0.2, 1.3, 0.1, 0.6, 1.3),  # just left on the right: remembered
+            (0, True, 0.5, 0.9, 0.6, 0.6, 0.9),  # left earlier, still out of sight
+            (-1, False, 0.2, 0.02, 0.1, 0.6, DT_S),  # coasted below dt: floored at dt
+            (1, False, 0.95, 1.3, 0.1, 0.0, np.inf),  # weight 1.05 s old > edge_memory_s
+            (0, False, 0.2, 1.3, 0.1, 0.0, np.inf),  # vanished mid-image: not through a side
+            (1, False, 0.2, -0.4, 0.3, 0.0, np.inf),  # receding when measured: not a hazard
+        ],
+    )
+    def test_a_label_gone_through_a_side_keeps_its_weight_and_coasts_its_tau(
+        self, at_side, exited, age, coasted, coast_age, weight, tau
+    ):
+        # Rule: gone after touching a side (or gone through one before), its weight is the
+        # remembered one while that is at most edge_memory_s (1 s) old, and its τ is the
+        # coasted τ floored at dt, if it was approaching when measured; otherwise 0 and +inf.
+        state = side_state(
+            weight=0.6,
+            age=age,
+            at_side=at_side,
+            exited=exited,
+            coasted=coasted,
+            coast_age=coast_age,
+        )
+        course = np.zeros(3)
+        course_tau = np.full(3, np.inf)
+        got_weight, got_tau, nxt = _side_memory(
+            course, course_tau, side_scales(None), state, state, Params(), dt_s=DT_S
+        )
+        assert got_weight[1] == pytest.approx(weight, abs=1e-12)
+        assert got_tau[1] == pytest.approx(tau, abs=1e-12)
+        assert nxt.exited_side[1] == (at_side != 0 or exited)
+        assert nxt.course_age_s[1] == pytest.approx(age + DT_S, abs=1e-12)
+
+    def test_edge_memory_zero_turns_it_off(self):
+        params = replace(Params(), control=replace(Params().control, edge_memory_s=0.0))
+        state = side_state(weight=0.6, age=0.0, at_side=1, exited=False, coasted=1.3, coast_age=0)
+        course = np.array([0.0, 0.0, 0.0])
+        weight, _, _ = _side_memory(
+            course, np.full(3, np.inf), side_scales(None), state, state, params, dt_s=DT_S
+        )
+        assert weight.tolist() == [0.0, 0.0, 0.0]
+
+    def test_run_pipeline_brakes_for_an_object_on_course_that_left_through_a_side(self):
+        # The wiring: label 1 was on a collision course (weight 1) at the right edge in the
+        # previous frame, its τ measured 1.0 s then; now the image is empty. Coasted, its τ is
+        # 0.9 s, inside the hard range [0, 1.5]: C_h = -inf, so the cap is a_min and the
+        # command brakes fully though guidance asks for full throttle. With edge_memory_s = 0
+        # it is forgotten and the command is free to accelerate.
+        state = side_state(weight=1.0, age=0.0, at_side=1, exited=False, coasted=1.0, coast_age=0)
+        empty = np.zeros((8, 8), dtype=np.uint16)
+        frame = frame_of(empty, desired_accel=1.0)
+        out = run_pipeline(frame, Params(), state)
+        assert out.command.accel == Params().control.accel_shape.range_min
+        assert bool(out.on_course[1])
+        off = replace(Params(), control=replace(Params().control, edge_memory_s=0.0))
+        free = run_pipeline(frame, off, state)
+        assert free.command.accel > 0.0
+        assert not free.on_course.any()

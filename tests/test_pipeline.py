@@ -156,3 +156,44 @@ def test_many_labels_grow_the_state():
     out = run_pipeline(frame_of(labels), Params(), initial_state())
     assert out.tau_s.shape[0] >= labels.max() + 1
     assert np.all(out.tau_s[labels[300, ::8]] == 0.0)
+
+
+def _span_frame(span) -> Frame:
+    labels = np.zeros((6, 4), dtype=np.uint16)
+    labels[1:5, 1:3] = 1
+    return Frame(
+        labels, np.full(labels.shape, np.inf, np.float32), 0.0, 1 / 30, column_span_px=span
+    )
+
+
+@pytest.mark.parametrize(
+    ("span", "message"),
+    [
+        (np.zeros((3, 2)), r"must be a \(4, 2\) float array .* 6x4 label image\), got \(3, 2\)"),
+        (np.zeros((4, 2), dtype=np.int64), r"must be a \(4, 2\) float array"),
+        ([[0.0, 1.0]] * 4, r"must be a \(4, 2\) float array .*got list"),
+        (np.array([[np.nan] * 2, [3.0, 2.0], [1, 5], [np.nan] * 2]), r"column 1 must be NaN or 0"),
+        (np.array([[np.nan] * 2, [1, 5], [1, 6.5], [np.nan] * 2]), r"column 2 .* <= 6, got"),
+        (np.array([[np.nan, 1.0], [1, 5], [1, 5], [np.nan] * 2]), r"column 0 must be NaN"),
+        (np.array([[np.nan] * 2, [-0.5, 5], [1, 5], [np.nan] * 2]), r"column 1 must be NaN"),
+    ],
+)
+def test_bad_column_spans_are_refused_naming_the_field(span, message):
+    with pytest.raises(ValueError, match=r"frame\.column_span_px") as info:
+        run_pipeline(_span_frame(span), Params(), initial_state())
+    assert info.match(message)
+
+
+def test_column_spans_change_only_the_heights():
+    # Spans of exactly the painted rows (1..5, length 4) give the whole-pixel height 4 (to
+    # rounding) and the same command; sub-pixel spans [1.3, 4.8] give the height 3.5.
+    exact = _span_frame(np.array([[np.nan] * 2, [1.0, 5.0], [1.0, 5.0], [np.nan] * 2]))
+    plain = _span_frame(None)
+    a = run_pipeline(exact, Params(), initial_state())
+    b = run_pipeline(plain, Params(), initial_state())
+    assert b.scales.height_px[1] == 4.0
+    assert a.scales.height_px[1] == pytest.approx(4.0, abs=1e-12)
+    assert a.command == b.command
+    soft = _span_frame(np.array([[np.nan] * 2, [1.3, 4.8], [1.3, 4.8], [np.nan] * 2]))
+    got = run_pipeline(soft, Params(), initial_state())
+    assert got.scales.height_px[1] == pytest.approx(3.5, abs=1e-12)

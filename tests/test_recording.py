@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -49,11 +50,17 @@ ALL_GROUPS = frozenset(Group)
 
 
 def record(
-    path: Path, *, groups=ALL_GROUPS, duration_s=DURATION_S, view_step=2, **kwargs
+    path: Path,
+    *,
+    groups=ALL_GROUPS,
+    duration_s=DURATION_S,
+    view_step=2,
+    display_hz=RecordOptions.display_hz,
+    **kwargs,
 ) -> Session:
     session = Session(SMALL, "head_on", 0, preset="small")
     info = RunInfo(scenario="head_on", seed=0, agents=None, preset=SMALL_PRESET)
-    options = RecordOptions(groups=groups, view_step=view_step)
+    options = RecordOptions(groups=groups, view_step=view_step, display_hz=display_hz)
     with Recorder(path, info, options, **kwargs) as recorder:
         while session.metrics.sim_time_s < duration_s - 1e-9:
             recorder.record(session, session.tick())
@@ -174,8 +181,10 @@ def test_the_typed_channels_carry_the_foxglove_schema_definitions(recorded):
     assert checked == set(FOXGLOVE_FIELDS)
 
 
-def test_timestamps_are_simulation_time_and_profiles_write_minus_inf_as_null(recorded):
-    path, _ = recorded
+def test_timestamps_are_simulation_time_and_profiles_write_minus_inf_as_null(tmp_path):
+    # Profiles of every frame: the car is first measured (τ = 0, blocked) in one frame only.
+    path = tmp_path / "every_frame.mcap"
+    record(path, groups=frozenset({Group.PROFILES}), duration_s=1.5, display_hz=30.0)
     times, profiles = [], []
     with path.open("rb") as stream:
         for _, channel, message in make_reader(stream).iter_messages(
@@ -187,6 +196,7 @@ def test_timestamps_are_simulation_time_and_profiles_write_minus_inf_as_null(rec
                 profiles.append(msgspec.json.decode(message.data, type=layout.ProfilesMessage))
     assert times == [round(i / 30 * 1e9) for i in range(len(times))]
     assert all(len(p.band_potential) == WIDTH for p in profiles)
+    assert len(profiles) == len(times) == 45
     # The agent drives into the band: some column of some frame is a hard constraint.
     assert any(value is None for p in profiles for value in p.eroded_potential)
 
@@ -434,10 +444,10 @@ def test_channel_groups_parse_and_name_what_is_unknown():
         layout.parse_groups("views,bogus")
 
 
-def test_a_camera_recording_made_by_another_tool_replays(tmp_path, capsys):
-    """Only what docs/recording.md asks of other tools: the metadata record, label images and
-    camera frames with equal log times (no command, no parameters, no preset)."""
-    path = tmp_path / "camera.mcap"
+def write_camera_recording(path: Path, **frame_fields) -> np.ndarray:
+    """A recording as another tool would make it, holding only what docs/recording.md asks:
+    the metadata record, label images and camera frames with equal log times (no command, no
+    parameters, no preset). `frame_fields` go into every camera frame. Returns the last labels."""
     context = foxglove.Context()
     labels_channel = RawImageChannel(Topic.LABELS, context=context)
     frame_channel = foxglove.Channel(
@@ -470,12 +480,48 @@ def test_a_camera_recording_made_by_another_tool_replays(tmp_path, capsys):
                 "desired_accel": 0.5,
                 "speed_mps": 2.0,
                 "heading_rad": 0.0,
+                **frame_fields,
             }
             frame_channel.log(json.dumps(frame).encode(), log_time=t_ns)
+    return labels
+
+
+def test_a_camera_recording_made_by_another_tool_replays(tmp_path, capsys):
+    path = tmp_path / "camera.mcap"
+    labels = write_camera_recording(path)
     recording = read_recording(path)
     assert len(recording.frames) == 20 and recording.preset_yaml is None
     assert np.array_equal(recording.frames[-1].labels(), labels)
+    assert recording.frames[0].frame().column_span_px is None  # whole-pixel heights
     assert main(["replay", str(path), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert (result["frames"], result["compared_frames"]) == (20, 0)
     assert result["chosen_column_differs_frac"] is None and result["accel_rms_diff"] is None
+
+
+def test_column_spans_of_the_wrong_width_are_refused_with_one_line(tmp_path, capsys):
+    path = tmp_path / "spans.mcap"
+    write_camera_recording(path, column_span_px=[[40.0, 80.0]] * (WIDTH - 1))
+    assert main(["replay", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "spans.mcap" in err and "column_span_px" in err and f"({WIDTH})" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_the_column_spans_are_recorded_and_replay_needs_them(recorded):
+    # The sub-pixel spans are part of the replay core: every frame holds one pair or null per
+    # column, they read back as the live frames had them, and without them the replayed
+    # heights, so τ and the commands, differ.
+    path, _ = recorded
+    recording = read_recording(path)
+    first = recording.frames[0].frame().column_span_px
+    assert first is not None and first.shape == (WIDTH, 2)
+    assert all(len(f.camera.column_span_px) == WIDTH for f in recording.frames)
+    stripped = replace(
+        recording,
+        frames=[
+            replace(f, camera=msgspec.structs.replace(f.camera, column_span_px=None))
+            for f in recording.frames
+        ],
+    )
+    assert Replay(stripped).run().differing != []

@@ -118,6 +118,29 @@ def test_non_finite_command_is_refused() -> None:
 # Camera.
 
 
+def test_render_spans_are_the_exact_rows_the_painted_ones_sample() -> None:
+    # Per visible column the span is [v_top, v_bot] of the object there, clipped to the image:
+    # its painted rows are exactly those whose centre lies inside it, its length is the
+    # object's exact image height, and columns without an object have NaN.
+    world = sim2d.World.empty(PARAMS, 0)
+    height_m = 2.5
+    world.add_box((10.0, 0.5), (2.0, 2.0), height_m=height_m)
+    labels, _, _, span = world.render_spans()
+    cam = _camera()
+    painted = np.flatnonzero((labels > 0).any(axis=0))
+    assert painted.size > 10
+    assert np.isnan(span[np.setdiff1d(np.arange(cam.width_px), painted)]).all()
+    centres = np.arange(cam.height_px) + 0.5
+    for col in painted:
+        top, bottom = span[col]
+        inside = (centres >= top) & (centres <= bottom)
+        assert np.array_equal(labels[:, col] > 0, inside)
+        assert bottom - top == pytest.approx(cam.fx_px * height_m / 9.0, rel=1e-9)
+    frame = world.frame()
+    assert frame.column_span_px is not None
+    assert np.array_equal(frame.column_span_px, span, equal_nan=True)
+
+
 def test_box_lands_on_predicted_columns_rows_and_depth() -> None:
     world = sim2d.World.empty(PARAMS, 0)
     # Front face at x = 9 m spanning y in [-0.5, 1.5]: the ego at the origin sees only that face,

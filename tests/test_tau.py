@@ -18,6 +18,7 @@ from isp_studio.isp.tau import (
     tau_from_scale,
     tau_from_scale_history,
     tau_rate,
+    with_span_heights,
 )
 
 
@@ -602,3 +603,70 @@ def test_tau_fit_reproduces_an_exact_f_statistic_tie():
     assert tau_from_scale_history(scales, 1.0 / 30.0, degree="auto").tobytes() == (
         expected.tobytes()
     )
+
+
+# with_span_heights ------------------------------------------------------------------------------
+
+
+def painted(spans: list[tuple[float, float] | None], label: int = 1, height: int = 12):
+    """The label image a renderer paints for per-column spans (rows whose centre r + 0.5 lies
+    in [top, bottom]), and the (W, 2) span array."""
+    labels = np.zeros((height, len(spans)), dtype=np.uint16)
+    span = np.full((len(spans), 2), np.nan)
+    for col, pair in enumerate(spans):
+        if pair is None:
+            continue
+        span[col] = pair
+        centres = np.arange(height) + 0.5
+        labels[(centres >= pair[0]) & (centres <= pair[1]), col] = label
+    return labels, span
+
+
+class TestSpanHeights:
+    def test_equal_spans_give_their_length_at_any_sub_pixel_position(self):
+        # 5.5 rows from 2.3 to 7.8: the whole-pixel extent paints rows 2..7 (6 rows) and
+        # says 6; the spans say 5.5.
+        labels, span = painted([(2.3, 7.8)] * 3)
+        scales = measure_label_scales(labels)
+        assert scales.height_px[1] == 6.0
+        got = with_span_heights(scales, labels, span)
+        assert got.height_px[1] == pytest.approx(5.5, abs=1e-12)
+
+    def test_unequal_spans_pool_like_the_second_moment(self):
+        # Spans [0, 2] and [0, 4]: weights 2 and 4, means 1 and 2, so the pooled mean is 5/3;
+        # E[y²] = (2·(4/12 + 1) + 4·(16/12 + 4))/6 = 4, var = 4 − 25/9 = 11/9, and the height
+        # sqrt(12·11/9) = sqrt(44/3).
+        labels, span = painted([(0.0, 2.0), (0.0, 4.0)])
+        got = with_span_heights(measure_label_scales(labels), labels, span)
+        assert got.height_px[1] == pytest.approx(math.sqrt(44.0 / 3.0), abs=1e-12)
+
+    def test_labels_without_spans_keep_their_whole_pixel_height_and_the_rest_is_unchanged(self):
+        labels, span = painted([(1.2, 6.7), None, None])
+        labels[2:9, 2] = 2  # label 2 painted, but its column has no span
+        scales = measure_label_scales(labels)
+        got = with_span_heights(scales, labels, span)
+        assert got.height_px[1] == pytest.approx(5.5, abs=1e-12)
+        assert got.height_px[2] == scales.height_px[2] == 7.0
+        assert np.isnan(got.height_px[0])
+        for name in ("area_px", "width_px", "touches_top", "center_col_px"):
+            assert np.array_equal(getattr(got, name), getattr(scales, name), equal_nan=True)
+        assert not got.height_px.flags.writeable
+
+    @settings(max_examples=200, deadline=None)
+    @given(
+        st.floats(1.0, 20.0),
+        st.floats(0.0, 1.0, exclude_max=True),
+        st.floats(0.0, 1.0, exclude_max=True),
+        st.integers(1, 6),
+    )
+    def test_a_sub_pixel_shift_never_changes_the_height(self, length, start, shift, cols):
+        # The step noise of whole pixels is gone: moving an object by a fraction of a row
+        # changes which rows are painted (and the whole-pixel extent by up to one row) but
+        # not the measured height, which is the span's length to rounding.
+        heights = []
+        for offset in (start, start + shift):
+            labels, span = painted([(offset, offset + length)] * cols, height=24)
+            heights.append(with_span_heights(measure_label_scales(labels), labels, span))
+        for got in heights:
+            if got.area_px[1] > 0:
+                assert got.height_px[1] == pytest.approx(length, rel=1e-9)

@@ -24,6 +24,11 @@ class Frame:
             ego's own rotation out of the image motion (bearings and scales) of objects.
         true_tau_s: ground-truth τ [s] per label id (depth / closing speed along the optical
             axis), for labels in view; only metrics read it, never the pipeline.
+        column_span_px: optional (W, 2) float64, per column the sub-pixel top and bottom row
+            coordinates (row r spans [r, r + 1)) of the object seen in that column, clipped
+            to the image, NaN where none: the column moments of a soft segmentation mask for
+            an image with one object per column. When given, the pipeline measures each
+            label's height from it instead of from whole pixels.
     """
 
     labels: np.ndarray
@@ -35,3 +40,4 @@ class Frame:
     speed_mps: float = 0.0
     heading_rad: float = 0.0
     true_tau_s: dict[int, float] = field(default_factory=dict)
+    column_span_px: np.ndarray | None = None

@@ -293,7 +293,8 @@ class ControlParams(_Section):
         1.0,
         Spec(
             "after a near object leaves the image at a side, the steering stays off that "
-            "side for this long: the camera cannot see beside the vehicle (0 = off)",
+            "side for this long, and an object on a collision course keeps capping the "
+            "acceleration: the camera cannot see beside the vehicle (0 = off)",
             unit="s",
             lo=0.0,
             hi=10.0,

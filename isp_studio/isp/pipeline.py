@@ -60,6 +60,7 @@ from .tau import (
     _measure_label_runs,
     braking_adequate,
     tau_rate,
+    with_span_heights,
 )
 from .transforms import ShapeParams, hard_constraint
 
@@ -91,6 +92,11 @@ class PipelineState:
             velocity) over the frames since; NaN where never measured. The τ of a label whose
             scale cannot be measured now (cut by the image edge), for the course test.
         coast_age_s: (L,) time since that measurement [s] (+inf where never measured).
+        course_weight: (L,) each label's course weight in the latest frame it was seen whole
+            across (in view, touching neither the left nor the right edge; 0 where never).
+        course_age_s: (L,) time since that frame [s] (+inf where never).
+        exited_side: (L,) bool, the label left the image through its left or right edge and has
+            not been seen since.
     """
 
     scale_history: np.ndarray
@@ -102,6 +108,9 @@ class PipelineState:
     odometry: Odometry | None = None
     coasted_tau_s: np.ndarray | None = None
     coast_age_s: np.ndarray | None = None
+    course_weight: np.ndarray | None = None
+    course_age_s: np.ndarray | None = None
+    exited_side: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -148,7 +157,8 @@ class PipelineOutput:
         decision: Algorithm 2's result, with the command.
         timings_ms: wall time of each stage, in milliseconds.
         on_course: (L,) bool, labels on a collision course; their hazard caps the
-            acceleration of every column (`course`).
+            acceleration of every column (`course`). It includes the labels out of sight
+            that still cap it (`_exited_hazards`).
     """
 
     state: PipelineState
@@ -219,7 +229,19 @@ def _grown(state: PipelineState, labels: int, window: int) -> PipelineState:
         odometry=odometry,
         coasted_tau_s=coasted,
         coast_age_s=age,
+        course_weight=_padded(state.course_weight, size, 0.0),
+        course_age_s=_padded(state.course_age_s, size, np.inf),
+        exited_side=_padded(state.exited_side, size, False),
     )
+
+
+def _padded(array: np.ndarray | None, size: int, fill: float | bool) -> np.ndarray:
+    """`array` (1-D) extended with `fill` to `size` entries; all `fill` when None."""
+    if array is None:
+        return np.full(size, fill)
+    if array.shape[0] >= size:
+        return array
+    return np.concatenate([array, np.full(size - array.shape[0], fill, dtype=array.dtype)])
 
 
 def estimate_tau(
@@ -308,6 +330,9 @@ def estimate_tau(
             odometry=odometry,
             coasted_tau_s=coasted,
             coast_age_s=age,
+            course_weight=state.course_weight,
+            course_age_s=state.course_age_s,
+            exited_side=state.exited_side,
         ),
     )
 
@@ -410,7 +435,8 @@ def run_pipeline(
             `frame.desired_bearing_rad`, `frame.desired_accel`, `frame.heading_rad` or
             `frame.speed_mps` is not
             finite (a NaN accel would reach the command; an infinite heading would NaN the
-            bearing history). A finite θ_d is used wrapped into [-pi, pi].
+            bearing history), or `frame.column_span_px` is not a (W, 2) array of NaN rows or
+            0 <= top <= bottom <= H. A finite θ_d is used wrapped into [-pi, pi].
     """
     _check_frame(frame)
     # A bearing is an angle: wrapped into [-pi, pi] (exactly unchanged there) so that a finite
@@ -426,6 +452,8 @@ def run_pipeline(
     )
 
     scales, runs = _measure_label_runs(labels)
+    if frame.column_span_px is not None:
+        scales = with_span_heights(scales, labels, frame.column_span_px)
     tau, rate, next_state = estimate_tau(
         scales,
         state,
@@ -476,9 +504,10 @@ def run_pipeline(
     lap2 = time.perf_counter()
     timings["fields"] = (lap2 - lap) * 1e3
 
+    course_tau = _course_tau(tau, scales, next_state, params, dt_s=frame.dt_s)
     course, hazards, next_state = _collision_course(
         labels[band] if runs is None else band_runs,
-        _course_tau(tau, scales, next_state, params, dt_s=frame.dt_s),
+        course_tau,
         next_state,
         params,
         camera=camera,
@@ -521,16 +550,24 @@ def run_pipeline(
     # capping every column alike erased the differences between columns that the control-set
     # bias F_B^u reads, and a static obstacle dead ahead then held the ego creeping toward it
     # at a constant τ instead of steering around it (docs/conventions.md).
-    on_course = course > 0.0
-    cap = _course_accel_cap(
-        hard_potential[on_course], hard_rate[on_course], course[on_course], params
+    weight, course_tau, next_state = _side_memory(
+        course, course_tau, scales, state, next_state, params, dt_s=frame.dt_s
     )
+    on_course = weight > 0.0
+    # Labels out of sight have τ = +inf in the field: their potential comes from the coasted τ.
+    course_potential, course_rate = hard_constraint(
+        course_tau[on_course], _shape(params.hard), -np.ones(int(on_course.sum()))
+    )
+    in_view = np.isfinite(tau[on_course])
+    course_potential = np.where(in_view, hard_potential[on_course], course_potential)
+    course_rate = np.where(in_view, hard_rate[on_course], course_rate)
+    cap = _course_accel_cap(course_potential, course_rate, weight[on_course], params)
     cap = min(
         cap,
         tau_rate_brake_cap(
-            tau[on_course],
-            rate[on_course],
-            course[on_course],
+            course_tau[on_course],
+            np.where(in_view, rate[on_course], -1.0),
+            weight[on_course],
             brake=control.tau_rate_brake,
             horizon_s=control.tau_rate_horizon_s,
             hard_max_s=params.hard.range_max,
@@ -568,6 +605,94 @@ def _check_frame(frame: Frame) -> None:
         value = float(getattr(frame, name))
         if not math.isfinite(value):
             raise ValueError(f"frame.{name} must be finite, got {value!r}")
+    span = frame.column_span_px
+    if span is not None:
+        height, width = frame.labels.shape
+        if not (
+            isinstance(span, np.ndarray)
+            and span.shape == (width, 2)
+            and np.issubdtype(span.dtype, np.floating)
+        ):
+            got = getattr(span, "shape", type(span).__name__)
+            raise ValueError(
+                f"frame.column_span_px must be a ({width}, 2) float array (one [top, bottom] "
+                f"per column of the {height}x{width} label image), got {got}"
+            )
+        top, bottom = span[:, 0], span[:, 1]
+        none = np.isnan(top) & np.isnan(bottom)
+        with np.errstate(invalid="ignore"):
+            ordered = (top >= 0.0) & (top <= bottom) & (bottom <= height)
+        bad = ~(none | ordered)
+        if bad.any():
+            col = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"frame.column_span_px: column {col} must be NaN or 0 <= top <= bottom <= "
+                f"{height}, got {span[col].tolist()}"
+            )
+
+
+def _side_memory(
+    course: np.ndarray,
+    course_tau: np.ndarray,
+    scales: LabelScales,
+    state: PipelineState,
+    next_state: PipelineState,
+    params: Params,
+    *,
+    dt_s: float,
+) -> tuple[np.ndarray, np.ndarray, PipelineState]:
+    """Course weights and τ that remember objects cut by, or gone through, a side edge.
+
+    The course test reads the bearing rate of an object's centre. Cut by the left or right
+    image edge, the visible part's centre follows the edge, not the object, and its width
+    shrinks: the weight of a person walking into the path fell to 0 as it reached the edge,
+    and the ego, steering away, accelerated into it (crossing: true TTC 0.2 s). Gone through
+    the side, it was forgotten at once. Such a label keeps the weight it had when last seen
+    whole across (the larger of that and its current one) until that is
+    `control.edge_memory_s` old (0 = off); once out of sight its τ is its latest
+    measurement advanced at τ̇ = −1, floored at one frame interval, if that was approaching.
+    The edge memory keeps the steering off that side meanwhile (`_edge_memory`).
+
+    Args:
+        course: (L,) this frame's course weights (`course.course_weight`).
+        course_tau: (L,) the τ they were computed with (`_course_tau`).
+        scales: this frame's label scales.
+        state: the previous frame's state (its `edge_side`: the labels at a side edge then).
+        next_state: this frame's state so far (coasted τ and ages include this frame).
+
+    Returns:
+        (weight, tau, next_state): the weights and τ for the acceleration cap, (L,) each,
+        and the state with the remembered weights.
+    """
+    size = course.shape[0]
+    count = min(size, scales.area_px.shape[0])
+    visible = np.zeros(size, dtype=bool)
+    visible[:count] = scales.area_px[:count] > 0
+    side = np.zeros(size, dtype=bool)
+    side[:count] = visible[:count] & (scales.touches_left[:count] | scales.touches_right[:count])
+    was_at_side = _padded(state.edge_side, size, 0)[:size] != 0
+    assert next_state.exited_side is not None and next_state.course_weight is not None  # _grown
+    assert next_state.course_age_s is not None
+    exited = (next_state.exited_side[:size] | was_at_side) & ~visible
+    whole = visible & ~side
+    remembered = np.where(whole, course, next_state.course_weight[:size])
+    age = np.where(whole, 0.0, next_state.course_age_s[:size] + dt_s)
+    recent = (side | exited) & (age <= params.control.edge_memory_s)
+    weight = np.where(recent, np.maximum(course, remembered), course)
+    assert next_state.coasted_tau_s is not None and next_state.coast_age_s is not None
+    coasted, coast_age = next_state.coasted_tau_s[:size], next_state.coast_age_s[:size]
+    # Approaching when measured (τ then = coasted + age > 0), as in `_course_tau`.
+    approaching = np.isfinite(coasted) & (coasted + coast_age > 0.0)
+    gone = exited & recent & approaching
+    tau = np.where(gone, np.maximum(coasted, dt_s), course_tau)
+    # Only approaching objects count (a remembered weight does not revive a receding one).
+    weight = np.where(np.isfinite(tau) & (tau > 0.0), weight, 0.0)
+    weight[0] = 0.0
+    return (
+        weight,
+        tau,
+        replace(next_state, course_weight=remembered, course_age_s=age, exited_side=exited),
+    )
 
 
 def _course_tau(

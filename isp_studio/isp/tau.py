@@ -810,3 +810,42 @@ def _measure_label_runs(
     for array in arrays:
         array.flags.writeable = False
     return LabelScales(*arrays), runs
+
+
+def with_span_heights(scales: LabelScales, labels: np.ndarray, span: np.ndarray) -> LabelScales:
+    """`scales` with each label's height measured from sub-pixel column spans.
+
+    `span` (W, 2) holds, per column, the top and bottom row coordinate of the one object seen
+    in that column (`Frame.column_span_px`): what the column moments of a soft segmentation
+    mask give, the pixels at the object's top and bottom edge partly covered. The height is
+    the continuous analogue of `LabelScales.height_px`: sqrt(12·var) of the row coordinate over
+    the label's area, each column a uniform span [t, b] (weight b − t, mean (t + b)/2,
+    variance (b − t)²/12). It is exactly b − t for equal spans, at any sub-pixel position,
+    where the whole-pixel extent moves in steps of one row; that step noise was most of the τ
+    error (head_on seeds 0-7: median 6.7 % → 3.0 %). A column belongs to the label painted at
+    its span's middle row (the renderer paints one object per column). Labels without a span
+    keep their whole-pixel height; the other fields are unchanged.
+    """
+    top, bottom = span[:, 0], span[:, 1]
+    with np.errstate(invalid="ignore"):
+        ok = bottom > top  # False for NaN rows
+    # The label painted at each span's middle row: O(W), where a column maximum reads every
+    # pixel. A span of a pixel or more paints that row; a shorter one may paint none (skipped).
+    middle = np.floor(0.5 * (top + bottom), where=ok, out=np.zeros(top.shape))
+    rows = np.clip(middle, 0, labels.shape[0] - 1).astype(np.intp)
+    column_label = labels[rows, np.arange(labels.shape[1])].astype(np.intp)
+    ok &= column_label > 0
+    count = scales.area_px.shape[0]
+    ok &= column_label < count
+    length = (bottom - top)[ok]
+    mid = 0.5 * (top + bottom)[ok]
+    label = column_label[ok]
+    s0 = np.bincount(label, weights=length, minlength=count)
+    s1 = np.bincount(label, weights=length * mid, minlength=count)
+    s2 = np.bincount(label, weights=length * (length * length / 12.0 + mid * mid), minlength=count)
+    has = (s0 > 0) & (scales.area_px > 0)
+    mean = np.divide(s1, s0, out=np.zeros(count), where=has)
+    var = np.divide(s2, s0, out=np.zeros(count), where=has) - mean * mean
+    height = np.where(has, np.sqrt(np.maximum(12.0 * var, 0.0)), scales.height_px)
+    height.flags.writeable = False
+    return replace(scales, height_px=height)

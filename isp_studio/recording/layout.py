@@ -87,6 +87,8 @@ class CameraFrame(msgspec.Struct, kw_only=True):
     """`/camera/frame`: what the pipeline reads besides the label image (one per label image).
 
     Attributes mirror `isp.frame.Frame`; `frame` counts from 0 at the first recorded frame.
+    `column_span_px` is one [top, bottom] pair per image column (`null` for a column without
+    an object), or absent: the label heights are then measured in whole pixels.
     """
 
     frame: int
@@ -96,6 +98,7 @@ class CameraFrame(msgspec.Struct, kw_only=True):
     desired_accel: float
     speed_mps: float
     heading_rad: float
+    column_span_px: list[tuple[float, float] | None] | None = None
 
 
 class CommandMessage(msgspec.Struct, kw_only=True):

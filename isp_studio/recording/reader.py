@@ -79,6 +79,11 @@ class RecordedFrame:
         labels = self.labels()
         # Every camera field but the index is a Frame field of the same name.
         fields = {name: getattr(camera, name) for name in camera.__struct_fields__[1:]}
+        if camera.column_span_px is not None:
+            fields["column_span_px"] = np.array(
+                [(math.nan, math.nan) if pair is None else pair for pair in camera.column_span_px],
+                dtype=np.float64,
+            ).reshape(-1, 2)
         return Frame(labels, np.full(labels.shape, np.inf, dtype=np.float32), **fields)
 
 
@@ -255,6 +260,12 @@ def read_recording(path: str | Path, *, partial: bool = False) -> Recording:
             latched = params_at[params_times[next_params]]
             next_params += 1
         data, shape = labels_at[t]
+        spans = camera_at[t].column_span_px
+        if spans is not None and len(spans) != shape[1]:
+            raise RecordingError(
+                f"{path}: {Topic.FRAME} at {t} ns: column_span_px must hold one pair per image "
+                f"column ({shape[1]}), got {len(spans)}"
+            )
         frames.append(
             RecordedFrame(
                 index=index,

@@ -138,6 +138,13 @@ def run_metadata(info: RunInfo, options: RecordOptions) -> dict[str, str]:
     }
 
 
+def _spans(span: np.ndarray | None) -> list[tuple[float, float] | None] | None:
+    """`Frame.column_span_px` as the message holds it: a pair per column, None for NaN."""
+    if span is None:
+        return None
+    return [None if top != top else (top, bottom) for top, bottom in span.tolist()]
+
+
 def _nanoseconds(t_s: float) -> int:
     return round(t_s * 1e9)
 
@@ -490,7 +497,9 @@ class Recorder:
         log_time = _nanoseconds(frame.t_s)
         stamp = _stamp(frame.t_s)
         self._log_image(Topic.LABELS, frame.labels, np.uint16, layout.LABELS_ENCODING, log_time)
-        camera = layout.message(layout.CameraFrame, frame, frame=index)
+        camera = layout.message(
+            layout.CameraFrame, frame, frame=index, column_span_px=_spans(frame.column_span_px)
+        )
         self._log_json(Topic.FRAME, camera, log_time)
         self._log_json(
             Topic.COMMAND,

@@ -192,6 +192,43 @@ class TestControllerByHand:
         _, _, strict = decide(field, theta_d=theta_d, inertia=0.1, guidance_gain=0.0)
         assert strict.command.column == 2
 
+    @pytest.mark.parametrize(
+        ("hfov_deg", "width", "offset_rad", "in_view"),
+        [
+            (170.0, 2, 0.0136, False),  # 85.78°: beyond the 85° edge (was "in view": 160°)
+            (170.0, 2, -1e-9, True),  # just inside the left edge
+            (90.0, 8, 1e-6, False),  # just beyond 45° (the old test said in view to 45.045°)
+            (90.0, 8, -1e-6, True),
+        ],
+    )
+    def test_theta_d_is_in_view_up_to_the_image_edge_not_beyond(
+        self, hfov_deg, width, offset_rad, in_view
+    ):
+        # Rule: θ_d steers directly only when it lies between the bearings of the image edges
+        # (columns -0.5 and W - 0.5); beyond them the steer is a column's bearing, so it can
+        # never leave (-90°, 90°). On a free field column 0 is tied and nearest θ_d.
+        camera = PinholeCamera.from_hfov(width, 1, hfov_deg)
+        edge = float(camera.column_bearing(-0.5))
+        assert edge == pytest.approx(math.radians(hfov_deg / 2), abs=1e-12)
+        theta_d = edge + offset_rad
+        cset = control_set(
+            np.zeros((1, width)), np.zeros((1, width)), k_p=1.0, k_d=0.0, accel_shape=ACCEL
+        )
+        decision = sd_control(
+            cset,
+            camera=camera,
+            desired_bearing_rad=theta_d,
+            desired_accel=0.0,
+            soft_shape=SOFT,
+            guidance_gain=1.0,
+            control_set_gain=0.0,
+            inertia=0.0,
+        )
+        assert decision.command.column == 0
+        expected = theta_d if in_view else float(camera.column_bearing(0))
+        assert decision.command.steer_rad == expected
+        assert abs(decision.command.steer_rad) < math.pi / 2
+
     def test_control_set_bias_prefers_columns_that_allow_more_speed(self):
         field = np.full((4, 10), -20.0)
         field[:, 0] = -1.0

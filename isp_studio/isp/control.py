@@ -378,8 +378,12 @@ def sd_control(
     if width != camera.width_px:
         raise ValueError(f"profile has {width} columns, camera has {camera.width_px}")
     bearings = _bearings(camera)
-    half_fov = float(bearings[0]) + float(np.arctan(0.5 / camera.fx_px))
-    in_view = abs(desired_bearing_rad) <= half_fov
+    # The image edges are columns -0.5 and W - 0.5 (bearings atan2(cx, fx) and
+    # atan2(cx - W, fx)). Adding half a column's angle to the outermost centre's bearing
+    # overshot them, by far for a wide camera: at 170° on two columns it let θ_d = 90.8° count
+    # as in view and steer beyond ±90°.
+    left_edge, right_edge = (float(b) for b in camera.column_bearing(np.array([-0.5, width - 0.5])))
+    in_view = right_edge <= desired_bearing_rad <= left_edge
     desired_column = int(camera.column_of_bearing(desired_bearing_rad))
 
     offset_deg = np.degrees(np.abs(bearings - desired_bearing_rad))

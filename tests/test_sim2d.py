@@ -20,6 +20,8 @@ from isp_studio import sim2d
 from isp_studio.isp.camera import PinholeCamera
 from isp_studio.isp.frame import Frame
 from isp_studio.isp.params import CameraParams, Params
+from isp_studio.sim import camera as sim_camera
+from isp_studio.sim import truth
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PARAMS = Params()
@@ -588,7 +590,7 @@ def _pymunk_ray(world: sim2d.World, angle_rad: float, length_m: float) -> tuple[
     return world._label_of_shape[hit.shape], hit.alpha
 
 
-def _pymunk_columns(world: sim2d.World, rig: sim2d._CameraRig) -> tuple[np.ndarray, np.ndarray]:
+def _pymunk_columns(world: sim2d.World, rig: sim_camera.CameraRig) -> tuple[np.ndarray, np.ndarray]:
     """The renderer's former ray loop: one `segment_query_first` per column (the reference)."""
     ex, ey = world.ego_xy
     angles = world._angle_rad + rig.bearings_rad
@@ -605,7 +607,9 @@ def _pymunk_columns(world: sim2d.World, rig: sim2d._CameraRig) -> tuple[np.ndarr
     return np.asarray(column_labels, dtype=np.uint16), np.asarray(column_alpha)
 
 
-def _is_tie(world: sim2d.World, rig: sim2d._CameraRig, col: int, label: int, alpha: float) -> bool:
+def _is_tie(
+    world: sim2d.World, rig: sim_camera.CameraRig, col: int, label: int, alpha: float
+) -> bool:
     """Whether (label, alpha) is pymunk's answer for column `col` at a tie: another shape at the
     same distance, or the answer for the ray turned by a hair (a ray grazing an outline)."""
     ref_label, ref_alpha = _pymunk_ray(
@@ -724,7 +728,7 @@ def _pymunk_true_ttc_s(world: sim2d.World) -> float:
     if people_xy:
         rel_xy = np.asarray(people_xy) - (ex, ey)
         rel_vel = np.asarray(people_vel) - (vx, vy)
-        t_s = sim2d._circle_contact_time_s(
+        t_s = truth.circle_contact_time_s(
             rel_xy, rel_vel, np.full(len(people_xy), sim2d.PERSON_RADIUS_M + r_e)
         )
         t_min = float(t_s.min())
@@ -771,13 +775,15 @@ def test_render_matches_the_pymunk_ray_loop_among_1000_agents() -> None:
 
 def test_pair_blocks_hold_every_pair_once_and_stay_bounded() -> None:
     start, stop = np.array([0, 5, 3, 0]), np.array([4, 5, 10, 2])
-    pairs = [pair for block in sim2d._pair_blocks(start, stop) for pair in zip(*block, strict=True)]
+    pairs = [
+        pair for block in sim_camera.pair_blocks(start, stop) for pair in zip(*block, strict=True)
+    ]
     assert [(int(k), int(c)) for k, c in pairs] == [
         (k, c) for k in range(4) for c in range(start[k], stop[k])
     ]
     start, stop = np.zeros(600, dtype=np.intp), np.full(600, 640)
-    blocks = list(sim2d._pair_blocks(start, stop))
-    assert len(blocks) > 1 and all(len(shape) <= sim2d._MAX_RAY_PAIRS for shape, _ in blocks)
+    blocks = list(sim_camera.pair_blocks(start, stop))
+    assert len(blocks) > 1 and all(len(shape) <= sim_camera.MAX_RAY_PAIRS for shape, _ in blocks)
     shape = np.concatenate([shape for shape, _ in blocks])
     column = np.concatenate([column for _, column in blocks])
     np.testing.assert_array_equal(shape, np.repeat(np.arange(600), 640))
@@ -791,7 +797,7 @@ def test_render_matches_pymunk_when_the_pairs_fill_several_blocks() -> None:
         world.add_wall((x_m, -500.0), (x_m, 500.0 + x_m))
     world.add_agent((4.0, 1.0), kind="car", script="constant", speed_mps=0.0, heading_rad=0.3)
     camera = REFERENCE_CAMERAS["640x480"]
-    assert 300 * camera.width_px > sim2d._MAX_RAY_PAIRS
+    assert 300 * camera.width_px > sim_camera.MAX_RAY_PAIRS
     _, tied = _assert_render_matches_pymunk(world, camera)
     assert tied == 0
 

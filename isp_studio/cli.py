@@ -92,9 +92,6 @@ PRESET_HELP = (
     "isp-studio, or a path to a .yaml file"
 )
 
-#: Scenarios whose agent count `--agents` sets (the others have a fixed cast).
-SCENARIOS_WITH_AGENTS = ("crossing", "crowd")
-
 _EPILOG = """\
 PRESET is a preset name or a path to a .yaml file. A name is looked up in the user presets
 folder first, then in the presets shipped with isp-studio. The user presets folder is, in this
@@ -137,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
         return text
 
     agents_help = (
-        f"agent count of {' and '.join(SCENARIOS_WITH_AGENTS)} (0 to {sim2d.MAX_AGENTS}; "
+        f"agent count of {' and '.join(sim2d.SCENARIOS_WITH_AGENTS)} (0 to {sim2d.MAX_AGENTS}; "
         "default: the scenario's own, crowd 50); an error for the other scenarios"
     )
     parser = _Parser(
@@ -226,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=agents,
         default=None,
         metavar="N",
-        help=f"agent count of {' and '.join(SCENARIOS_WITH_AGENTS)} (default: the scenario's "
+        help=f"agent count of {' and '.join(sim2d.SCENARIOS_WITH_AGENTS)} (default: the scenario's "
         "own, crowd 50); an error if no scenario of the sweep takes one",
     )
     sweep.add_argument(
@@ -310,10 +307,12 @@ def _presets(args: argparse.Namespace) -> PresetFolders:
 
 
 def _check_agents(scenario: str, agents: int | None) -> None:
-    if agents is not None and scenario not in SCENARIOS_WITH_AGENTS:
+    from . import sim2d
+
+    if agents is not None and scenario not in sim2d.SCENARIOS_WITH_AGENTS:
         raise UsageError(
             f"argument --agents: {scenario} has no agent count to set (only "
-            f"{' and '.join(SCENARIOS_WITH_AGENTS)} take one)"
+            f"{' and '.join(sim2d.SCENARIOS_WITH_AGENTS)} take one)"
         )
 
 
@@ -402,10 +401,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from .tuning.workers import default_workers
 
     scenarios = sim2d.SCENARIOS if args.scenarios is None else args.scenarios
-    if args.agents is not None and not set(scenarios) & set(SCENARIOS_WITH_AGENTS):
+    if args.agents is not None and not set(scenarios) & set(sim2d.SCENARIOS_WITH_AGENTS):
         raise UsageError(
             f"argument --agents: no scenario of the sweep has an agent count to set (only "
-            f"{' and '.join(SCENARIOS_WITH_AGENTS)} take one)"
+            f"{' and '.join(sim2d.SCENARIOS_WITH_AGENTS)} take one)"
         )
     preset = load_preset(args.preset, _presets(args))
     seeds: range = args.seeds

@@ -81,27 +81,27 @@ from .sim.bodies import (
 )
 from .sim.camera import MIN_DEPTH_M as MIN_DEPTH_M
 from .sim.camera import CameraRig, ShapeTable
-from .sim.scenarios import (
-    BUILDERS,
-    CROWD_START_MARGIN_M,
-    DEFAULT_CROWD_AGENTS,
-    GOALS_XY,
-    MAX_AGENTS,
-    NOMINAL_CRUISE_MPS,
-    SCENARIOS,
-    TIME_LIMITS_S,
-    UnknownScenarioError,
-    crowd_side_m,
-)
+from .sim.scenarios import AGENT_DEFAULTS as AGENT_DEFAULTS
 from .sim.scenarios import CROWD_SPAWN_CLEARANCE_M as CROWD_SPAWN_CLEARANCE_M
 from .sim.scenarios import DEFAULT_CROSSING_AGENTS as DEFAULT_CROSSING_AGENTS
+from .sim.scenarios import DEFAULT_CROWD_AGENTS as DEFAULT_CROWD_AGENTS
+from .sim.scenarios import (
+    MAX_AGENTS,
+    REGISTRY,
+    SCENARIOS,
+    SCENARIOS_WITH_AGENTS,
+    UnknownScenarioError,
+)
+from .sim.scenarios import NOMINAL_CRUISE_MPS as NOMINAL_CRUISE_MPS
 from .sim.truth import TTC_HORIZON_S as TTC_HORIZON_S
 
 __all__ = [
+    "AGENT_DEFAULTS",
     "DT_S",
     "GOAL_RADIUS_M",
     "MAX_AGENTS",
     "SCENARIOS",
+    "SCENARIOS_WITH_AGENTS",
     "SUBSTEPS",
     "AgentKind",
     "AgentScript",
@@ -1095,7 +1095,8 @@ def make_world(
         UnknownScenarioError: for an unknown scenario (the message lists the valid ones).
         ValueError: if `agents` is not an integer in [0, MAX_AGENTS].
     """
-    if scenario not in BUILDERS:
+    entry = REGISTRY.get(scenario)
+    if entry is None:
         raise UnknownScenarioError(scenario)
     if agents is not None and (
         isinstance(agents, bool)
@@ -1104,17 +1105,9 @@ def make_world(
     ):
         raise ValueError(f"agents must be an integer in [0, {MAX_AGENTS}], got {agents!r}")
     agents = None if agents is None else int(agents)
-    if scenario == "crowd":
-        count = DEFAULT_CROWD_AGENTS if agents is None else agents
-        side_m = crowd_side_m(count)
-        distance_m = side_m - 2 * CROWD_START_MARGIN_M
-        goal_xy = (distance_m, 0.0)
-        time_limit_s = 2.0 * distance_m / NOMINAL_CRUISE_MPS + 20.0
-    else:
-        goal_xy = GOALS_XY[scenario]
-        time_limit_s = TIME_LIMITS_S[scenario]
+    goal_xy, time_limit_s = entry.goal_and_time_limit(agents)
     world = World(params, seed=seed, scenario=scenario, goal_xy=goal_xy, time_limit_s=time_limit_s)
-    BUILDERS[scenario](world, agents)
+    entry.build(world, agents)
     if perturbation is not None:
         world.apply_perturbation(perturbation)
     return world

@@ -74,7 +74,7 @@ def test_the_scenarios_that_take_agents_are_those_whose_world_they_change() -> N
         if sim2d.make_world(scenario, seed=0, params=Params(), agents=0).agent_count
         != sim2d.make_world(scenario, seed=0, params=Params()).agent_count
     }
-    assert changed == set(cli.SCENARIOS_WITH_AGENTS) == set(AGENT_DEFAULTS)
+    assert changed == set(sim2d.SCENARIOS_WITH_AGENTS) == set(AGENT_DEFAULTS)
 
 
 @pytest.mark.parametrize(

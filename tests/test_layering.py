@@ -11,8 +11,8 @@ import isp_studio
 
 PACKAGE = Path(isp_studio.__file__).parent
 FORBIDDEN_IN_ISP = re.compile(
-    r"^\s*(import|from)\s+(viser|pymunk)\b|isp_studio\.(sim2d|runtime|panels|server|preset|cli)"
-    r"|^\s*from\s+\.\.\s+import|^\s*from\s+\.\.(sim2d|runtime|panels|server|preset|cli)\b",
+    r"^\s*(import|from)\s+(viser|pymunk)\b|isp_studio\.(sim2d|sim|runtime|panels|server|preset|cli)\b"
+    r"|^\s*from\s+\.\.\s+import|^\s*from\s+\.\.(sim2d|sim|runtime|panels|server|preset|cli)\b",
     re.MULTILINE,
 )
 
@@ -30,7 +30,13 @@ def test_importing_the_library_loads_neither_viser_nor_pymunk():
         m
         for m in loaded
         if m.startswith(
-            ("isp_studio.sim2d", "isp_studio.runtime", "isp_studio.panels", "isp_studio.server")
+            (
+                "isp_studio.sim2d",
+                "isp_studio.sim.",
+                "isp_studio.runtime",
+                "isp_studio.panels",
+                "isp_studio.server",
+            )
         )
     }
 
@@ -65,4 +71,7 @@ def test_the_forbidden_pattern_catches_what_it_should():
     assert FORBIDDEN_IN_ISP.search("import viser\n")
     assert FORBIDDEN_IN_ISP.search("from pymunk import Space\n")
     assert FORBIDDEN_IN_ISP.search("from ..sim2d import World\n")
+    assert FORBIDDEN_IN_ISP.search("from ..sim.camera import CameraRig\n")
+    assert FORBIDDEN_IN_ISP.search("from isp_studio.sim import truth\n")
+    assert not FORBIDDEN_IN_ISP.search("from .camera import PinholeCamera\n")
     assert not FORBIDDEN_IN_ISP.search("import numpy as np\n")

@@ -24,11 +24,8 @@ from .commands import (
     Switch,
 )
 
-#: Scenarios that take an agent count, with their default count.
-AGENT_DEFAULTS = {
-    "crowd": sim2d.DEFAULT_CROWD_AGENTS,
-    "crossing": sim2d.DEFAULT_CROSSING_AGENTS,
-}
+#: Scenarios that take an agent count, with their default count (the scenario registry's).
+AGENT_DEFAULTS = sim2d.AGENT_DEFAULTS
 
 _PLAY_LABEL = "Play"
 _PAUSE_LABEL = "Pause"

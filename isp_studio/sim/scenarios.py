@@ -8,6 +8,9 @@ picks one by name.
 from __future__ import annotations
 
 import math
+import types
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -27,35 +30,16 @@ DEFAULT_CROSSING_AGENTS = 5
 #: Time budget of the crowd scenario assumes this cruise speed [m/s] (the default of
 #: VehicleParams), so a preset's tuned cruise speed does not change the scenario itself.
 NOMINAL_CRUISE_MPS = 4.0
-SCENARIOS: tuple[str, ...] = (
-    "open_road",
-    "head_on",
-    "crossing",
-    "slalom",
-    "crowd",
-    "cul_de_sac",
-    "follow",
-)
 
 
 class UnknownScenarioError(ValueError):
     """`make_world` was given a scenario name that does not exist."""
 
-    def __init__(self, scenario: str) -> None:
+    def __init__(self, scenario: str) -> None:  # SCENARIOS is defined below, with the registry
         super().__init__(f"unknown scenario {scenario!r}; valid scenarios: {', '.join(SCENARIOS)}")
         self.scenario = scenario
 
 
-#: Time limits [s] of the scenarios with a fixed one (crowd's scales with its arena).
-TIME_LIMITS_S = {
-    "open_road": 40.0,
-    "head_on": 60.0,
-    "crossing": 60.0,
-    "slalom": 60.0,
-    "cul_de_sac": 40.0,
-    # A follower at 2-2.5 m/s behind the lead covers the 95 m in 38-48 s, plus the stand.
-    "follow": 60.0,
-}
 #: Crowd arena: side = max(CROWD_MIN_SIDE_M, sqrt(N)·CROWD_SIDE_PER_SQRT_AGENT_M), so the density
 #: stays at most one person per 36 m² (walkable) whatever N.
 CROWD_MIN_SIDE_M = 40.0
@@ -226,22 +210,72 @@ def _build_follow(world: World, agents: int | None) -> None:
     )
 
 
-BUILDERS = {
-    "open_road": _build_open_road,
-    "head_on": _build_head_on,
-    "crossing": _build_crossing,
-    "slalom": _build_slalom,
-    "crowd": _build_crowd,
-    "cul_de_sac": _build_cul_de_sac,
-    "follow": _build_follow,
-}
+def _crowd_arena(count: int) -> tuple[tuple[float, float], float]:
+    """The crowd's goal and time limit: across its arena, whose side grows with `count`."""
+    distance_m = crowd_side_m(count) - 2 * CROWD_START_MARGIN_M
+    return (distance_m, 0.0), 2.0 * distance_m / NOMINAL_CRUISE_MPS + 20.0
 
-GOALS_XY = {
-    "open_road": (60.0, 0.0),
-    "head_on": (70.0, 0.0),
-    "crossing": (60.0, 0.0),
-    "slalom": (60.0, 0.0),
-    "cul_de_sac": (31.0, 0.0),
-    # Far enough that the ego, once the lead has pulled away, is back at cruise well before it.
-    "follow": (95.0, 0.0),
-}
+
+@dataclass(frozen=True)
+class Scenario:
+    """One entry of the scenario registry.
+
+    Attributes:
+        build: adds the scenario's obstacles and agents to a fresh world, given `make_world`'s
+            `agents` (None: the default).
+        goal_xy: centre of the goal [m]; time_limit_s: the run ends then [s]. Both are ignored
+            when `arena` is given.
+        default_agents: the agent count when `agents` is None; None for a scenario with a fixed
+            cast, which takes no agent count.
+        arena: the goal and time limit for an agent count, for a scenario whose layout grows
+            with it (the crowd's arena).
+    """
+
+    build: Callable[[World, int | None], None]
+    goal_xy: tuple[float, float] = (0.0, 0.0)
+    time_limit_s: float = 0.0
+    default_agents: int | None = None
+    arena: Callable[[int], tuple[tuple[float, float], float]] | None = None
+
+    def goal_and_time_limit(self, agents: int | None) -> tuple[tuple[float, float], float]:
+        """The goal centre [m] and time limit [s] of a world with `agents` (None: default)."""
+        if self.arena is None:
+            return self.goal_xy, self.time_limit_s
+        count = self.default_agents if agents is None else agents
+        if count is None:
+            raise ValueError("a scenario with an arena needs an agent count or a default")
+        return self.arena(count)
+
+
+#: Every scenario by name, in the order the command line and the studio list them.
+REGISTRY: Mapping[str, Scenario] = types.MappingProxyType(
+    {
+        "open_road": Scenario(_build_open_road, goal_xy=(60.0, 0.0), time_limit_s=40.0),
+        "head_on": Scenario(_build_head_on, goal_xy=(70.0, 0.0), time_limit_s=60.0),
+        "crossing": Scenario(
+            _build_crossing,
+            goal_xy=(60.0, 0.0),
+            time_limit_s=60.0,
+            default_agents=DEFAULT_CROSSING_AGENTS,
+        ),
+        "slalom": Scenario(_build_slalom, goal_xy=(60.0, 0.0), time_limit_s=60.0),
+        "crowd": Scenario(_build_crowd, default_agents=DEFAULT_CROWD_AGENTS, arena=_crowd_arena),
+        "cul_de_sac": Scenario(_build_cul_de_sac, goal_xy=(31.0, 0.0), time_limit_s=40.0),
+        # The goal is far enough that the ego, once the lead has pulled away, is back at cruise
+        # well before it. A follower at 2-2.5 m/s behind the lead covers the 95 m in 38-48 s,
+        # plus the stand.
+        "follow": Scenario(_build_follow, goal_xy=(95.0, 0.0), time_limit_s=60.0),
+    }
+)
+#: The scenario names.
+SCENARIOS: tuple[str, ...] = tuple(REGISTRY)
+#: The scenarios that take an agent count, with their default count.
+AGENT_DEFAULTS: Mapping[str, int] = types.MappingProxyType(
+    {
+        name: scenario.default_agents
+        for name, scenario in REGISTRY.items()
+        if scenario.default_agents is not None
+    }
+)
+#: The scenarios whose agent count `make_world`'s `agents` sets (the others have a fixed cast).
+SCENARIOS_WITH_AGENTS: tuple[str, ...] = tuple(AGENT_DEFAULTS)

@@ -12,6 +12,7 @@ import textwrap
 import time
 import types
 from pathlib import Path
+from typing import Literal
 
 import pytest
 import yaml
@@ -425,6 +426,87 @@ def test_every_parameter_refuses_a_wrong_type_and_nan(leaf) -> None:
         node[key] = math.nan
         with pytest.raises(PresetError, match=rf"^x\.yaml: {leaf.path}: must be finite, got nan"):
             preset_from_text(yaml.safe_dump({"schema_version": 1, **nested}), "x.yaml")
+
+
+def _leaf_value(leaf, draw_float: float, draw_int: int, pick: int):
+    """A value of any type for `leaf`: the leaf's choices, a number near its bounds, a bool."""
+    candidates = [draw_float, draw_int, bool(pick % 2), "min", *(leaf.spec.choices or ())]
+    for _op, limit in leaf.spec.bounds():
+        candidates += [limit, limit + draw_float * 1e-9, int(limit) + pick % 3 - 1]
+    return candidates[pick % len(candidates)]
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    leaf=st.sampled_from(declarations()),
+    draw_float=st.floats(-2000.0, 2000.0),
+    draw_int=st.integers(-2000, 2000),
+    pick=st.integers(0, 1000),
+)
+def test_check_value_and_the_preset_schema_accept_the_same_values(
+    leaf, draw_float: float, draw_int: int, pick: int
+) -> None:
+    """Both validators derive from one declaration (`Spec.bounds`, the closed choices, the
+    field's type): a finite value passes `check_value` exactly when msgspec accepts it."""
+    import msgspec
+
+    from isp_studio.isp.params import check_value
+    from isp_studio.preset.schema import _leaf_type
+
+    value = _leaf_value(leaf, draw_float, draw_int, pick)
+    *sections, key = leaf.path.split(".")
+    section = type(Params())
+    for name in sections:
+        section = next(f.default_factory for f in dataclasses.fields(section) if f.name == name)
+    field = next(f for f in dataclasses.fields(section) if f.name == key)
+    try:
+        check_value(leaf.path, value, leaf.spec, leaf.kind)
+        by_params = True
+    except ParamError:
+        by_params = False
+    try:
+        msgspec.convert(value, _leaf_type(section, field), strict=True)
+        by_schema = True
+    except msgspec.ValidationError:
+        by_schema = False
+    # msgspec (strict) takes an int for a float field, as check_value does.
+    assert by_params == by_schema, (leaf.path, value)
+
+
+def test_closed_choices_are_the_literal_types_they_are_annotated_with() -> None:
+    import typing
+
+    from isp_studio.isp import params
+
+    hints = {
+        name: typing.get_type_hints(cls)
+        for name, cls in (
+            ("control", params.ControlParams),
+            ("perception", params.PerceptionParams),
+        )
+    }
+    choices = {leaf.path: leaf.spec.choices for leaf in declarations() if leaf.spec.choices}
+    assert set(choices) == {
+        "control.band_reduce",
+        "control.course_cap",
+        "control.erosion_edge",
+        "perception.estimator",
+        "perception.first_seen",
+    }
+    for path, values in choices.items():
+        section, key = path.split(".")
+        assert typing.get_args(hints[section][key]) == values
+
+
+def test_a_closed_choice_whose_choices_differ_from_its_literal_is_refused() -> None:
+    from isp_studio.isp import params
+
+    @dataclasses.dataclass(frozen=True)
+    class Mismatched:
+        how: Literal["a", "b"] = params.param("a", params.Spec("x", choices=("a", "c")))
+
+    with pytest.raises(TypeError, match=r"Mismatched\.how: Spec\.choices must be choices_of"):
+        params.field_kind(Mismatched, "how")
 
 
 def test_a_python_object_tag_is_refused_and_nothing_is_executed(tmp_path: Path) -> None:

@@ -11,19 +11,42 @@ instance of each section and is the immutable snapshot used for a whole tick.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from collections.abc import Iterator
+import operator
+import typing
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from .control import BandReduce, EdgePolicy
 from .transforms import ShapeParams
 
-BandReduce = Literal["min", "mean"]
-EdgePolicy = Literal["open", "blocked"]
+# The closed choices, each declared once: the field's annotation and its `Spec.choices` (which
+# validation, the preset schema, the studio's dropdowns and tune's search read) both come from
+# it. `BandReduce` and `EdgePolicy` belong to the algorithms in control.py.
+#: What an object on a collision course does to every column (`ControlParams.course_cap`).
+CourseCap = Literal["hard", "all"]
+#: τ of a label seen for the first time (`PerceptionParams.first_seen`).
 FirstSeenPolicy = Literal["block", "ignore"]
+#: How τ is estimated (`PerceptionParams.estimator`).
 TauEstimator = Literal[
     "two_frame", "least_squares", "least_squares_accel", "least_squares_auto", "odometry"
 ]
+
+#: The comparison of a bound: msgspec.Meta's keyword for it, the test, its symbol in messages.
+BoundOp = Literal["ge", "gt", "le", "lt"]
+_BOUND_TESTS: dict[str, tuple[Callable[[Any, Any], bool], str]] = {
+    "ge": (operator.ge, ">="),
+    "gt": (operator.gt, ">"),
+    "le": (operator.le, "<="),
+    "lt": (operator.lt, "<"),
+}
+
+
+def choices_of(choice: Any) -> tuple[str, ...]:
+    """The values of a closed choice declared as `Literal[...]` (for `Spec.choices`)."""
+    return typing.get_args(choice)
 
 
 @dataclass(frozen=True)
@@ -45,6 +68,16 @@ class Spec:
     choices: tuple[str, ...] | None = None
     log: bool = False
 
+    def bounds(self) -> tuple[tuple[BoundOp, float], ...]:
+        """The bounds as (comparison, limit) pairs, lower first: what `check_value` tests and
+        what the preset schema passes to msgspec (`msgspec.Meta(ge=..., lt=...)`)."""
+        bounds: list[tuple[BoundOp, float]] = []
+        if self.lo is not None:
+            bounds.append(("gt" if self.lo_open else "ge", self.lo))
+        if self.hi is not None:
+            bounds.append(("lt" if self.hi_open else "le", self.hi))
+        return tuple(bounds)
+
 
 def param(default: Any, spec: Spec) -> Any:
     """Declare a dataclass field with its default and its `Spec`."""
@@ -58,11 +91,6 @@ class ParamError(ValueError):
         super().__init__(f"{path}: {message}")
         self.path = path
         self.message = message
-
-
-def spec_of(section: type, name: str) -> Spec:
-    """The `Spec` of field `name` of a section class."""
-    return {f.name: f for f in dataclasses.fields(section)}[name].metadata["spec"]
 
 
 def check_value(path: str, value: Any, spec: Spec, kind: type) -> None:
@@ -81,41 +109,52 @@ def check_value(path: str, value: Any, spec: Spec, kind: type) -> None:
         raise ParamError(path, f"expected an integer, got {value!r}")
     if not math.isfinite(value):
         raise ParamError(path, f"must be finite, got {value!r}")
-    if spec.lo is not None:
-        if spec.lo_open and not value > spec.lo:
-            raise ParamError(path, f"must be > {spec.lo:g}, got {value!r}")
-        if not spec.lo_open and not value >= spec.lo:
-            raise ParamError(path, f"must be >= {spec.lo:g}, got {value!r}")
-    if spec.hi is not None:
-        if spec.hi_open and not value < spec.hi:
-            raise ParamError(path, f"must be < {spec.hi:g}, got {value!r}")
-        if not spec.hi_open and not value <= spec.hi:
-            raise ParamError(path, f"must be <= {spec.hi:g}, got {value!r}")
+    for op, limit in spec.bounds():
+        test, symbol = _BOUND_TESTS[op]
+        if not test(value, limit):
+            raise ParamError(path, f"must be {symbol} {limit:g}, got {value!r}")
 
 
 def field_kind(section: type, name: str) -> type:
     """The Python type of a leaf field: float, int, bool or str (closed choices)."""
-    annotation = {f.name: f for f in dataclasses.fields(section)}[name].type
-    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", "")
-    return {"float": float, "int": int, "bool": bool}.get(text, str)
+    return _field_kinds(section)[name]
+
+
+@functools.cache
+def _field_kinds(section: type) -> dict[str, type]:
+    """`field_kind` of every leaf of a section class, from its resolved annotations."""
+    hints = typing.get_type_hints(section)
+    kinds: dict[str, type] = {}
+    for f in dataclasses.fields(section):
+        if "spec" not in f.metadata:
+            continue
+        hint = hints[f.name]
+        if typing.get_origin(hint) is Literal:
+            if f.metadata["spec"].choices != typing.get_args(hint):
+                raise TypeError(
+                    f"{section.__name__}.{f.name}: Spec.choices must be choices_of its "
+                    f"annotation {hint}"
+                )
+            hint = str
+        if hint not in (float, int, bool, str):
+            raise TypeError(f"{section.__name__}.{f.name}: unsupported annotation {hint}")
+        kinds[f.name] = hint
+    return kinds
 
 
 class _Section:
     """Shared behaviour of parameter sections: validation on construction, iteration of leaves."""
-
-    #: Dotted prefix used in error messages; set on the instance by its parent.
-    _path: str = ""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
             if "spec" in f.metadata:
                 kind = field_kind(type(self), f.name)
+                # Checked as given, so that a message shows the value as written.
+                check_value(f.name, value, f.metadata["spec"], kind)
                 # An integral float is fine for a float field (YAML `1` for `1.0`).
                 if kind is float and isinstance(value, int) and not isinstance(value, bool):
                     object.__setattr__(self, f.name, float(value))
-                    value = float(value)
-                check_value(f.name, value, f.metadata["spec"], kind)
         self._check()
 
     def _check(self) -> None:
@@ -266,8 +305,8 @@ class ControlParams(_Section):
         0.05,
         Spec("height of the band, as a fraction of the image height", lo=0.0, hi=1.0, step=0.01),
     )
-    band_reduce: str = param(
-        "min", Spec("how the band is reduced per column", choices=("min", "mean"))
+    band_reduce: BandReduce = param(
+        "min", Spec("how the band is reduced per column", choices=choices_of(BandReduce))
     )
     erosion_width_frac: float = param(
         0.10,
@@ -312,7 +351,7 @@ class ControlParams(_Section):
             step=0.1,
         ),
     )
-    course_cap: str = param(
+    course_cap: CourseCap = param(
         # "all" is the safe default: with "hard" an object crossing on a constant bearing was
         # braked for only once inside the hard range, too late in 1 of 3 crossing seeds.
         "all",
@@ -320,14 +359,14 @@ class ControlParams(_Section):
             "what an object on a collision course does to every column: brake fully "
             "once it is a hard constraint (hard), or also cap a_max by its finite "
             "potential (all)",
-            choices=("hard", "all"),
+            choices=choices_of(CourseCap),
         ),
     )
-    erosion_edge: str = param(
+    erosion_edge: EdgePolicy = param(
         "open",
         Spec(
             "columns beyond the image edge: ignored (open) or -inf (blocked)",
-            choices=("open", "blocked"),
+            choices=choices_of(EdgePolicy),
         ),
     )
     tau_rate_brake: float = param(
@@ -417,7 +456,7 @@ class ControlParams(_Section):
 class PerceptionParams(_Section):
     """τ from the change of scale of segmented objects."""
 
-    estimator: str = param(
+    estimator: TauEstimator = param(
         "odometry",
         Spec(
             "τ estimator: two-frame s/ṡ − Δt; a least-squares line through 1/s (constant "
@@ -425,13 +464,7 @@ class PerceptionParams(_Section):
             "only where its curvature is significant, else the line; or odometry: 1/s fitted "
             "with the ego's own travel and rotation taken out (the object's velocity constant "
             "over the memory), no model choice",
-            choices=(
-                "two_frame",
-                "least_squares",
-                "least_squares_accel",
-                "least_squares_auto",
-                "odometry",
-            ),
+            choices=choices_of(TauEstimator),
         ),
     )
     window_frames: int = param(
@@ -457,12 +490,12 @@ class PerceptionParams(_Section):
             log=True,
         ),
     )
-    first_seen: str = param(
+    first_seen: FirstSeenPolicy = param(
         "block",
         Spec(
             "τ of a label seen for the first time: block it (τ = 0, fail safe) or "
             "ignore it (τ = +inf) until it has a history",
-            choices=("block", "ignore"),
+            choices=choices_of(FirstSeenPolicy),
         ),
     )
     min_scale_px: float = param(
@@ -592,15 +625,6 @@ def declarations(section: type = Params, prefix: str = "") -> list[Leaf]:
     return leaves
 
 
-def section_classes(section: type = Params) -> dict[str, type]:
-    """The section class of every nested (non-leaf) field, by name."""
-    return {
-        f.name: f.default_factory
-        for f in dataclasses.fields(section)  # type: ignore[misc]
-        if "spec" not in f.metadata
-    }
-
-
 def from_nested(data: dict[str, Any], section: type = Params, prefix: str = "") -> Any:
     """Build `section` from a nested dict; missing keys take defaults.
 
@@ -616,8 +640,7 @@ def from_nested(data: dict[str, Any], section: type = Params, prefix: str = "") 
             raise ParamError(path, "unknown key")
         f = names[key]
         if "spec" in f.metadata:
-            check_value(path, value, f.metadata["spec"], field_kind(section, key))
-            kwargs[key] = value
+            kwargs[key] = value  # checked by the section's __post_init__ (one validation path)
         else:
             if not isinstance(value, dict):
                 raise ParamError(path, f"expected a mapping, got {value!r}")

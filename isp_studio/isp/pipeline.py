@@ -494,10 +494,10 @@ def run_pipeline(
         k_p=control.k_p,
         k_d=control.k_d,
         accel_shape=accel_shape,
-        band_reduce=control.band_reduce,  # type: ignore[arg-type]
+        band_reduce=control.band_reduce,
         erosion_width_px=erosion_width_px(width, erosion_width_frac=control.erosion_width_frac),
         hazards=hazards,
-        erosion_edge=control.erosion_edge,  # type: ignore[arg-type]
+        erosion_edge=control.erosion_edge,
         column_weights=weights,
     )
     hold, edge_side = _edge_memory(scales, state, params, dt_s=frame.dt_s)

@@ -43,11 +43,8 @@ def _leaf_type(section: type, field: dataclasses.Field[Any]) -> Any:
     kind = field_kind(section, field.name)
     if kind is bool:
         return Annotated[bool, msgspec.Meta(description=description)]
-    bounds: dict[str, float] = {}
-    if spec.lo is not None:
-        bounds["gt" if spec.lo_open else "ge"] = kind(spec.lo)
-    if spec.hi is not None:
-        bounds["lt" if spec.hi_open else "le"] = kind(spec.hi)
+    # The same bounds that `check_value` tests, as msgspec's keywords (ge, gt, le, lt).
+    bounds = {op: kind(limit) for op, limit in spec.bounds()}
     return Annotated[kind, msgspec.Meta(description=description, **bounds)]
 
 

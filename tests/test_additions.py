@@ -50,7 +50,7 @@ from isp_studio.isp.pipeline import (
     initial_state,
     run_pipeline,
 )
-from isp_studio.isp.tau import _measure_label_runs, measure_label_scales
+from isp_studio.isp.tau import measure_label_runs, measure_label_scales
 from isp_studio.isp.transforms import ShapeParams, soft_constraint
 
 NEG = -np.inf
@@ -91,7 +91,7 @@ def course_of(
 ):
     """`_collision_course` on one label image, as `run_pipeline` calls it."""
     size = potential.shape[0]
-    scales, label_runs = _measure_label_runs(labels, max_label=size - 1)
+    scales, label_runs = measure_label_runs(labels, max_label=size - 1)
     height, width = labels.shape
     camera = PinholeCamera.from_hfov(width, height, 90.0)
     band_labels = label_runs.band(band) if runs else labels[band]

@@ -37,18 +37,22 @@ import isp_studio.isp.pipeline as pipeline_module
 from isp_studio.isp.camera import PinholeCamera
 from isp_studio.isp.control import (
     _soft_at_zero,
-    _soft_potential,
     control_set,
     erode_profile,
     reduce_band,
 )
-from isp_studio.isp.course import band_centroids
+from isp_studio.isp.course import band_centroids, band_centroids_of_runs
 from isp_studio.isp.field import ISPField
 from isp_studio.isp.frame import Frame
 from isp_studio.isp.params import Params, declarations, from_flat
-from isp_studio.isp.pipeline import _band_centroids, initial_state, run_pipeline
-from isp_studio.isp.tau import LabelScales, _label_runs, measure_label_scales
-from isp_studio.isp.transforms import ShapeParams, hard_constraint, soft_constraint
+from isp_studio.isp.pipeline import initial_state, run_pipeline
+from isp_studio.isp.tau import LabelScales, label_runs, measure_label_scales
+from isp_studio.isp.transforms import (
+    ShapeParams,
+    hard_constraint,
+    soft_constraint,
+    soft_potential,
+)
 
 DT_S = 1.0 / 30.0
 SCALE_FIELDS = (
@@ -260,7 +264,7 @@ def reference_erode(potential, rate, width_px, edge):
 
 
 def per_pixel_scales(labels, *, max_label=None) -> tuple[LabelScales, None]:
-    """`_measure_label_runs` replaced: per-pixel moments and no runs (the plain path)."""
+    """`measure_label_runs` replaced: per-pixel moments and no runs (the plain path)."""
     arrays = reference_label_scales(np.asarray(labels))
     for array in arrays.values():
         array.flags.writeable = False
@@ -271,19 +275,21 @@ def per_pixel_scales(labels, *, max_label=None) -> tuple[LabelScales, None]:
 def straightforward() -> Iterator[None]:
     """Within this block every fast path of the pipeline is replaced by its plain equivalent."""
 
-    def soft_potential(value, shape):
+    def plain_soft_potential(value, shape):
         return soft_constraint(value, shape)[0]
 
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(pipeline_module, "_measure_label_runs", per_pixel_scales)
+        patch.setattr(pipeline_module, "measure_label_runs", per_pixel_scales)
         patch.setattr(
             pipeline_module, "_camera_and_weights", pipeline_module._camera_and_weights.__wrapped__
         )
         patch.setattr(pipeline_module, "_band_rows", pipeline_module._band_rows.__wrapped__)
         patch.setattr(pipeline_module, "_shape", lambda section: section.shape())
-        patch.setattr(pipeline_module, "_soft_potential", soft_potential)
-        patch.setattr(control_module, "_soft_potential", soft_potential)
-        patch.setattr(control_module, "_soft_at_zero", lambda shape: soft_potential(0.0, shape))
+        patch.setattr(pipeline_module, "soft_potential", plain_soft_potential)
+        patch.setattr(control_module, "soft_potential", plain_soft_potential)
+        patch.setattr(
+            control_module, "_soft_at_zero", lambda shape: plain_soft_potential(0.0, shape)
+        )
         patch.setattr(control_module, "_bearings", lambda camera: camera.bearings())
         patch.setattr(control_module, "_weights_keep_order", lambda *args: False)
         patch.setattr(
@@ -382,7 +388,7 @@ def test_label_scales_equal_the_per_pixel_moments(seed):
 def test_runs_encode_the_image_exactly(height, width, seed, dtype):
     rng = np.random.default_rng(seed)
     labels = rng.integers(0, 4, (height, width)).astype(dtype)
-    runs = _label_runs(labels)
+    runs = label_runs(labels)
     table = rng.normal(size=(2, 4)).astype(np.float32)
     assert_identical(runs.gather(table), np.take(table, labels.astype(np.intp), axis=1))
     assert_identical(runs.gather(table[0]), np.take(table[0], labels.astype(np.intp)))
@@ -460,8 +466,8 @@ def test_the_straightforward_switch_reaches_the_plain_paths(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("a fast path ran inside straightforward()")
 
-    monkeypatch.setattr(pipeline_module, "_trusted", forbidden)
-    monkeypatch.setattr(pipeline_module, "_band_centroids", forbidden)
+    monkeypatch.setattr(pipeline_module, "trusted_field", forbidden)
+    monkeypatch.setattr(pipeline_module, "band_centroids_of_runs", forbidden)
     rng = np.random.default_rng(7)
     labels = random_labels(rng, 20, 30, 20)
     with straightforward():
@@ -483,7 +489,7 @@ def test_rate_free_soft_constraint_equals_soft_constraint(seed):
     values[rng.random(64) < 0.3] = rng.choice([np.nan, np.inf, -np.inf, 0.0, -0.0], 1)
     for dtype in (np.float64, np.float32):
         cast = values if dtype == np.float64 else np.clip(values, -3e38, 3e38).astype(dtype)
-        assert_identical(_soft_potential(cast, shape), soft_constraint(cast, shape)[0])
+        assert_identical(soft_potential(cast, shape), soft_constraint(cast, shape)[0])
 
 
 @pytest.mark.parametrize("seed", range(30))
@@ -519,7 +525,7 @@ def test_band_centroids_from_runs_equal_the_per_pixel_moments(seed):
     camera = PinholeCamera.from_hfov(width, height, float(rng.uniform(20.0, 160.0)))
     if seed % 4 == 3:  # an off-centre principal point: the per-pixel path is taken
         camera = PinholeCamera(width, height, camera.fx_px, camera.cx_px + 0.3, camera.cy_px)
-    fast = _band_centroids(_label_runs(labels).band(rows), labels=size, camera=camera)
+    fast = band_centroids_of_runs(label_runs(labels).band(rows), labels=size, camera=camera)
     expected = band_centroids(labels[rows], labels=size, camera=camera)
     assert_identical(fast[0], expected[0], "u")
     assert_identical(fast[1], expected[1], "half_width")

@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 
 from .camera import PinholeCamera
-from .transforms import ShapeParams, _as_float64, _result_dtype
+from .transforms import ShapeParams, soft_potential
 
 BandReduce = Literal["min", "mean"]
 EdgePolicy = Literal["open", "blocked"]
@@ -335,7 +335,7 @@ def control_set(
     u = np.zeros_like(eroded_potential)
     # Only finite columns get a u: k_p·(-inf) would be NaN for k_p = 0.
     u[finite] = k_p * eroded_potential[finite] + k_d * eroded_rate[finite]
-    a_max = _soft_potential(u, accel_shape)
+    a_max = soft_potential(u, accel_shape)
     a_max = np.where(finite, a_max, accel_shape.range_min)
     return ControlSet(
         band_potential=potential,
@@ -383,13 +383,13 @@ def sd_control(
     desired_column = int(camera.column_of_bearing(desired_bearing_rad))
 
     offset_deg = np.degrees(np.abs(bearings - desired_bearing_rad))
-    guidance_bias = _soft_potential(-guidance_gain * offset_deg, soft_shape)
+    guidance_bias = soft_potential(-guidance_gain * offset_deg, soft_shape)
     if control_set_gain == 0.0 and np.isfinite(cset.a_max).all():
         # 0·a_max is ±0 in every column, and C_s(+0) = C_s(-0) (a zero's sign cannot survive
         # the translation and the scaling by -α): the bias is one constant (the default case).
         control_set_bias = np.full(width, _soft_at_zero(soft_shape))
     else:
-        control_set_bias = _soft_potential(control_set_gain * cset.a_max, soft_shape)
+        control_set_bias = soft_potential(control_set_gain * cset.a_max, soft_shape)
     h_profile = cset.eroded_potential + guidance_bias + control_set_bias
 
     finite = np.isfinite(h_profile)
@@ -460,44 +460,4 @@ def _bearings(camera: PinholeCamera) -> np.ndarray:
 @lru_cache(maxsize=16)
 def _soft_at_zero(shape: ShapeParams) -> np.float64:
     """C_s(0) as float64, cached per (frozen) shape: the control-set bias at zero gain."""
-    return _soft_potential(np.zeros(1), shape)[0]
-
-
-def _soft_potential(value: np.ndarray, shape: ShapeParams) -> np.ndarray:
-    """`soft_constraint(value, shape)[0]` for an array: the potential without the rate.
-
-    The controller never reads the rates of its bias profiles and of a_max, and computing them
-    was half of `soft_constraint`'s cost; on a W-long profile the cost is the number of numpy
-    calls, not the arithmetic. This repeats `soft_constraint`'s float64 operations in the same
-    order and rounds like its `_finish`, so the potential is bit-identical
-    (`tests/test_fastpath.py` compares the two on random inputs, NaN and ±inf included).
-    """
-    out_dtype = _result_dtype(value)
-    v = _as_float64(value, "value")
-    lo, hi = shape.range_min, shape.range_max
-    mid = 0.5 * lo + 0.5 * hi
-    unknown = np.isnan(v)
-    any_unknown = bool(unknown.any())
-    with np.errstate(over="ignore", under="ignore"):
-        z = v - shape.translation
-        z -= mid
-        z *= -shape.alpha
-        if any_unknown:
-            z[unknown] = 0.0
-        e = np.exp(-np.abs(z))
-        softplus = np.maximum(z, 0.0)
-        softplus += np.log1p(e)
-        softplus /= -shape.beta
-        g = np.exp(softplus)
-        potential = lo * (1.0 - g)
-        potential += hi * g
-        if any_unknown:
-            potential[unknown] = lo
-        # transforms._finish, potential channel: round to the result dtype, clip into the
-        # range brought into that dtype's finite range.
-        potential = potential.astype(out_dtype, copy=False)
-    big = float(np.finfo(out_dtype).max)
-    floor = min(max(lo, -big), big)
-    ceiling = min(max(hi, -big), big)
-    np.clip(potential, out_dtype.type(floor), out_dtype.type(ceiling), out=potential)
-    return potential
+    return soft_potential(np.zeros(1), shape)[0]

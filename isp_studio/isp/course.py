@@ -22,9 +22,14 @@ offset in its own half-widths: it passes when that exceeds the threshold. No dep
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .camera import PinholeCamera
+
+if TYPE_CHECKING:
+    from .tau import LabelRuns
 
 #: Frames over which the bearing rate is fitted (0.5 s at 30 Hz): long enough to average
 #: pixel quantisation of the centroid, short enough to follow a turning object.
@@ -47,6 +52,51 @@ def band_centroids(
     total = np.bincount(flat, weights=cols, minlength=labels)[:labels]
     centre = cols - camera.cx_px
     total_sq = np.bincount(flat, weights=centre * centre, minlength=labels)[:labels]
+    return _centroids(count, total, total_sq, labels=labels, camera=camera)
+
+
+def band_centroids_of_runs(
+    band_runs: LabelRuns, *, labels: int, camera: PinholeCamera
+) -> tuple[np.ndarray, np.ndarray]:
+    """`band_centroids` of the band's label image, from its runs: the same bits.
+
+    The per-label pixel count, column sum and sum of squared offsets from cx come from closed
+    forms per run instead of three bincounts over every band pixel. With 2·cx an integer (any
+    centred camera) every term is a multiple of 1/4 far below 2**50, so every sum is exact in
+    any order and equals the per-pixel one, and the rest is shared (`_centroids`);
+    `tests/test_fastpath.py` compares the two. Other cameras take the per-pixel path.
+    """
+    cx = camera.cx_px
+    if 2.0 * cx != round(2.0 * cx) or band_runs.labels.size == 0:
+        return band_centroids(band_runs.gather(np.arange(labels)), labels=labels, camera=camera)
+    n = band_runs.lengths.astype(np.float64)
+    start = band_runs.cols.astype(np.float64)
+    tri = n * (n - 1.0)
+    offset = start - cx
+    # Σ over the run's columns a..a+n-1 of c, and of (c - cx)² with d = a - cx:
+    # n·a + n(n-1)/2 and n·d² + d·n(n-1) + (n-1)n(2n-1)/6.
+    col_sum = n * start
+    col_sum += 0.5 * tri
+    sq_sum = offset * offset
+    sq_sum *= n
+    sq_sum += offset * tri
+    sq_sum += tri * (2.0 * n - 1.0) / 6.0
+    count = np.bincount(band_runs.labels, weights=n, minlength=labels)[:labels]
+    total = np.bincount(band_runs.labels, weights=col_sum, minlength=labels)[:labels]
+    total_sq = np.bincount(band_runs.labels, weights=sq_sum, minlength=labels)[:labels]
+    return _centroids(count, total, total_sq, labels=labels, camera=camera)
+
+
+def _centroids(
+    count: np.ndarray,
+    total: np.ndarray,
+    total_sq: np.ndarray,
+    *,
+    labels: int,
+    camera: PinholeCamera,
+) -> tuple[np.ndarray, np.ndarray]:
+    """u and a per label from its band pixel count, column sum and sum of squared column
+    offsets from cx (the shared end of `band_centroids` and `band_centroids_of_runs`)."""
     present = count > 0
     mean = np.full(labels, np.nan)
     mean[present] = total[present] / count[present]

@@ -173,12 +173,12 @@ class ISPField:
                 f"ISP fields add only when their shapes match: {self.shape} + {other.shape}"
             )
         dtype = np.result_type(self.dtype, other.dtype)
-        # A sum of finite potentials beyond the dtype's range overflows to ±inf; `_finish`
+        # A sum of finite potentials beyond the dtype's range overflows to ±inf; `rounded_field`
         # applies the module's overflow rule, so the warning would say nothing new.
         with np.errstate(over="ignore"):
             potential = np.add(self._potential, other._potential, dtype=dtype)
             rate = np.add(self._rate, other._rate, dtype=dtype)
-        return _finish(potential, rate, dtype)
+        return rounded_field(potential, rate, dtype)
 
     def __radd__(self, other: object) -> NoReturn:
         # Reached only for a non-field left operand (ndarray, number, or sum()'s start 0).
@@ -224,10 +224,10 @@ class ISPField:
         # 0 (and -inf·0 = NaN) or to +inf (and 0·inf = NaN).
         work = dtype if float(info.tiny) <= factor <= float(info.max) else np.dtype(np.float64)
         scalar = work.type(factor)
-        with np.errstate(over="ignore", under="ignore"):  # `_finish` handles overflow.
+        with np.errstate(over="ignore", under="ignore"):  # `rounded_field` handles overflow.
             potential = np.multiply(self._potential, scalar, dtype=work)
             rate = np.multiply(self._rate, scalar, dtype=work)
-        return _finish(potential, rate, dtype)
+        return rounded_field(potential, rate, dtype)
 
     def _weighted(self, weights: NDArray[Any]) -> ISPField:
         if weights.dtype.kind not in "iuf":
@@ -251,12 +251,12 @@ class ISPField:
                 "> 0 everywhere (Lemma 2, requirement 3): w holds " + _describe_bad_weights(weights)
             )
         # The product is formed in the promoted dtype (a float64 weight may be tiny or huge for
-        # float32) and rounded back to the field's dtype by `_finish`.
+        # float32) and rounded back to the field's dtype by `rounded_field`.
         work = np.result_type(self.dtype, weights.dtype)
-        with np.errstate(over="ignore", under="ignore"):  # `_finish` handles overflow.
+        with np.errstate(over="ignore", under="ignore"):  # `rounded_field` handles overflow.
             potential = np.multiply(self._potential, weights, dtype=work)
             rate = np.multiply(self._rate, weights, dtype=work)
-        return _finish(potential, rate, self.dtype)
+        return rounded_field(potential, rate, self.dtype)
 
     # -- operations no Lemma allows ----------------------------------------------------------
 
@@ -327,7 +327,7 @@ def _as_field_array(x: ArrayLike, name: str, dtype: np.dtype | None) -> NDArray[
         return np.array(arr, dtype=dtype, copy=True)
 
 
-def _finish(potential: NDArray[Any], rate: NDArray[Any], dtype: np.dtype) -> ISPField:
+def rounded_field(potential: NDArray[Any], rate: NDArray[Any], dtype: np.dtype) -> ISPField:
     """Round a result to `dtype` and apply the overflow rule; wrap it without re-validation.
 
     `potential` and `rate` must be fresh arrays free of NaN, with no `+inf` except from
@@ -347,13 +347,13 @@ def _finish(potential: NDArray[Any], rate: NDArray[Any], dtype: np.dtype) -> ISP
     return field
 
 
-def _trusted(potential: NDArray[Any], rate: NDArray[Any]) -> ISPField:
+def trusted_field(potential: NDArray[Any], rate: NDArray[Any]) -> ISPField:
     """Wrap two arrays that satisfy the field invariants by construction, without checking.
 
     For producers that can prove validity more cheaply than the O(H*W) checks of the public
     constructor (several full-frame passes and two copies): the pipeline gathers both channels
     from per-label tables that are themselves a valid field (C_h's output, rounded to float32 by
-    `_finish`), so every gathered pixel is valid.
+    `rounded_field`), so every gathered pixel is valid.
 
     The caller guarantees: both arrays are fresh (owned by nobody else), of the same shape and
     float dtype, the potential finite or `-inf`, the rate finite and 0 where the potential is

@@ -10,7 +10,7 @@ label and the images are built by indexing those per-label values with the label
 `full=False` only the band rows are gathered (the path used when nothing is displayed).
 
 The full-frame work is one comparison pass that encodes the label image as horizontal runs of
-equal labels (`tau._label_runs`), one scan of its result, and, with `full=True`, one run-wise
+equal labels (`tau.label_runs`), one scan of its result, and, with `full=True`, one run-wise
 fill of both channels (`np.repeat`) that writes each output pixel once. Everything else is
 O(runs), O(labels) or O(width). The fields are wrapped without the public constructor's O(H*W)
 validation: they are gathered from C_h's per-label tables rounded to float32 by the field's own
@@ -33,7 +33,6 @@ from .control import (
     ControlSet,
     Decision,
     Hazards,
-    _soft_potential,
     band_rows,
     control_set,
     erosion_width_px,
@@ -43,25 +42,25 @@ from .control import (
 from .course import (
     COURSE_WINDOW_FRAMES,
     band_centroids,
+    band_centroids_of_runs,
     bearing_rate,
     course_weight,
     size_ratio,
 )
-from .field import ISPField, _trusted
-from .field import _finish as _round_field
+from .field import ISPField, rounded_field, trusted_field
 from .frame import Frame
 from .params import Params, ShapeSection
 from .tau import (
     BRAKING_TAU_RATE_THRESHOLD,
+    LabelRuns,
     LabelScales,
-    _fit_tau,
-    _fit_tau_odometry,
-    _LabelRuns,
-    _measure_label_runs,
     braking_adequate,
+    fit_tau,
+    fit_tau_odometry,
+    measure_label_runs,
     tau_rate,
 )
-from .transforms import ShapeParams, hard_constraint
+from .transforms import ShapeParams, hard_constraint, soft_potential
 
 #: The shortest frame interval accepted. Rates are differences over dt: below about 1e-308 s
 #: (subnormal) they overflow, and no camera delivers frames a nanosecond apart.
@@ -274,14 +273,14 @@ def estimate_tau(
         )
         stable = stabilised_scales(history[:, measured], odometry, measured)
         travel = _travel_m(odometry)
-        fitted = _fit_tau_odometry(
+        fitted = fit_tau_odometry(
             stable, float(dt_s), travel, float(speed_mps), perception.memory_s
         )
     else:
         # `tau_from_scale_history` without its input checks, which cost as much as the line
         # fit: the history holds NaN or heights sqrt(12·var + 1) >= 1, and `_check_frame`
         # checked dt_s.
-        fitted = _fit_tau(history[:, measured], float(dt_s), degree)
+        fitted = fit_tau(history[:, measured], float(dt_s), degree)
     tau[measured] = fitted
 
     first_seen = measured & np.isnan(tau)
@@ -425,7 +424,7 @@ def run_pipeline(
         width, height, params.camera.hfov_deg, control.yaw_decay_left, control.yaw_decay_right
     )
 
-    scales, runs = _measure_label_runs(labels)
+    scales, runs = measure_label_runs(labels)
     tau, rate, next_state = estimate_tau(
         scales,
         state,
@@ -448,7 +447,7 @@ def run_pipeline(
     # Rounded to float32 by the field's own overflow rule (a potential below float32's range is
     # -inf with rate 0, a rate beyond it saturates), so that every table entry, and hence every
     # gathered pixel, is a valid field value. A bare astype would turn such a rate into inf.
-    tables = _round_field(hard_potential, hard_rate, np.dtype(np.float32))
+    tables = rounded_field(hard_potential, hard_rate, np.dtype(np.float32))
     table_potential, table_rate = tables.potential, tables.rate
     band = _band_rows(height, control.horizon_frac, control.band_height_frac)
     hard_field = None
@@ -468,7 +467,7 @@ def run_pipeline(
             # pages every other frame (333 minor faults per frame, +0.35 ms at 640x480); one
             # 2.4 MB block is reused in place (9 faults per frame).
             channels = runs.gather(np.stack([table_potential, table_rate]))
-            hard_field = _trusted(channels[0], channels[1])
+            hard_field = trusted_field(channels[0], channels[1])
             band_potential = hard_field.potential[band]
             band_rate = hard_field.rate[band]
         else:
@@ -596,7 +595,7 @@ def _course_tau(
 
 
 def _collision_course(
-    band_labels: np.ndarray | _LabelRuns,
+    band_labels: np.ndarray | LabelRuns,
     tau: np.ndarray,
     state: PipelineState,
     params: Params,
@@ -615,8 +614,8 @@ def _collision_course(
     about that fraction of a typical object's height, at any range).
     """
     size = tau.shape[0]
-    if isinstance(band_labels, _LabelRuns):
-        u, half_width = _band_centroids(band_labels, labels=size, camera=camera)
+    if isinstance(band_labels, LabelRuns):
+        u, half_width = band_centroids_of_runs(band_labels, labels=size, camera=camera)
     else:
         u, half_width = band_centroids(band_labels, labels=size, camera=camera)
     # Each label's image height, NaN where absent: the hazard margins and the size ratio.
@@ -662,49 +661,6 @@ def _snapped(col: np.ndarray) -> np.ndarray:
     """`col` with values within _COLUMN_SNAP_PX of a whole number set to it."""
     whole = np.round(col)
     return np.where(np.abs(col - whole) <= _COLUMN_SNAP_PX, whole, col)
-
-
-def _band_centroids(
-    band_runs: _LabelRuns, *, labels: int, camera: PinholeCamera
-) -> tuple[np.ndarray, np.ndarray]:
-    """`course.band_centroids` of the band's label image, from its runs: the same bits.
-
-    The per-label pixel count, column sum and sum of squared offsets from cx come from closed
-    forms per run instead of three bincounts over every band pixel. With 2·cx an integer (any
-    centred camera) every term is a multiple of 1/4 far below 2**50, so every sum is exact in
-    any order and equals the per-pixel one; the formulas after the sums are the same as
-    there (`tests/test_fastpath.py` compares the two). Other cameras take the per-pixel path.
-    """
-    cx = camera.cx_px
-    if 2.0 * cx != round(2.0 * cx) or band_runs.labels.size == 0:
-        return band_centroids(band_runs.gather(np.arange(labels)), labels=labels, camera=camera)
-    n = band_runs.lengths.astype(np.float64)
-    start = band_runs.cols.astype(np.float64)
-    tri = n * (n - 1.0)
-    offset = start - cx
-    # Σ over the run's columns a..a+n-1 of c, and of (c - cx)² with d = a - cx:
-    # n·a + n(n-1)/2 and n·d² + d·n(n-1) + (n-1)n(2n-1)/6.
-    col_sum = n * start
-    col_sum += 0.5 * tri
-    sq_sum = offset * offset
-    sq_sum *= n
-    sq_sum += offset * tri
-    sq_sum += tri * (2.0 * n - 1.0) / 6.0
-    count = np.bincount(band_runs.labels, weights=n, minlength=labels)[:labels]
-    total = np.bincount(band_runs.labels, weights=col_sum, minlength=labels)[:labels]
-    total_sq = np.bincount(band_runs.labels, weights=sq_sum, minlength=labels)[:labels]
-    # From here on, course.band_centroids verbatim.
-    present = count > 0
-    mean = np.full(labels, np.nan)
-    mean[present] = total[present] / count[present]
-    var = np.zeros(labels)
-    offset = mean[present] - camera.cx_px
-    var[present] = np.maximum(total_sq[present] / count[present] - offset * offset, 0.0)
-    width_px = np.where(present, np.sqrt(12.0 * var + 1.0), np.nan)
-    u = (camera.cx_px - (mean + 0.5)) / camera.fx_px
-    half_width = width_px / (2.0 * camera.fx_px)
-    u[0] = half_width[0] = np.nan  # label 0 is "nothing"
-    return u, half_width
 
 
 #: Only objects that left the image with τ below this count for the edge memory [s].
@@ -778,7 +734,7 @@ def _course_accel_cap(
     else:
         finite = np.isfinite(potential)
         u = control.k_p * np.where(finite, potential, 0.0) + control.k_d * rate
-        own = _soft_potential(u, shape)  # soft_constraint's potential, bit for bit
+        own = soft_potential(u, shape)  # soft_constraint's potential, bit for bit
     own = np.where(np.isneginf(potential), shape.range_min, own)
     return float(np.min(hi - weight * (hi - own)))
 

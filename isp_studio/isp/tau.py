@@ -31,8 +31,13 @@ from numpy.typing import ArrayLike
 
 __all__ = [
     "BRAKING_TAU_RATE_THRESHOLD",
+    "LabelRuns",
     "LabelScales",
     "braking_adequate",
+    "fit_tau",
+    "fit_tau_odometry",
+    "label_runs",
+    "measure_label_runs",
     "measure_label_scales",
     "tau_from_scale",
     "tau_from_scale_history",
@@ -180,7 +185,7 @@ def tau_from_scale_history(
     _check_scale("scales", s, allow_nan=True)
     if s.shape[0] >= 2 and degree not in (1, 2, "auto"):
         raise ValueError(f"degree must be 1, 2 or 'auto', got {degree!r}")
-    return _fit_tau(s, dt, degree)
+    return fit_tau(s, dt, degree)
 
 
 #: Ego-speed deviations below this [m] are too small to tell the ego's closing motion from the
@@ -263,10 +268,10 @@ def tau_from_scale_odometry(
     memory = float(memory_s)
     if not (math.isfinite(memory) and memory > 0.0):
         raise ValueError(f"memory_s must be finite and > 0, got {memory_s!r}")
-    return _fit_tau_odometry(s, dt, travel, float(speed_mps), memory)
+    return fit_tau_odometry(s, dt, travel, float(speed_mps), memory)
 
 
-def _fit_tau_odometry(
+def fit_tau_odometry(
     s: np.ndarray, dt: float, travel: np.ndarray, speed: float, memory_s: float
 ) -> np.ndarray:
     """`tau_from_scale_odometry` on checked inputs.
@@ -327,7 +332,7 @@ def _fit_tau_odometry_unguarded(
     return tau
 
 
-def _fit_tau(s: np.ndarray, dt: float, degree: Literal[1, 2, "auto"]) -> np.ndarray:
+def fit_tau(s: np.ndarray, dt: float, degree: Literal[1, 2, "auto"]) -> np.ndarray:
     """`tau_from_scale_history` on checked inputs (its recursion skips the checks)."""
     n_frames, n_labels = s.shape
     tau = np.full(n_labels, np.nan)
@@ -397,7 +402,7 @@ def _fit_tau(s: np.ndarray, dt: float, degree: Literal[1, 2, "auto"]) -> np.ndar
     if degree == "auto" and n_frames > RECENT_FRAMES and changed.any():
         # The newest samples left the fitted curve (the ego braked or set off): the window
         # mixes two regimes, so fit the line to the recent frames alone.
-        tau_fit[changed] = _fit_tau(s[-RECENT_FRAMES:, fit][:, changed], dt, 1)
+        tau_fit[changed] = fit_tau(s[-RECENT_FRAMES:, fit][:, changed], dt, 1)
     tau[fit] = tau_fit
     return tau
 
@@ -608,7 +613,7 @@ def _edge_flags(edge_labels: np.ndarray, n_labels: int) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _LabelRuns:
+class LabelRuns:
     """A label image as horizontal runs of equal labels, in row-major order.
 
     Every pixel belongs to exactly one run and every run lies in one row, so a per-label table
@@ -621,7 +626,7 @@ class _LabelRuns:
         rows: (R,) int64 row of each run.
         cols: (R,) int64 first column of each run.
         lengths: (R,) int64 pixel count of each run (>= 1; they sum to H*W).
-        labels: (R,) label of each run (intp once checked, see `_measure_label_runs`).
+        labels: (R,) label of each run (intp once checked, see `measure_label_runs`).
     """
 
     shape: tuple[int, int]
@@ -630,11 +635,11 @@ class _LabelRuns:
     lengths: np.ndarray
     labels: np.ndarray
 
-    def band(self, rows: slice) -> _LabelRuns:
+    def band(self, rows: slice) -> LabelRuns:
         """The runs of the image rows `rows` (a slice with step 1 inside the image)."""
         start, stop = np.searchsorted(self.rows, [rows.start, rows.stop])
         part = slice(int(start), int(stop))
-        return _LabelRuns(
+        return LabelRuns(
             (rows.stop - rows.start, self.shape[1]),
             self.rows[part] - rows.start,
             self.cols[part],
@@ -655,7 +660,7 @@ class _LabelRuns:
 _CV_COMPARABLE = frozenset(np.dtype(t) for t in (np.uint8, np.int8, np.uint16, np.int16, np.int32))
 
 
-def _label_runs(image: np.ndarray) -> _LabelRuns:
+def label_runs(image: np.ndarray) -> LabelRuns:
     """The horizontal runs of a non-empty 2-D integer image (values are not checked).
 
     `labels` of the result has the image's dtype; callers cast it to intp once the values are
@@ -689,11 +694,11 @@ def _label_runs(image: np.ndarray) -> _LabelRuns:
     lengths = np.empty_like(first)  # np.diff(first, append=H*W) without its overhead
     np.subtract(first[1:], first[:-1], out=lengths[:-1])
     lengths[-1] = height_px * width_px - first[-1]
-    return _LabelRuns((height_px, width_px), rows, cols, lengths, flat[first])
+    return LabelRuns((height_px, width_px), rows, cols, lengths, flat[first])
 
 
 def _run_extents(
-    runs: _LabelRuns, n_labels: int
+    runs: LabelRuns, n_labels: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Area, height, width and mean column centre per label (see `LabelScales`) from the runs.
 
@@ -760,19 +765,19 @@ def measure_label_scales(labels: ArrayLike, *, max_label: int | None = None) -> 
         ValueError: if `labels` is not a 2-D integer array, holds a negative value or one above
             `max_label`, or `max_label` is negative.
     """
-    return _measure_label_runs(labels, max_label=max_label)[0]
+    return measure_label_runs(labels, max_label=max_label)[0]
 
 
-def _measure_label_runs(
+def measure_label_runs(
     labels: ArrayLike, *, max_label: int | None = None
-) -> tuple[LabelScales, _LabelRuns | None]:
+) -> tuple[LabelScales, LabelRuns | None]:
     """`measure_label_scales` and the runs it was computed from (None for an empty image)."""
     image = np.asarray(labels)
     if image.ndim != 2:
         raise ValueError(f"labels must be a 2-D (H, W) array, got shape {image.shape}")
     if not np.issubdtype(image.dtype, np.integer):
         raise ValueError(f"labels must have an integer dtype, got {image.dtype}")
-    runs = _label_runs(image) if image.size else None
+    runs = label_runs(image) if image.size else None
     # Every value of the image is the label of some run, so the runs give its min and max.
     values = image.ravel()[:0] if runs is None else runs.labels
     image_max = int(values.max()) if values.size else 0

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["ShapeParams", "hard_constraint", "soft_constraint"]
+__all__ = ["ShapeParams", "hard_constraint", "soft_constraint", "soft_potential"]
 
 _F64_MAX = float(np.finfo(np.float64).max)
 
@@ -269,6 +269,46 @@ def soft_constraint(value: ArrayLike, shape: ShapeParams, rate: ArrayLike = 0.0)
             potential_rate *= 2.0
         potential_rate[unknown] = 0.0
     return _finish(potential, potential_rate, out_dtype, lo=lo, hi=hi, scalar=scalar)
+
+
+def soft_potential(value: np.ndarray, shape: ShapeParams) -> np.ndarray:
+    """`soft_constraint(value, shape)[0]` for an array: the potential without the rate.
+
+    The controller never reads the rates of its bias profiles and of a_max, and computing them
+    was half of `soft_constraint`'s cost; on a W-long profile the cost is the number of numpy
+    calls, not the arithmetic. This repeats `soft_constraint`'s float64 operations in the same
+    order and rounds like its `_finish`, so the potential is bit-identical
+    (`tests/test_fastpath.py` compares the two on random inputs, NaN and ±inf included).
+    """
+    out_dtype = _result_dtype(value)
+    v = _as_float64(value, "value")
+    lo, hi = shape.range_min, shape.range_max
+    mid = 0.5 * lo + 0.5 * hi
+    unknown = np.isnan(v)
+    any_unknown = bool(unknown.any())
+    with np.errstate(over="ignore", under="ignore"):
+        z = v - shape.translation
+        z -= mid
+        z *= -shape.alpha
+        if any_unknown:
+            z[unknown] = 0.0
+        e = np.exp(-np.abs(z))
+        softplus = np.maximum(z, 0.0)
+        softplus += np.log1p(e)
+        softplus /= -shape.beta
+        g = np.exp(softplus)
+        potential = lo * (1.0 - g)
+        potential += hi * g
+        if any_unknown:
+            potential[unknown] = lo
+        # transforms._finish, potential channel: round to the result dtype, clip into the
+        # range brought into that dtype's finite range.
+        potential = potential.astype(out_dtype, copy=False)
+    big = float(np.finfo(out_dtype).max)
+    floor = min(max(lo, -big), big)
+    ceiling = min(max(hi, -big), big)
+    np.clip(potential, out_dtype.type(floor), out_dtype.type(ceiling), out=potential)
+    return potential
 
 
 def _result_dtype(value: ArrayLike) -> np.dtype:

@@ -572,3 +572,90 @@ def test_weighting_the_reduced_profile_equals_weighting_the_band(seed):
     plain = control_set(band.astype(np.float64), band_rate.astype(np.float64), **kwargs)
     for spec in dataclasses.fields(fast):
         assert_identical(getattr(fast, spec.name), getattr(plain, spec.name), spec.name)
+
+
+# -- each fast path against its plain version, as properties -----------------------------------
+
+#: Values that stress the transforms: the special floats and magnitudes near the float32 and
+#: float64 limits, besides ordinary ones.
+SPECIAL_VALUES = [np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-300, -1e-300, 3.4e38, -3.4e38, 1e308]
+
+
+@st.composite
+def shape_params(draw) -> ShapeParams:
+    lo = draw(st.sampled_from([0.0, -1.0, -50.0, -1e300]) | st.floats(-1e3, 1e3))
+    width = draw(st.sampled_from([0.0, 1.0, 100.0, 1e300]) | st.floats(0.0, 1e3))
+    return ShapeParams(
+        translation=draw(st.floats(-100.0, 100.0)),
+        range_min=lo,
+        range_max=lo + width,
+        alpha=draw(st.floats(1e-3, 1e3)),
+        beta=draw(st.floats(1e-3, 1e3)),
+    )
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    shape=shape_params(),
+    values=st.lists(
+        st.sampled_from(SPECIAL_VALUES) | st.floats(allow_nan=True, allow_infinity=True),
+        min_size=0,
+        max_size=40,
+    ),
+    float32=st.booleans(),
+)
+def test_soft_potential_is_soft_constraints_potential_bit_for_bit(shape, values, float32):
+    """transforms.soft_potential (the controller's rate-free C_s) against soft_constraint."""
+    array = np.asarray(values, dtype=np.float64)
+    if float32:
+        with np.errstate(over="ignore"):
+            array = array.astype(np.float32)
+    assert_identical(soft_potential(array, shape), soft_constraint(array, shape)[0])
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    height=st.integers(1, 12),
+    width=st.integers(1, 40),
+    seed=st.integers(0, 2**32 - 1),
+    n_labels=st.sampled_from([2, 5, 40]),
+    hfov_deg=st.floats(10.0, 170.0),
+    cx_shift=st.sampled_from([0.0, 0.0, 0.5, 0.3]),
+    extra_labels=st.integers(0, 4),
+)
+def test_band_centroids_of_runs_equal_band_centroids(
+    height, width, seed, n_labels, hfov_deg, cx_shift, extra_labels
+):
+    """course.band_centroids_of_runs (from the band's runs) against band_centroids (per
+    pixel), for centred cameras (the closed forms) and off-centre ones (the fallback)."""
+    rng = np.random.default_rng(seed)
+    labels = random_labels(rng, height, width, n_labels)
+    start = int(rng.integers(0, height))
+    rows = slice(start, int(rng.integers(start + 1, height + 1)))
+    size = int(labels.max()) + 1 + extra_labels
+    centred = PinholeCamera.from_hfov(width, height, hfov_deg)
+    camera = PinholeCamera(width, height, centred.fx_px, centred.cx_px + cx_shift, centred.cy_px)
+    fast = band_centroids_of_runs(label_runs(labels).band(rows), labels=size, camera=camera)
+    expected = band_centroids(labels[rows], labels=size, camera=camera)
+    assert_identical(fast[0], expected[0], "u")
+    assert_identical(fast[1], expected[1], "half_width")
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    height=st.integers(1, 16),
+    width=st.integers(1, 40),
+    seed=st.integers(0, 2**32 - 1),
+    dtype=st.sampled_from([np.uint8, np.int8, np.uint16, np.int16, np.int32]),
+)
+def test_the_opencv_and_numpy_run_encoders_give_the_same_runs(height, width, seed, dtype):
+    """tau.label_runs encodes with OpenCV's compare and findNonZero for the dtypes OpenCV
+    takes and with numpy's not_equal and flatnonzero for the others: the same runs."""
+    rng = np.random.default_rng(seed)
+    image = random_labels(rng, height, width, int(rng.choice([2, 5, 100]))).astype(dtype)
+    by_opencv = label_runs(image)
+    by_numpy = label_runs(image.astype(np.int64))  # int64: not an OpenCV depth
+    assert by_opencv.shape == by_numpy.shape == (height, width)
+    for name in ("rows", "cols", "lengths"):
+        assert_identical(getattr(by_opencv, name), getattr(by_numpy, name), name)
+    assert np.array_equal(by_opencv.labels.astype(np.int64), by_numpy.labels)

@@ -424,59 +424,17 @@ def run_pipeline(
         width, height, params.camera.hfov_deg, control.yaw_decay_left, control.yaw_decay_right
     )
 
-    scales, runs = measure_label_runs(labels)
-    tau, rate, next_state = estimate_tau(
-        scales,
-        state,
-        params,
-        dt_s=frame.dt_s,
-        camera=camera,
-        speed_mps=frame.speed_mps,
-        heading_rad=frame.heading_rad,
-    )
+    scales, runs, tau, rate, next_state = _perceive(frame, params, state, camera)
     lap = time.perf_counter()
     timings["perception"] = (lap - start) * 1e3
 
-    # C_h once per label; the images are lookups of these tables. τ < 0 is a receding object:
-    # no contact, so it costs no potential (as τ = +inf), unlike C_h of a negative τ, which
-    # would brake for an object pulling away (docs/conventions.md).
-    receding = tau < 0.0
-    hard_potential, hard_rate = hard_constraint(
-        np.where(receding, np.inf, tau), _shape(params.hard), np.where(receding, 0.0, rate)
-    )
-    # Rounded to float32 by the field's own overflow rule (a potential below float32's range is
-    # -inf with rate 0, a rate beyond it saturates), so that every table entry, and hence every
-    # gathered pixel, is a valid field value. A bare astype would turn such a rate into inf.
-    tables = rounded_field(hard_potential, hard_rate, np.dtype(np.float32))
-    table_potential, table_rate = tables.potential, tables.rate
-    band = _band_rows(height, control.horizon_frac, control.band_height_frac)
-    hard_field = None
-    if runs is None:  # An image without pixels: nothing to speed up, take the plain path.
-        band_labels = labels[band]
-        if full:
-            hard_field = ISPField(np.take(table_potential, labels), np.take(table_rate, labels))
-        band_potential = np.take(table_potential, band_labels)
-        band_rate = np.take(table_rate, band_labels)
-    else:
-        band_runs = runs.band(band)
-        band_labels = band_runs.labels
-        if full:
-            # Valid by construction, so the O(H*W) checks of ISPField() are skipped: every
-            # pixel is a copy of an entry of `tables`, a valid field. Both channels live in one
-            # block: two separate 1.2 MB arrays per frame made glibc return and re-fault their
-            # pages every other frame (333 minor faults per frame, +0.35 ms at 640x480); one
-            # 2.4 MB block is reused in place (9 faults per frame).
-            channels = runs.gather(np.stack([table_potential, table_rate]))
-            hard_field = trusted_field(channels[0], channels[1])
-            band_potential = hard_field.potential[band]
-            band_rate = hard_field.rate[band]
-        else:
-            band_potential, band_rate = band_runs.gather(np.stack([table_potential, table_rate]))
+    fields = _hard_fields(labels, runs, tau, rate, params, full=full)
+    hard_potential, hard_rate = fields.hard_potential, fields.hard_rate
     lap2 = time.perf_counter()
     timings["fields"] = (lap2 - lap) * 1e3
 
     course, hazards, next_state = _collision_course(
-        labels[band] if runs is None else band_runs,
+        fields.band_source,
         _course_tau(tau, scales, next_state, params, dt_s=frame.dt_s),
         next_state,
         params,
@@ -487,22 +445,17 @@ def run_pipeline(
         rate=hard_rate,
     )
     accel_shape = _shape(control.accel_shape)
-    cset = control_set(
-        band_potential,
-        band_rate,
-        k_p=control.k_p,
-        k_d=control.k_d,
-        accel_shape=accel_shape,
-        band_reduce=control.band_reduce,
-        erosion_width_px=erosion_width_px(width, erosion_width_frac=control.erosion_width_frac),
-        hazards=hazards,
-        erosion_edge=control.erosion_edge,
-        column_weights=weights,
+    cset, next_state = _control_set_with_edge_memory(
+        fields,
+        hazards,
+        scales,
+        state,
+        next_state,
+        params,
+        camera=camera,
+        weights=weights,
+        dt_s=frame.dt_s,
     )
-    hold, edge_side = _edge_memory(scales, state, params, dt_s=frame.dt_s)
-    next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold)
-    if hold[0] > 0 or hold[1] > 0:
-        cset = _block_sides(cset, hold, camera)
     decision = sd_control(
         cset,
         camera=camera,
@@ -513,7 +466,7 @@ def run_pipeline(
         control_set_gain=control.control_set_gain,
         inertia=control.inertia,
     )
-    adequate = _braking_adequate_in_band(band_labels, tau, rate)
+    adequate = _braking_adequate_in_band(fields.band_labels, tau, rate)
     command = replace(decision.command, braking_adequate=adequate)
     # Objects on a collision course cap the command's acceleration whichever column is chosen.
     # The cap is applied to the chosen command, not to every column's a_max before the choice:
@@ -549,13 +502,149 @@ def run_pipeline(
         tau_rate=rate,
         hard_potential=hard_potential,
         hard_rate=hard_rate,
-        band=band,
-        hard_field=hard_field,
+        band=fields.band,
+        hard_field=fields.hard_field,
         control_set=cset,
         decision=decision,
         timings_ms=timings,
         on_course=on_course,
     )
+
+
+def _perceive(
+    frame: Frame, params: Params, state: PipelineState, camera: PinholeCamera
+) -> tuple[LabelScales, LabelRuns | None, np.ndarray, np.ndarray, PipelineState]:
+    """Perception: the label scales (and the runs they came from), then τ and τ̇ per label."""
+    scales, runs = measure_label_runs(frame.labels)
+    tau, rate, next_state = estimate_tau(
+        scales,
+        state,
+        params,
+        dt_s=frame.dt_s,
+        camera=camera,
+        speed_mps=frame.speed_mps,
+        heading_rad=frame.heading_rad,
+    )
+    return scales, runs, tau, rate, next_state
+
+
+@dataclass(frozen=True)
+class _HardFields:
+    """The hard field of one frame: C_h per label, the band, and the field gathered from them.
+
+    Attributes:
+        hard_potential, hard_rate: (L,) C_h per label (float64, before rounding).
+        band: the rows of the horizon band.
+        hard_field: the full-frame field, or None when not asked for.
+        band_potential, band_rate: (B, W) the field's band rows (float32).
+        band_labels: every label of the band at least once (its pixels or its runs' labels).
+        band_source: what `_collision_course` reads the band from: its label image, or its
+            runs when the frame was measured run by run.
+    """
+
+    hard_potential: np.ndarray
+    hard_rate: np.ndarray
+    band: slice
+    hard_field: ISPField | None
+    band_potential: np.ndarray
+    band_rate: np.ndarray
+    band_labels: np.ndarray
+    band_source: np.ndarray | LabelRuns
+
+
+def _hard_fields(
+    labels: np.ndarray,
+    runs: LabelRuns | None,
+    tau: np.ndarray,
+    rate: np.ndarray,
+    params: Params,
+    *,
+    full: bool,
+) -> _HardFields:
+    """C_h once per label, and the band (and, with `full`, the whole image) gathered from it."""
+    control = params.control
+    # C_h once per label; the images are lookups of these tables. τ < 0 is a receding object:
+    # no contact, so it costs no potential (as τ = +inf), unlike C_h of a negative τ, which
+    # would brake for an object pulling away (docs/conventions.md).
+    receding = tau < 0.0
+    hard_potential, hard_rate = hard_constraint(
+        np.where(receding, np.inf, tau), _shape(params.hard), np.where(receding, 0.0, rate)
+    )
+    # Rounded to float32 by the field's own overflow rule (a potential below float32's range is
+    # -inf with rate 0, a rate beyond it saturates), so that every table entry, and hence every
+    # gathered pixel, is a valid field value. A bare astype would turn such a rate into inf.
+    tables = rounded_field(hard_potential, hard_rate, np.dtype(np.float32))
+    table_potential, table_rate = tables.potential, tables.rate
+    band = _band_rows(labels.shape[0], control.horizon_frac, control.band_height_frac)
+    hard_field = None
+    band_source: np.ndarray | LabelRuns
+    if runs is None:  # An image without pixels: nothing to speed up, take the plain path.
+        band_labels = band_source = labels[band]
+        if full:
+            hard_field = ISPField(np.take(table_potential, labels), np.take(table_rate, labels))
+        band_potential = np.take(table_potential, band_labels)
+        band_rate = np.take(table_rate, band_labels)
+    else:
+        band_runs = band_source = runs.band(band)
+        band_labels = band_runs.labels
+        if full:
+            # Valid by construction, so the O(H*W) checks of ISPField() are skipped: every
+            # pixel is a copy of an entry of `tables`, a valid field. Both channels live in one
+            # block: two separate 1.2 MB arrays per frame made glibc return and re-fault their
+            # pages every other frame (333 minor faults per frame, +0.35 ms at 640x480); one
+            # 2.4 MB block is reused in place (9 faults per frame).
+            channels = runs.gather(np.stack([table_potential, table_rate]))
+            hard_field = trusted_field(channels[0], channels[1])
+            band_potential = hard_field.potential[band]
+            band_rate = hard_field.rate[band]
+        else:
+            band_potential, band_rate = band_runs.gather(np.stack([table_potential, table_rate]))
+    return _HardFields(
+        hard_potential=hard_potential,
+        hard_rate=hard_rate,
+        band=band,
+        hard_field=hard_field,
+        band_potential=band_potential,
+        band_rate=band_rate,
+        band_labels=band_labels,
+        band_source=band_source,
+    )
+
+
+def _control_set_with_edge_memory(
+    fields: _HardFields,
+    hazards: Hazards | None,
+    scales: LabelScales,
+    state: PipelineState,
+    next_state: PipelineState,
+    params: Params,
+    *,
+    camera: PinholeCamera,
+    weights: np.ndarray,
+    dt_s: float,
+) -> tuple[ControlSet, PipelineState]:
+    """Algorithm 1 on the band with the hazards' margins, then the edge memory's blocked side
+    (`_edge_memory`, `_block_sides`); the state with this frame's edge sides and holds."""
+    control = params.control
+    cset = control_set(
+        fields.band_potential,
+        fields.band_rate,
+        k_p=control.k_p,
+        k_d=control.k_d,
+        accel_shape=_shape(control.accel_shape),
+        band_reduce=control.band_reduce,
+        erosion_width_px=erosion_width_px(
+            camera.width_px, erosion_width_frac=control.erosion_width_frac
+        ),
+        hazards=hazards,
+        erosion_edge=control.erosion_edge,
+        column_weights=weights,
+    )
+    hold, edge_side = _edge_memory(scales, state, params, dt_s=dt_s)
+    next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold)
+    if hold[0] > 0 or hold[1] > 0:
+        cset = _block_sides(cset, hold, camera)
+    return cset, next_state
 
 
 def _check_frame(frame: Frame) -> None:

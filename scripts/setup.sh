@@ -3,7 +3,7 @@
 # no isp-studio yet or pyproject.toml changed since the last install. A stamp in .venv records
 # the hash of pyproject.toml and what was installed, so a second start installs nothing and
 # needs no network. `--test` also installs the test extra (pytest, hypothesis, playwright,
-# ruff): scripts/test.sh passes it, scripts/serve.sh does not.
+# ruff, mypy): scripts/test.sh passes it, scripts/serve.sh does not.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 want=app

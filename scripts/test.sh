@@ -11,8 +11,8 @@
 # perturbations (`isp-studio check --perturb 5`), so a regression that holds on one CPU's bits
 # only fails here, not on a user's machine. The exit code is 0 only if every pass succeeds.
 # Arguments go to pytest (the first pass). tests/test_user_path.py runs beside it, in the
-# background, and is folded into the last line; ruff (lint and format) runs first and counts as
-# one more check.
+# background, and is folded into the last line; ruff (lint and format) and mypy (--strict over
+# isp_studio/isp/, the pure library) run first and count as one more check.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -53,12 +53,15 @@ cleanup() {
 }
 trap cleanup EXIT
 
-# The house style first (seconds): ruff's lint rules and formatting over the code.
+# The house style first (seconds): ruff's lint rules and formatting over the code, and mypy's
+# strict mode over the pure library (its settings: [tool.mypy] in pyproject.toml).
 lint=0
 code=(isp_studio tests benchmarks)
 .venv/bin/ruff check --quiet "${code[@]}" || lint=1
 .venv/bin/ruff format --check --quiet "${code[@]}" || lint=1
-[ "$lint" -eq 0 ] && echo "scripts/test.sh: ruff check and ruff format --check: clean"
+.venv/bin/mypy --strict --no-error-summary isp_studio/isp || lint=1
+[ "$lint" -eq 0 ] &&
+    echo "scripts/test.sh: ruff check, ruff format --check and mypy --strict isp_studio/isp: clean"
 
 suite=0
 .venv/bin/python -m pytest "${color[@]}" --ignore=tests/test_user_path.py "$@" | tee "$log" ||
@@ -115,7 +118,7 @@ if [ "$regressions" -ne 0 ] && [ "$r_failed" -eq 0 ]; then r_failed=1; fi
 passed=$((p_passed + u_passed + r_passed + 1 - lint))
 failed=$((p_failed + u_failed + r_failed + lint))
 echo "$passed passed, $failed failed in $((SECONDS - started)) s" \
-    "(ruff: $([ "$lint" -eq 0 ] && echo clean || echo "NOT clean"); pytest: $p_passed passed," \
+    "(ruff and mypy: $([ "$lint" -eq 0 ] && echo clean || echo "NOT clean"); pytest: $p_passed passed," \
     "$p_failed failed; the user's path: $u_passed passed, $u_failed failed; shipped regressions" \
     "without AVX-512, 5 perturbations: $r_passed passed, $r_failed failed)"
 if [ "$suite" -ne 0 ] || [ "$user_path" -ne 0 ] || [ "$regressions" -ne 0 ] || [ "$lint" -ne 0 ]

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -168,7 +169,8 @@ class PinholeCamera:
         # once multiplied by fx.
         col = np.clip(np.floor(col + 0.5), 0.0, self.width_px - 1.0)
         edge = np.where(bearing >= 0.0, 0.0, self.width_px - 1.0)
-        return _result(np.where(in_view, col, edge).astype(np.intp))
+        # An intp array gives an intp scalar for a 0-d bearing (`_result` is typed for floats).
+        return cast("np.ndarray | np.intp", _result(np.where(in_view, col, edge).astype(np.intp)))
 
     def bearings(self) -> np.ndarray:
         """(W,) float64 bearings [rad] of every column centre, column 0 (leftmost) first."""

@@ -116,7 +116,8 @@ def yaw_decay_weights(
     """
     degrees = np.degrees(np.abs(bearings_rad))
     decay = np.where(bearings_rad >= 0.0, decay_left, decay_right)
-    return np.power(decay, degrees)
+    weights: np.ndarray = np.power(decay, degrees)
+    return weights
 
 
 def reduce_band(
@@ -204,7 +205,7 @@ def _nearest_first_offsets(k: int) -> np.ndarray:
 @lru_cache(maxsize=8)
 def _window_index(n: int, k: int) -> np.ndarray:
     """(n, 2k+1) indices into the k-padded profile: row i is column i's window, nearest first."""
-    index = np.arange(n, dtype=np.intp)[:, np.newaxis] + (k + _nearest_first_offsets(k))
+    index: np.ndarray = np.arange(n, dtype=np.intp)[:, np.newaxis] + (k + _nearest_first_offsets(k))
     index.flags.writeable = False
     return index
 
@@ -460,4 +461,5 @@ def _bearings(camera: PinholeCamera) -> np.ndarray:
 @lru_cache(maxsize=16)
 def _soft_at_zero(shape: ShapeParams) -> np.float64:
     """C_s(0) as float64, cached per (frozen) shape: the control-set bias at zero gain."""
-    return soft_potential(np.zeros(1), shape)[0]
+    value: np.float64 = soft_potential(np.zeros(1), shape)[0]
+    return value

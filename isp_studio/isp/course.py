@@ -213,7 +213,8 @@ def course_weight(
     if size is not None:
         threshold *= 0.5 * (1.0 + np.nan_to_num(size, nan=1.0))
     lo, hi = threshold * (1.0 - COURSE_SOFTNESS), threshold * (1.0 + COURSE_SOFTNESS)
-    return np.clip((hi - miss) / (hi - lo), 0.0, 1.0)
+    weight: np.ndarray = np.clip((hi - miss) / (hi - lo), 0.0, 1.0)
+    return weight
 
 
 def on_collision_course(

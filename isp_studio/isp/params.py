@@ -620,7 +620,7 @@ def declarations(section: type = Params, prefix: str = "") -> list[Leaf]:
         if "spec" in f.metadata:
             leaves.append(Leaf(path, f.default, field_kind(section, f.name), f.metadata["spec"]))
         else:
-            child = f.default_factory  # type: ignore[misc]
+            child = f.default_factory
             leaves.extend(declarations(child, path + "."))  # type: ignore[arg-type]
     return leaves
 
@@ -660,4 +660,5 @@ def from_flat(flat: dict[str, Any]) -> Params:
         for part in parents:
             node = node.setdefault(part, {})
         node[leaf] = value
-    return from_nested(nested)
+    params: Params = from_nested(nested)
+    return params

@@ -25,11 +25,13 @@ import math
 import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import Literal, cast
 
 import numpy as np
 
 from .camera import PinholeCamera
 from .control import (
+    Command,
     ControlSet,
     Decision,
     Hazards,
@@ -164,7 +166,7 @@ class PipelineOutput:
     on_course: np.ndarray | None = None
 
     @property
-    def command(self):  # -> Command
+    def command(self) -> Command:
         """The chosen command."""
         return self.decision.command
 
@@ -247,7 +249,11 @@ def estimate_tau(
     """
     perception = params.perception
     window = 2 if perception.estimator == "two_frame" else perception.window_frames
-    degree = {"least_squares_accel": 2, "least_squares_auto": "auto"}.get(perception.estimator, 1)
+    degrees: dict[str, Literal[1, 2, "auto"]] = {
+        "least_squares_accel": 2,
+        "least_squares_auto": "auto",
+    }
+    degree = degrees.get(perception.estimator, 1)
     count = scales.area_px.shape[0]
     state = _grown(state, count, window)
     size = state.tau_s.shape[0]
@@ -289,7 +295,7 @@ def estimate_tau(
     tau[0] = np.inf
     prev = state.tau_s
 
-    rate = tau_rate(tau, prev, dt_s)
+    rate = cast(np.ndarray, tau_rate(tau, prev, dt_s))  # an array for an array τ
     rate[first_seen] = 0.0
     remembered = np.where(visible, tau, np.nan)
     fresh = measured & ~first_seen
@@ -387,7 +393,8 @@ def _travel_m(odometry: Odometry) -> np.ndarray:
     axis = np.array([math.cos(heading), math.sin(heading)])
     travel = (odometry.xy_m[-1] - odometry.xy_m) @ axis
     # Frames before the first one have no pose; their scales are NaN anyway.
-    return np.nan_to_num(travel, nan=0.0)
+    travel_m: np.ndarray = np.nan_to_num(travel, nan=0.0)
+    return travel_m
 
 
 def run_pipeline(
@@ -727,6 +734,7 @@ def _collision_course(
     previous = state.bearing_history
     if previous is None or previous.shape[1] != size:
         previous = _grown(replace(state, bearing_history=None), size, 1).bearing_history
+        assert previous is not None  # _grown
         if state.bearing_history is not None:
             previous[:, : state.bearing_history.shape[1]] = state.bearing_history
     history = np.concatenate([previous[1:], bearing[None, :]], axis=0)

@@ -424,7 +424,8 @@ def _regime_changed(
     mean_recent = r[-RECENT_FRAMES:].sum(axis=0) / np.maximum(n_recent, 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.abs(mean_recent) * np.sqrt(n_recent) / sigma
-    return ok & (sigma > 0) & (z > REGIME_Z_CRITICAL)
+    changed: np.ndarray = ok & (sigma > 0) & (z > REGIME_Z_CRITICAL)
+    return changed
 
 
 @lru_cache(maxsize=8)

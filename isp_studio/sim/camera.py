@@ -66,7 +66,7 @@ _BEARING_MARGIN_RAD = 1e-9
 MAX_RAY_PAIRS = 1 << 17
 #: Index of the vertex before each of a quad's four.
 _PREVIOUS_VERTEX = np.array([3, 0, 1, 2])
-#: Fields read from pymunk's bodies in one batch call per frame (see `World._agent_states`).
+#: Fields read from pymunk's bodies in one batch call per frame (see `agent_states`).
 _BODY_FIELDS = (
     pymunk.batch.BodyFields.BODY_ID
     | pymunk.batch.BodyFields.POSITION

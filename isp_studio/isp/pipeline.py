@@ -10,7 +10,7 @@ label and the images are built by indexing those per-label values with the label
 `full=False` only the band rows are gathered (the path used when nothing is displayed).
 
 The full-frame work is one comparison pass that encodes the label image as horizontal runs of
-equal labels (`tau._label_runs`), one scan of its result, and, with `full=True`, one run-wise
+equal labels (`tau.label_runs`), one scan of its result, and, with `full=True`, one run-wise
 fill of both channels (`np.repeat`) that writes each output pixel once. Everything else is
 O(runs), O(labels) or O(width). The fields are wrapped without the public constructor's O(H*W)
 validation: they are gathered from C_h's per-label tables rounded to float32 by the field's own
@@ -25,15 +25,16 @@ import math
 import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import Literal, cast
 
 import numpy as np
 
 from .camera import PinholeCamera
 from .control import (
+    Command,
     ControlSet,
     Decision,
     Hazards,
-    _soft_potential,
     band_rows,
     control_set,
     erosion_width_px,
@@ -43,26 +44,26 @@ from .control import (
 from .course import (
     COURSE_WINDOW_FRAMES,
     band_centroids,
+    band_centroids_of_runs,
     bearing_rate,
     course_weight,
     size_ratio,
 )
-from .field import ISPField, _trusted
-from .field import _finish as _round_field
+from .field import ISPField, rounded_field, trusted_field
 from .frame import Frame
 from .params import Params, ShapeSection
 from .tau import (
     BRAKING_TAU_RATE_THRESHOLD,
+    LabelRuns,
     LabelScales,
-    _fit_tau,
-    _fit_tau_odometry,
-    _LabelRuns,
-    _measure_label_runs,
     braking_adequate,
+    fit_tau,
+    fit_tau_odometry,
+    measure_label_runs,
     tau_rate,
     with_span_heights,
 )
-from .transforms import ShapeParams, hard_constraint
+from .transforms import ShapeParams, hard_constraint, soft_potential
 
 #: The shortest frame interval accepted. Rates are differences over dt: below about 1e-308 s
 #: (subnormal) they overflow, and no camera delivers frames a nanosecond apart.
@@ -175,7 +176,7 @@ class PipelineOutput:
     on_course: np.ndarray | None = None
 
     @property
-    def command(self):  # -> Command
+    def command(self) -> Command:
         """The chosen command."""
         return self.decision.command
 
@@ -270,7 +271,11 @@ def estimate_tau(
     """
     perception = params.perception
     window = 2 if perception.estimator == "two_frame" else perception.window_frames
-    degree = {"least_squares_accel": 2, "least_squares_auto": "auto"}.get(perception.estimator, 1)
+    degrees: dict[str, Literal[1, 2, "auto"]] = {
+        "least_squares_accel": 2,
+        "least_squares_auto": "auto",
+    }
+    degree = degrees.get(perception.estimator, 1)
     count = scales.area_px.shape[0]
     state = _grown(state, count, window)
     size = state.tau_s.shape[0]
@@ -296,14 +301,14 @@ def estimate_tau(
         )
         stable = stabilised_scales(history[:, measured], odometry, measured)
         travel = _travel_m(odometry)
-        fitted = _fit_tau_odometry(
+        fitted = fit_tau_odometry(
             stable, float(dt_s), travel, float(speed_mps), perception.memory_s
         )
     else:
         # `tau_from_scale_history` without its input checks, which cost as much as the line
         # fit: the history holds NaN or heights sqrt(12·var + 1) >= 1, and `_check_frame`
         # checked dt_s.
-        fitted = _fit_tau(history[:, measured], float(dt_s), degree)
+        fitted = fit_tau(history[:, measured], float(dt_s), degree)
     tau[measured] = fitted
 
     first_seen = measured & np.isnan(tau)
@@ -312,7 +317,7 @@ def estimate_tau(
     tau[0] = np.inf
     prev = state.tau_s
 
-    rate = tau_rate(tau, prev, dt_s)
+    rate = cast(np.ndarray, tau_rate(tau, prev, dt_s))  # an array for an array τ
     rate[first_seen] = 0.0
     remembered = np.where(visible, tau, np.nan)
     fresh = measured & ~first_seen
@@ -413,7 +418,8 @@ def _travel_m(odometry: Odometry) -> np.ndarray:
     axis = np.array([math.cos(heading), math.sin(heading)])
     travel = (odometry.xy_m[-1] - odometry.xy_m) @ axis
     # Frames before the first one have no pose; their scales are NaN anyway.
-    return np.nan_to_num(travel, nan=0.0)
+    travel_m: np.ndarray = np.nan_to_num(travel, nan=0.0)
+    return travel_m
 
 
 def run_pipeline(
@@ -451,62 +457,18 @@ def run_pipeline(
         width, height, params.camera.hfov_deg, control.yaw_decay_left, control.yaw_decay_right
     )
 
-    scales, runs = _measure_label_runs(labels)
-    if frame.column_span_px is not None:
-        scales = with_span_heights(scales, labels, frame.column_span_px)
-    tau, rate, next_state = estimate_tau(
-        scales,
-        state,
-        params,
-        dt_s=frame.dt_s,
-        camera=camera,
-        speed_mps=frame.speed_mps,
-        heading_rad=frame.heading_rad,
-    )
+    scales, runs, tau, rate, next_state = _perceive(frame, params, state, camera)
     lap = time.perf_counter()
     timings["perception"] = (lap - start) * 1e3
 
-    # C_h once per label; the images are lookups of these tables. τ < 0 is a receding object:
-    # no contact, so it costs no potential (as τ = +inf), unlike C_h of a negative τ, which
-    # would brake for an object pulling away (docs/conventions.md).
-    receding = tau < 0.0
-    hard_potential, hard_rate = hard_constraint(
-        np.where(receding, np.inf, tau), _shape(params.hard), np.where(receding, 0.0, rate)
-    )
-    # Rounded to float32 by the field's own overflow rule (a potential below float32's range is
-    # -inf with rate 0, a rate beyond it saturates), so that every table entry, and hence every
-    # gathered pixel, is a valid field value. A bare astype would turn such a rate into inf.
-    tables = _round_field(hard_potential, hard_rate, np.dtype(np.float32))
-    table_potential, table_rate = tables.potential, tables.rate
-    band = _band_rows(height, control.horizon_frac, control.band_height_frac)
-    hard_field = None
-    if runs is None:  # An image without pixels: nothing to speed up, take the plain path.
-        band_labels = labels[band]
-        if full:
-            hard_field = ISPField(np.take(table_potential, labels), np.take(table_rate, labels))
-        band_potential = np.take(table_potential, band_labels)
-        band_rate = np.take(table_rate, band_labels)
-    else:
-        band_runs = runs.band(band)
-        band_labels = band_runs.labels
-        if full:
-            # Valid by construction, so the O(H*W) checks of ISPField() are skipped: every
-            # pixel is a copy of an entry of `tables`, a valid field. Both channels live in one
-            # block: two separate 1.2 MB arrays per frame made glibc return and re-fault their
-            # pages every other frame (333 minor faults per frame, +0.35 ms at 640x480); one
-            # 2.4 MB block is reused in place (9 faults per frame).
-            channels = runs.gather(np.stack([table_potential, table_rate]))
-            hard_field = _trusted(channels[0], channels[1])
-            band_potential = hard_field.potential[band]
-            band_rate = hard_field.rate[band]
-        else:
-            band_potential, band_rate = band_runs.gather(np.stack([table_potential, table_rate]))
+    fields = _hard_fields(labels, runs, tau, rate, params, full=full)
+    hard_potential, hard_rate = fields.hard_potential, fields.hard_rate
     lap2 = time.perf_counter()
     timings["fields"] = (lap2 - lap) * 1e3
 
     course_tau = _course_tau(tau, scales, next_state, params, dt_s=frame.dt_s)
     course, hazards, next_state = _collision_course(
-        labels[band] if runs is None else band_runs,
+        fields.band_source,
         course_tau,
         next_state,
         params,
@@ -517,22 +479,17 @@ def run_pipeline(
         rate=hard_rate,
     )
     accel_shape = _shape(control.accel_shape)
-    cset = control_set(
-        band_potential,
-        band_rate,
-        k_p=control.k_p,
-        k_d=control.k_d,
-        accel_shape=accel_shape,
-        band_reduce=control.band_reduce,  # type: ignore[arg-type]
-        erosion_width_px=erosion_width_px(width, erosion_width_frac=control.erosion_width_frac),
-        hazards=hazards,
-        erosion_edge=control.erosion_edge,  # type: ignore[arg-type]
-        column_weights=weights,
+    cset, next_state = _control_set_with_edge_memory(
+        fields,
+        hazards,
+        scales,
+        state,
+        next_state,
+        params,
+        camera=camera,
+        weights=weights,
+        dt_s=frame.dt_s,
     )
-    hold, edge_side = _edge_memory(scales, state, params, dt_s=frame.dt_s)
-    next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold)
-    if hold[0] > 0 or hold[1] > 0:
-        cset = _block_sides(cset, hold, camera)
     decision = sd_control(
         cset,
         camera=camera,
@@ -543,7 +500,7 @@ def run_pipeline(
         control_set_gain=control.control_set_gain,
         inertia=control.inertia,
     )
-    adequate = _braking_adequate_in_band(band_labels, tau, rate)
+    adequate = _braking_adequate_in_band(fields.band_labels, tau, rate)
     command = replace(decision.command, braking_adequate=adequate)
     # Objects on a collision course cap the command's acceleration whichever column is chosen.
     # The cap is applied to the chosen command, not to every column's a_max before the choice:
@@ -587,13 +544,152 @@ def run_pipeline(
         tau_rate=rate,
         hard_potential=hard_potential,
         hard_rate=hard_rate,
-        band=band,
-        hard_field=hard_field,
+        band=fields.band,
+        hard_field=fields.hard_field,
         control_set=cset,
         decision=decision,
         timings_ms=timings,
         on_course=on_course,
     )
+
+
+def _perceive(
+    frame: Frame, params: Params, state: PipelineState, camera: PinholeCamera
+) -> tuple[LabelScales, LabelRuns | None, np.ndarray, np.ndarray, PipelineState]:
+    """Perception: the label scales (and the runs they came from; heights from the column
+    spans when the frame has them), then τ and τ̇ per label."""
+    scales, runs = measure_label_runs(frame.labels)
+    if frame.column_span_px is not None:
+        scales = with_span_heights(scales, frame.labels, frame.column_span_px)
+    tau, rate, next_state = estimate_tau(
+        scales,
+        state,
+        params,
+        dt_s=frame.dt_s,
+        camera=camera,
+        speed_mps=frame.speed_mps,
+        heading_rad=frame.heading_rad,
+    )
+    return scales, runs, tau, rate, next_state
+
+
+@dataclass(frozen=True)
+class _HardFields:
+    """The hard field of one frame: C_h per label, the band, and the field gathered from them.
+
+    Attributes:
+        hard_potential, hard_rate: (L,) C_h per label (float64, before rounding).
+        band: the rows of the horizon band.
+        hard_field: the full-frame field, or None when not asked for.
+        band_potential, band_rate: (B, W) the field's band rows (float32).
+        band_labels: every label of the band at least once (its pixels or its runs' labels).
+        band_source: what `_collision_course` reads the band from: its label image, or its
+            runs when the frame was measured run by run.
+    """
+
+    hard_potential: np.ndarray
+    hard_rate: np.ndarray
+    band: slice
+    hard_field: ISPField | None
+    band_potential: np.ndarray
+    band_rate: np.ndarray
+    band_labels: np.ndarray
+    band_source: np.ndarray | LabelRuns
+
+
+def _hard_fields(
+    labels: np.ndarray,
+    runs: LabelRuns | None,
+    tau: np.ndarray,
+    rate: np.ndarray,
+    params: Params,
+    *,
+    full: bool,
+) -> _HardFields:
+    """C_h once per label, and the band (and, with `full`, the whole image) gathered from it."""
+    control = params.control
+    # C_h once per label; the images are lookups of these tables. τ < 0 is a receding object:
+    # no contact, so it costs no potential (as τ = +inf), unlike C_h of a negative τ, which
+    # would brake for an object pulling away (docs/conventions.md).
+    receding = tau < 0.0
+    hard_potential, hard_rate = hard_constraint(
+        np.where(receding, np.inf, tau), _shape(params.hard), np.where(receding, 0.0, rate)
+    )
+    # Rounded to float32 by the field's own overflow rule (a potential below float32's range is
+    # -inf with rate 0, a rate beyond it saturates), so that every table entry, and hence every
+    # gathered pixel, is a valid field value. A bare astype would turn such a rate into inf.
+    tables = rounded_field(hard_potential, hard_rate, np.dtype(np.float32))
+    table_potential, table_rate = tables.potential, tables.rate
+    band = _band_rows(labels.shape[0], control.horizon_frac, control.band_height_frac)
+    hard_field = None
+    band_source: np.ndarray | LabelRuns
+    if runs is None:  # An image without pixels: nothing to speed up, take the plain path.
+        band_labels = band_source = labels[band]
+        if full:
+            hard_field = ISPField(np.take(table_potential, labels), np.take(table_rate, labels))
+        band_potential = np.take(table_potential, band_labels)
+        band_rate = np.take(table_rate, band_labels)
+    else:
+        band_runs = band_source = runs.band(band)
+        band_labels = band_runs.labels
+        if full:
+            # Valid by construction, so the O(H*W) checks of ISPField() are skipped: every
+            # pixel is a copy of an entry of `tables`, a valid field. Both channels live in one
+            # block: two separate 1.2 MB arrays per frame made glibc return and re-fault their
+            # pages every other frame (333 minor faults per frame, +0.35 ms at 640x480); one
+            # 2.4 MB block is reused in place (9 faults per frame).
+            channels = runs.gather(np.stack([table_potential, table_rate]))
+            hard_field = trusted_field(channels[0], channels[1])
+            band_potential = hard_field.potential[band]
+            band_rate = hard_field.rate[band]
+        else:
+            band_potential, band_rate = band_runs.gather(np.stack([table_potential, table_rate]))
+    return _HardFields(
+        hard_potential=hard_potential,
+        hard_rate=hard_rate,
+        band=band,
+        hard_field=hard_field,
+        band_potential=band_potential,
+        band_rate=band_rate,
+        band_labels=band_labels,
+        band_source=band_source,
+    )
+
+
+def _control_set_with_edge_memory(
+    fields: _HardFields,
+    hazards: Hazards | None,
+    scales: LabelScales,
+    state: PipelineState,
+    next_state: PipelineState,
+    params: Params,
+    *,
+    camera: PinholeCamera,
+    weights: np.ndarray,
+    dt_s: float,
+) -> tuple[ControlSet, PipelineState]:
+    """Algorithm 1 on the band with the hazards' margins, then the edge memory's blocked side
+    (`_edge_memory`, `_block_sides`); the state with this frame's edge sides and holds."""
+    control = params.control
+    cset = control_set(
+        fields.band_potential,
+        fields.band_rate,
+        k_p=control.k_p,
+        k_d=control.k_d,
+        accel_shape=_shape(control.accel_shape),
+        band_reduce=control.band_reduce,
+        erosion_width_px=erosion_width_px(
+            camera.width_px, erosion_width_frac=control.erosion_width_frac
+        ),
+        hazards=hazards,
+        erosion_edge=control.erosion_edge,
+        column_weights=weights,
+    )
+    hold, edge_side = _edge_memory(scales, state, params, dt_s=dt_s)
+    next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold)
+    if hold[0] > 0 or hold[1] > 0:
+        cset = _block_sides(cset, hold, camera)
+    return cset, next_state
 
 
 def _check_frame(frame: Frame) -> None:
@@ -721,7 +817,7 @@ def _course_tau(
 
 
 def _collision_course(
-    band_labels: np.ndarray | _LabelRuns,
+    band_labels: np.ndarray | LabelRuns,
     tau: np.ndarray,
     state: PipelineState,
     params: Params,
@@ -740,8 +836,8 @@ def _collision_course(
     about that fraction of a typical object's height, at any range).
     """
     size = tau.shape[0]
-    if isinstance(band_labels, _LabelRuns):
-        u, half_width = _band_centroids(band_labels, labels=size, camera=camera)
+    if isinstance(band_labels, LabelRuns):
+        u, half_width = band_centroids_of_runs(band_labels, labels=size, camera=camera)
     else:
         u, half_width = band_centroids(band_labels, labels=size, camera=camera)
     # Each label's image height, NaN where absent: the hazard margins and the size ratio.
@@ -764,6 +860,7 @@ def _collision_course(
     previous = state.bearing_history
     if previous is None or previous.shape[1] != size:
         previous = _grown(replace(state, bearing_history=None), size, 1).bearing_history
+        assert previous is not None  # _grown
         if state.bearing_history is not None:
             previous[:, : state.bearing_history.shape[1]] = state.bearing_history
     history = np.concatenate([previous[1:], bearing[None, :]], axis=0)
@@ -787,49 +884,6 @@ def _snapped(col: np.ndarray) -> np.ndarray:
     """`col` with values within _COLUMN_SNAP_PX of a whole number set to it."""
     whole = np.round(col)
     return np.where(np.abs(col - whole) <= _COLUMN_SNAP_PX, whole, col)
-
-
-def _band_centroids(
-    band_runs: _LabelRuns, *, labels: int, camera: PinholeCamera
-) -> tuple[np.ndarray, np.ndarray]:
-    """`course.band_centroids` of the band's label image, from its runs: the same bits.
-
-    The per-label pixel count, column sum and sum of squared offsets from cx come from closed
-    forms per run instead of three bincounts over every band pixel. With 2·cx an integer (any
-    centred camera) every term is a multiple of 1/4 far below 2**50, so every sum is exact in
-    any order and equals the per-pixel one; the formulas after the sums are the same as
-    there (`tests/test_fastpath.py` compares the two). Other cameras take the per-pixel path.
-    """
-    cx = camera.cx_px
-    if 2.0 * cx != round(2.0 * cx) or band_runs.labels.size == 0:
-        return band_centroids(band_runs.gather(np.arange(labels)), labels=labels, camera=camera)
-    n = band_runs.lengths.astype(np.float64)
-    start = band_runs.cols.astype(np.float64)
-    tri = n * (n - 1.0)
-    offset = start - cx
-    # Σ over the run's columns a..a+n-1 of c, and of (c - cx)² with d = a - cx:
-    # n·a + n(n-1)/2 and n·d² + d·n(n-1) + (n-1)n(2n-1)/6.
-    col_sum = n * start
-    col_sum += 0.5 * tri
-    sq_sum = offset * offset
-    sq_sum *= n
-    sq_sum += offset * tri
-    sq_sum += tri * (2.0 * n - 1.0) / 6.0
-    count = np.bincount(band_runs.labels, weights=n, minlength=labels)[:labels]
-    total = np.bincount(band_runs.labels, weights=col_sum, minlength=labels)[:labels]
-    total_sq = np.bincount(band_runs.labels, weights=sq_sum, minlength=labels)[:labels]
-    # From here on, course.band_centroids verbatim.
-    present = count > 0
-    mean = np.full(labels, np.nan)
-    mean[present] = total[present] / count[present]
-    var = np.zeros(labels)
-    offset = mean[present] - camera.cx_px
-    var[present] = np.maximum(total_sq[present] / count[present] - offset * offset, 0.0)
-    width_px = np.where(present, np.sqrt(12.0 * var + 1.0), np.nan)
-    u = (camera.cx_px - (mean + 0.5)) / camera.fx_px
-    half_width = width_px / (2.0 * camera.fx_px)
-    u[0] = half_width[0] = np.nan  # label 0 is "nothing"
-    return u, half_width
 
 
 #: Only objects that left the image with τ below this count for the edge memory [s].
@@ -903,7 +957,7 @@ def _course_accel_cap(
     else:
         finite = np.isfinite(potential)
         u = control.k_p * np.where(finite, potential, 0.0) + control.k_d * rate
-        own = _soft_potential(u, shape)  # soft_constraint's potential, bit for bit
+        own = soft_potential(u, shape)  # soft_constraint's potential, bit for bit
     own = np.where(np.isneginf(potential), shape.range_min, own)
     return float(np.min(hi - weight * (hi - own)))
 

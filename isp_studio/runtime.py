@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -188,6 +188,8 @@ class Session:
             scenario, seed=seed, params=params, agents=agents, perturbation=perturbation
         )
         self._state: PipelineState = initial_state(params.perception.window_frames)
+        #: The pipeline state the last tick started from (what `redecide` runs it on again).
+        self._state_before: PipelineState = self._state
         self.metrics = Metrics(scenario=scenario, preset=preset, seed=seed, agents=agents)
         self.last: Tick | None = None
 
@@ -211,6 +213,7 @@ class Session:
         start = time.perf_counter()
         params = self._params
         frame = self.world.frame()
+        self._state_before = self._state
         output = run_pipeline(frame, params, self._state, full=self.full)
         self._state = output.state
         command = output.command
@@ -226,6 +229,22 @@ class Session:
         )
         self.last = tick
         return tick
+
+    def redecide(self, params: Params) -> Tick:
+        """The last tick again with `params`: same frame and pipeline state, nothing stepped.
+
+        The world, the pipeline state, the metrics and `last` stay as they are; the returned
+        Tick shares the last tick's frame, snapshot and metrics, with the output and command
+        `params` give (the studio's Hold: the effect of a parameter on one moment).
+
+        Raises:
+            RuntimeError: before the first tick.
+        """
+        last = self.last
+        if last is None:
+            raise RuntimeError("no tick to redecide yet")
+        output = run_pipeline(last.frame, params, self._state_before, full=self.full)
+        return replace(last, output=output, command=output.command)
 
     def run(self, *, duration_s: float | None = None) -> dict[str, Any]:
         """Tick until done (or `duration_s` of simulated time) and return the metrics dict."""

@@ -41,8 +41,10 @@ from .isp.params import Params
 from .panels import (
     CommandQueue,
     CurvesPanel,
+    Hold,
     LatestSlot,
     MetricsPanel,
+    OverviewPanel,
     ParamsPanel,
     ParamsSlot,
     Play,
@@ -51,6 +53,7 @@ from .panels import (
     Published,
     Record,
     Reset,
+    SetPreset,
     SetSpeed,
     SimCommand,
     SimPanel,
@@ -167,6 +170,9 @@ class SimLoop:
         self._error: str | None = None
         self._run_id = 0
         self._last: Tick | None = None
+        #: While a frame is held: the parameters its shown decision used (None: not held).
+        self._held_params: Params | None = None
+        self._last_params: Params = params.get()
         self._tick_times: collections.deque[tuple[float, float]] = collections.deque(
             maxlen=REALTIME_WINDOW_TICKS
         )
@@ -177,6 +183,8 @@ class SimLoop:
         )
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="isp-sim", daemon=True)
+        # A parameter change wakes the sim thread: a held frame is re-decided at once.
+        params.watch(commands.posted.set)
         self._status = self._make_status()
         self._publish()
 
@@ -223,7 +231,9 @@ class SimLoop:
             for command in commands:
                 if self._apply(command):
                     due = time.monotonic()
-            if commands:
+            if self._held_params is not None:
+                self._redecide()
+            elif commands:
                 self._publish()
             now = time.monotonic()
             stepping = self._steps_pending > 0 and not self._playing
@@ -242,6 +252,20 @@ class SimLoop:
 
     def _apply(self, command: SimCommand) -> bool:
         """Apply one command; True if the tick schedule should restart from now."""
+        if isinstance(command, SetPreset):
+            self._preset_name = command.name
+            self._session.metrics.preset = command.name
+            return False
+        if isinstance(command, Hold):
+            if command.on and self._last is not None and self._error is None:
+                self._playing = False
+                self._steps_pending = 0
+                self._held_params = self._last_params
+            else:
+                self._held_params = None
+            return True
+        if not isinstance(command, SetSpeed):
+            self._held_params = None  # moving on lets go of the held frame
         if isinstance(command, Play):
             if command.playing and self._session.done:
                 self._new_session(self._session.scenario, self._session.seed, self._session.agents)
@@ -321,6 +345,7 @@ class SimLoop:
         self._session = session
         self._error = None
         self._last = None
+        self._held_params = None
         self._run_id += 1
         self._tick_times.clear()
 
@@ -339,6 +364,7 @@ class SimLoop:
             return
         self._error = None
         self._last = tick
+        self._last_params = params
         self._tick_times.append((time.monotonic(), session.world.t_s))
         recorder = self._recorder
         if recorder is not None:
@@ -348,6 +374,25 @@ class SimLoop:
         if session.done:
             self._playing = False
             self._stop_recording()
+        self._publish()
+
+    def _redecide(self) -> None:
+        """Re-run the held frame with the current parameters if they changed since."""
+        params = self._params.get()
+        if params is self._held_params:
+            return
+        try:
+            tick = self._session.redecide(params)
+        except Exception as err:  # as a tick: a failure is shown, the sim stays paused
+            logger.exception("redecide failed in %s", self._session.scenario)
+            self._error = _one_line(err)
+            self._held_params = None
+            self._publish()
+            return
+        self._error = None
+        self._last = tick
+        self._last_params = params
+        self._held_params = params
         self._publish()
 
     def _make_status(self) -> SimStatus:
@@ -373,17 +418,17 @@ class SimLoop:
                 self._recorder.frames if self._recorder is not None else self._recording_frames
             ),
             recording_error=self._recording_error,
+            held=self._held_params is not None,
+            tick_id=int(self._last.metrics.get("frames", 0)) if self._last is not None else 0,
         )
 
     def _publish(self) -> None:
         self._status = self._make_status()
         tick = self._last
         snapshot = tick.snapshot if tick is not None else self._session.world.snapshot()
-        self._out.put(
-            Published(
-                tick=tick, snapshot=snapshot, params=self._session.params, status=self._status
-            )
-        )
+        # The parameters the shown tick was decided with (a held frame's are the newest).
+        params = self._last_params if tick is not None else self._session.params
+        self._out.put(Published(tick=tick, snapshot=snapshot, params=params, status=self._status))
 
 
 #: Prepares one panel's frame outside `server.atomic()` (the numpy/OpenCV work) and returns
@@ -619,6 +664,10 @@ class Studio:
             self.tune_panel = TunePanel(
                 gui, slot=self.params, promises_from=preset, scenario=scenario
             )
+        # First: the overview is the views panel's first tab, so the one shown at start.
+        self.overview_panel = OverviewPanel(
+            gui, views, width_px=camera.width_px, height_px=camera.height_px
+        )
         self.views_panel = ViewsPanel(
             gui, views, width_px=camera.width_px, height_px=camera.height_px
         )
@@ -647,6 +696,7 @@ class Studio:
             preparers=(
                 deferred(self.sim_panel.draw),
                 deferred(self.metrics_panel.draw),
+                self.overview_panel.prepare,
                 self.views_panel.prepare,
                 deferred(self.profiles_panel.draw),
                 deferred(self.world_panel.draw),
@@ -662,7 +712,9 @@ class Studio:
         )
 
     def _on_preset_loaded(self, preset: Preset) -> None:
-        # A loaded preset is the new baseline: its values become current and unchanged.
+        # A loaded preset is the new baseline: its values become current and unchanged, and
+        # its name is the one the metrics and the overview show from now on.
+        self.commands.post(SetPreset(preset.name))
         self.params_panel.set_baseline(preset.params)
         self.params_panel.apply(preset.params)
 

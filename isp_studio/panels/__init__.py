@@ -7,12 +7,14 @@ methods run on the display thread with immutable inputs.
 
 from .commands import (
     CommandQueue,
+    Hold,
     LatestSlot,
     ParamsSlot,
     Play,
     Published,
     Record,
     Reset,
+    SetPreset,
     SetSpeed,
     SimCommand,
     SimStatus,
@@ -20,6 +22,7 @@ from .commands import (
     Switch,
 )
 from .metrics_panel import MetricsPanel
+from .overview_panel import OverviewPanel
 from .params_panel import ParamsPanel, control_kind
 from .plots_panel import CurvesPanel, ProfilesPanel
 from .presets_panel import PresetsPanel
@@ -30,8 +33,10 @@ from .world_panel import WorldPanel
 __all__ = [
     "CommandQueue",
     "CurvesPanel",
+    "Hold",
     "LatestSlot",
     "MetricsPanel",
+    "OverviewPanel",
     "ParamsPanel",
     "ParamsSlot",
     "Play",
@@ -40,6 +45,7 @@ __all__ = [
     "Published",
     "Record",
     "Reset",
+    "SetPreset",
     "SetSpeed",
     "SimCommand",
     "SimPanel",

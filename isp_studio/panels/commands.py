@@ -5,7 +5,8 @@ alone owns the Session and so the pymunk Space (docs/architecture.md, "Threads o
 The two ways across are defined here:
 
 - `CommandQueue`: callbacks `post()` frozen commands (`Play`, `Step`, `Reset`, `Switch`,
-  `SetSpeed`, `Record`); the sim thread drains them between ticks, in posting order.
+  `SetSpeed`, `Record`, `Hold`, `SetPreset`); the sim thread drains them between ticks, in
+  posting order.
 - `ParamsSlot`: one immutable `Params` snapshot. `update(fn)` applies `fn(old) -> new` under a
   lock, so two concurrent slider callbacks cannot lose each other's change (a plain get/replace/
   set would); the sim thread reads `get()` once per tick.
@@ -75,7 +76,26 @@ class Record:
     on: bool
 
 
-SimCommand = Play | Step | Reset | Switch | SetSpeed | Record
+@dataclass(frozen=True)
+class Hold:
+    """Hold the current frame (True) or let go (False).
+
+    While held, the sim is paused and re-runs the pipeline on the held frame, with the state it
+    had before that frame, at every parameter change: the views show what a change does to the
+    same tick, and nothing else moves. Play, Step, Reset, Switch and Record let go.
+    """
+
+    on: bool
+
+
+@dataclass(frozen=True)
+class SetPreset:
+    """The preset now in effect is `name` (what the metrics and the status show)."""
+
+    name: str
+
+
+SimCommand = Play | Step | Reset | Switch | SetSpeed | Record | Hold | SetPreset
 
 
 @dataclass(frozen=True)
@@ -96,6 +116,9 @@ class SimStatus:
         recorded: the last file a recording was closed into (None before the first).
         recording_frames: frames written into the current (or last) recording.
         recording_error: why the last recording stopped early or could not start, or None.
+        held: the frame is held (`Hold`): the views show it re-decided with the current
+            parameters.
+        tick_id: the number of the tick shown in this run (1 = the first; 0 before any).
     """
 
     scenario: str
@@ -112,6 +135,8 @@ class SimStatus:
     recorded: str | None = None
     recording_frames: int = 0
     recording_error: str | None = None
+    held: bool = False
+    tick_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -166,6 +191,15 @@ class ParamsSlot:
         self._lock = threading.Lock()
         self._params = params
         self._version = 0
+        self._watchers: list[Callable[[], None]] = []
+
+    def watch(self, changed: Callable[[], None]) -> None:
+        """Call `changed()` after every change (in the changing thread; it must not block)."""
+        self._watchers.append(changed)
+
+    def _notify(self) -> None:
+        for changed in self._watchers:
+            changed()
 
     def get(self) -> Params:
         """The current snapshot."""
@@ -186,9 +220,12 @@ class ParamsSlot:
     def set(self, params: Params) -> None:
         """Replace the snapshot."""
         with self._lock:
-            if params != self._params:
+            changed = params != self._params
+            if changed:
                 self._params = params
                 self._version += 1
+        if changed:
+            self._notify()
 
     def update(self, change: Callable[[Params], Params]) -> Params:
         """Replace the snapshot by `change(current)` atomically and return the new one.
@@ -198,10 +235,13 @@ class ParamsSlot:
         """
         with self._lock:
             params = change(self._params)
-            if params != self._params:
+            changed = params != self._params
+            if changed:
                 self._params = params
                 self._version += 1
-            return params
+        if changed:
+            self._notify()
+        return params
 
 
 class LatestSlot(Generic[T]):

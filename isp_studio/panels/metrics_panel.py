@@ -59,7 +59,8 @@ class MetricsPanel:
         blocked = "**BLOCKED: full brake**" if cmd.blocked else "free"
         adequate = "yes" if cmd.braking_adequate else "**no** (τ̇ < −0.5)"
         self._gui_command.content = (
-            f"**command** steer {steer_deg:+.1f}° · accel {cmd.accel:+.2f} · {blocked}  \n"
+            f"**command** (tick {view.status.tick_id}) steer {steer_deg:+.1f}° · "
+            f"accel {cmd.accel:+.2f} · {blocked}  \n"
             f"column {cmd.column} (desired {cmd.desired_column}) · braking adequate: {adequate}"
         )
         goal_x, goal_y, goal_r = snap.goal

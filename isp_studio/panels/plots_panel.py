@@ -65,6 +65,7 @@ def add_profile_plot(
     title: str,
     width_px: int,
     accel_label: str,
+    aspect: float = 1.3,
 ) -> viser.GuiUplotHandle:
     """A uPlot chart over the image columns: potentials on an arcsinh axis (left), the
     series with `"scale": "accel"` on a fixed [-1.1, 1.1] axis (right), zeros to start."""
@@ -84,7 +85,7 @@ def add_profile_plot(
             {"label": "potential (arcsinh axis)"},
             {"side": 1, "scale": "accel", "label": accel_label, "grid": {"show": False}},
         ),
-        aspect=1.3,
+        aspect=aspect,
     )
 
 

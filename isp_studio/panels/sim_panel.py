@@ -16,6 +16,7 @@ from .commands import (
     SPEED_MAX,
     SPEED_MIN,
     CommandQueue,
+    Hold,
     Play,
     Published,
     Reset,
@@ -32,6 +33,25 @@ AGENT_DEFAULTS = {
 
 _PLAY_LABEL = "Play"
 _PAUSE_LABEL = "Pause"
+_HOLD_LABEL = "Hold frame"
+_RELEASE_LABEL = "Let go"
+
+#: Keyboard shortcuts for the whole page: Space = Play/Pause, "." = Step, "r" = Reset. viser
+#: has no keyboard API, so a tiny HTML element installs one document listener (once per page)
+#: that clicks the button of that name; keys typed into a field or on a slider are left alone.
+KEYS_HTML = (
+    '<img src="data:," alt="" style="display:none" onerror="'
+    "if(!window.__ispKeys){window.__ispKeys=1;document.addEventListener('keydown',function(e){"
+    "var t=e.target;if(e.ctrlKey||e.metaKey||e.altKey)return;"
+    "if(t&&(t.tagName==='INPUT'||t.tagName==='TEXTAREA'||t.isContentEditable||"
+    "(t.getAttribute&&t.getAttribute('role')==='slider')))return;"
+    "var k=e.key,names=k===' '?['Pause','Play']:k==='.'?['Step']:(k==='r'||k==='R')?['Reset']"
+    ":null;if(!names)return;var bs=document.querySelectorAll('button');"
+    "for(var i=0;i<bs.length;i++){if(names.indexOf(bs[i].textContent.trim())>=0){"
+    "e.preventDefault();bs[i].click();return;}}},true);}"
+    '">'
+    "<small>keys: <b>Space</b> play/pause · <b>.</b> step · <b>r</b> reset</small>"
+)
 
 
 def default_agents(scenario: str) -> int:
@@ -94,6 +114,14 @@ class SimPanel:
             icon=viser.Icon.PLAYER_PAUSE if playing else viser.Icon.PLAYER_PLAY,
         )
         self._gui_step = gui.add_button("Step", hint="one tick (while paused)", color="gray")
+        self._gui_hold = gui.add_button(
+            _HOLD_LABEL,
+            icon=viser.Icon.HAND_STOP,
+            color="gray",
+            hint="keep this frame: every parameter change re-runs the pipeline on it (the tick "
+            "does not change); Play, Step or Reset let go",
+        )
+        self._held = False
         self._gui_reset = gui.add_button(
             "Reset", hint="start the scenario again with the current parameters", color="gray"
         )
@@ -106,12 +134,14 @@ class SimPanel:
             hint="simulated seconds per wall-clock second",
         )
         self._gui_status = gui.add_markdown("starting…")
+        self._gui_keys = gui.add_html(KEYS_HTML)
 
         self._gui_scenario.on_update(lambda _: self._on_scenario())
         self._gui_seed.on_update(lambda _: self._post_switch())
         self._gui_agents.on_update(lambda _: self._post_switch())
         self._gui_play.on_click(lambda _: self._on_play())
         self._gui_step.on_click(lambda _: self._commands.post(Step()))
+        self._gui_hold.on_click(lambda _: self._commands.post(Hold(not self._held)))
         self._gui_reset.on_click(lambda _: self._commands.post(Reset()))
         self._gui_speed.on_update(
             lambda _: self._commands.post(SetSpeed(float(self._gui_speed.value)))
@@ -126,6 +156,7 @@ class SimPanel:
             "agents": self._gui_agents,
             "play": self._gui_play,
             "step": self._gui_step,
+            "hold": self._gui_hold,
             "reset": self._gui_reset,
             "speed": self._gui_speed,
         }
@@ -169,6 +200,8 @@ class SimPanel:
         rt = status.realtime_factor
         key = (
             status.playing,
+            status.held,
+            status.preset,
             status.done,
             status.error,
             status.speed,
@@ -182,6 +215,11 @@ class SimPanel:
             return
         self._shown_status = key
         self._playing = status.playing
+        self._held = status.held
+        hold_label = _RELEASE_LABEL if status.held else _HOLD_LABEL
+        if self._gui_hold.label != hold_label:
+            self._gui_hold.label = hold_label
+            self._gui_hold.color = "orange" if status.held else "gray"
         label = _PAUSE_LABEL if status.playing else _PLAY_LABEL
         if self._gui_play.label != label:
             self._gui_play.label = label
@@ -189,12 +227,16 @@ class SimPanel:
                 viser.Icon.PLAYER_PAUSE if status.playing else viser.Icon.PLAYER_PLAY
             )
         state = "running" if status.playing else ("done" if status.done else "paused")
+        if status.held:
+            state = "held"
         agents = f", {status.agents} agents" if status.agents is not None else ""
         rt_text = "–" if rt != rt else f"{rt:.2f}×"
         lines = [
             f"**{state}** · `{status.scenario}` seed {status.seed}{agents} · t = {t_s:.1f} s",
-            f"speed {status.speed:g}× asked, {rt_text} achieved",
+            f"speed {status.speed:g}× asked, {rt_text} achieved · preset `{status.preset}`",
         ]
+        if status.held:
+            lines.append("frame held: every parameter change re-decides this tick")
         if status.done:
             lines.append("goal reached or time up — **Play** starts the run again")
         if status.error:

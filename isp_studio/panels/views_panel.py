@@ -27,12 +27,44 @@ import numpy as np
 import viser
 
 from .. import render
+from ..surface import LAYER_RGB, crop_rows, decision_surface, surface_image
 from .commands import Published
 
 #: What `prepare` returns: assigns the prepared values to the handles (inside atomic()).
 Apply = Callable[[], None]
 
 JPEG_QUALITY = 80
+#: The dotted rows on the camera view that mark the overview's crop.
+CROP_RGB = (150, 150, 150)
+
+#: What each view's colours mean (the help buttons show these; the tabs repeat them).
+LEGENDS = {
+    "camera": (
+        "One colour per object label (the 3-D world uses the same palette) over sky and "
+        "ground. White lines: the horizon band; green: the chosen column; dashed cyan: the "
+        "desired column. The overview crops to the band and a margin (rows in the label)."
+    ),
+    "τ": (
+        f"τ per object: turbo on [0, {render.TAU_DISPLAY_MAX_S:g}] s, red = imminent; "
+        "dark = +∞ (nothing approaching); light grey = receding."
+    ),
+    "F": (
+        "Viridis on symlog(F) = sign·log10(1+|F|), over the finite values only; "
+        "magenta = −∞ (a hard constraint)."
+    ),
+    "F*": (
+        "What the controller decides on. Rows outside the band: w·F + F_B^d + F_B^u (viridis "
+        "on symlog, magenta = −∞). Band rows: H, the chosen-on profile. Strips show the "
+        "columns each rule lowered: orange = hazard margins, yellow = erosion, grey = edge "
+        "memory, red = objects on a collision course (their cap limits the accel)."
+    ),
+    "profiles": (
+        "The decision profile stage by stage: band F, × yaw weights, + hazard margins, eroded, "
+        "+ edge memory, H = + biases (left, arcsinh axis); a_max and the course cap on the "
+        "right axis. Green spike: chosen column, blue: desired. −∞ is drawn at the floor "
+        "given in the title."
+    ),
+}
 
 
 def _range_text(value_range: tuple[float, float] | None, how: str) -> str:
@@ -69,19 +101,39 @@ class ViewsPanel:
         def image(label: str) -> viser.GuiImageHandle:
             return gui.add_image(blank, label=label, format="jpeg", jpeg_quality=JPEG_QUALITY)
 
+        def help_button(view: str) -> None:
+            button = gui.add_button(
+                f"colours of {view} ?", hint=LEGENDS[view], color="gray", icon=viser.Icon.HELP
+            )
+
+            def show(event: viser.GuiEvent) -> None:
+                if event.client is not None:
+                    event.client.add_notification(
+                        f"{view}: what the colours mean",
+                        LEGENDS[view],
+                        color="blue",
+                        auto_close_seconds=15.0,
+                    )
+
+            button.on_click(show)
+
         with panel.add_tab("Camera", viser.Icon.CAMERA):
+            help_button("camera")
             self._gui_labels = image("labels · band (white) · chosen (green) · desired (cyan)")
             gui.add_markdown(
                 "One colour per object label (same colours as the 3-D world). White lines: "
-                "the horizon band; green: chosen column; dashed cyan: desired column."
+                "the horizon band; green: chosen column; dashed cyan: desired column; dotted "
+                "grey: the rows the overview shows."
             )
         with panel.add_tab("τ", viser.Icon.CLOCK):
+            help_button("τ")
             self._gui_tau = image("τ [s]")
             gui.add_markdown(
                 f"τ per object: turbo on [0, {render.TAU_DISPLAY_MAX_S:g}] s, red = imminent; "
                 "dark = +∞ (nothing approaching); light grey = receding."
             )
         with panel.add_tab("Hard F", viser.Icon.BARRIER_BLOCK):
+            help_button("F")
             self._gui_hard = image("F = C_h(τ)")
             self._gui_hard_rate = image("Ḟ")
             gui.add_markdown(
@@ -96,9 +148,14 @@ class ViewsPanel:
                 "viridis over the C_s range — always finite."
             )
         with panel.add_tab("F*", viser.Icon.STACK_2):
-            self._gui_combined = image("F* = F + F_B^d + F_B^u")
+            help_button("F*")
+            self._gui_combined = image("F* = w·F + F_B^d + F_B^u, band: H")
             gui.add_markdown(
-                "The combined field (subsumption by addition): −∞ survives the sum (magenta)."
+                "What the controller decides on: w·F + F_B^d + F_B^u (yaw weights w, the "
+                "biases), and in the band rows H after the hazard margins, the erosion and the "
+                "edge memory. −∞ survives every step (magenta). Strips over the band: "
+                "orange = margins, yellow = erosion, grey = edge memory; below it, red = "
+                "objects on a collision course (the course cap)."
             )
         self._images = (
             self._gui_labels,
@@ -158,10 +215,23 @@ class ViewsPanel:
             # The camera is centred (cy = H/2): its horizon is the middle row.
             self._backdrop = render.sky_and_ground(*labels.shape, labels.shape[0] / 2)
         labels_rgb = render.label_image(labels, self._palette[:count], self._backdrop)
+        rows = crop_rows(out.band, height)
+        dots = (np.arange(labels.shape[1]) // 3) % 2 == 0
+        for row in (rows.start, rows.stop - 1):
+            labels_rgb[row, dots] = CROP_RGB
         updates.append((self._gui_labels, "image", render.draw_overlay(labels_rgb, **overlay)))
+        tick_text = f"tick {view.status.tick_id}"
+        updates.append(
+            (
+                self._gui_labels,
+                "label",
+                f"labels · band (white) · chosen (green) · desired (cyan) · {tick_text}",
+            )
+        )
         updates.append(
             (self._gui_tau, "image", render.gather(render.tau_colors(out.tau_s), labels))
         )
+        updates.append((self._gui_tau, "label", f"τ [s] · {tick_text}"))
 
         # The hard field is a lookup of per-label tables: colour the tables, then gather.
         potential = render.symlog(out.hard_potential)
@@ -171,7 +241,8 @@ class ViewsPanel:
             (
                 self._gui_hard,
                 "label",
-                f"F = C_h(τ) · symlog, {_range_text(hard_range, 'finite')} · magenta = −∞",
+                f"F = C_h(τ) · symlog, {_range_text(hard_range, 'finite')} · magenta = −∞ · "
+                f"{tick_text}",
             )
         )
         rate = render.symlog(out.hard_rate)
@@ -181,7 +252,11 @@ class ViewsPanel:
         rate_colors[np.isneginf(out.hard_potential)] = render.NEG_INF_RGB
         updates.append((self._gui_hard_rate, "image", render.gather(rate_colors, labels)))
         updates.append(
-            (self._gui_hard_rate, "label", f"Ḟ · symlog, ±{extent:.3g} · magenta where F = −∞")
+            (
+                self._gui_hard_rate,
+                "label",
+                f"Ḟ · symlog, ±{extent:.3g} · magenta where F = −∞ · {tick_text}",
+            )
         )
 
         soft = view.params.soft
@@ -215,16 +290,22 @@ class ViewsPanel:
             if out.hard_field is not None
             else np.take(out.hard_potential.astype(np.float32), labels)
         )
-        bias = (decision.guidance_bias + decision.control_set_bias).astype(np.float32)
-        combined = render.symlog(field + bias[None, :])  # -inf + finite stays -inf
-        combined_rgb, combined_range = render.scalar_image(combined, render.POTENTIAL_LUT)
+        surface = decision_surface(tick, view.params)
+        combined_rgb, combined_range = surface_image(
+            field,
+            surface,
+            decision.guidance_bias + decision.control_set_bias,
+            rows=slice(0, height),
+            band=out.band,
+            layers=frozenset(LAYER_RGB),
+        )
         updates.append((self._gui_combined, "image", render.draw_overlay(combined_rgb, **overlay)))
         updates.append(
             (
                 self._gui_combined,
                 "label",
-                f"F* = F + F_B^d + F_B^u · symlog, "
-                f"{_range_text(combined_range, 'finite')} · magenta = −∞",
+                f"F* = w·F + F_B^d + F_B^u, band: H · symlog, "
+                f"{_range_text(combined_range, 'finite')} · magenta = −∞ · {tick_text}",
             )
         )
         return _assign(updates)

@@ -231,10 +231,10 @@ class SimLoop:
             for command in commands:
                 if self._apply(command):
                     due = time.monotonic()
+            if commands:
+                self._publish()
             if self._held_params is not None:
                 self._redecide()
-            elif commands:
-                self._publish()
             now = time.monotonic()
             stepping = self._steps_pending > 0 and not self._playing
             if stepping or (self._playing and now >= due):
@@ -666,7 +666,11 @@ class Studio:
             )
         # First: the overview is the views panel's first tab, so the one shown at start.
         self.overview_panel = OverviewPanel(
-            gui, views, width_px=camera.width_px, height_px=camera.height_px
+            gui,
+            views,
+            width_px=camera.width_px,
+            height_px=camera.height_px,
+            redraw=self._redraw,
         )
         self.views_panel = ViewsPanel(
             gui, views, width_px=camera.width_px, height_px=camera.height_px
@@ -710,6 +714,12 @@ class Studio:
             ),
             housekeeping=(self.echoes.run_due, MemoryTrimmer(), self.recording_panel.draw_replay),
         )
+
+    def _redraw(self) -> None:
+        # Any thread: the newest tick goes back into the slot, so the display draws it again.
+        latest = self._published.peek()
+        if latest is not None:
+            self._published.put(latest)
 
     def _on_preset_loaded(self, preset: Preset) -> None:
         # A loaded preset is the new baseline: its values become current and unchanged, and

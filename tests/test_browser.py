@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import viser
 import waiting
@@ -328,3 +329,281 @@ def test_load_and_save_presets(live: dict[str, Any]) -> None:
     page.get_by_role("button", name="Save", exact=True).click()
     wait_until(lambda: "exists" in page.inner_text("body"))
     assert hashlib.sha1(Path(saved).read_bytes()).hexdigest() == digest
+
+
+# -- the overview (issue 16) ---------------------------------------------------------------------
+
+# Boxes of the visible <img> elements and uPlot charts, and the viewport's size.
+_VISIBLE_BOXES_JS = """
+() => {
+  const box = (e) => {
+    const r = e.getBoundingClientRect();
+    return [r.left, r.top, r.right, r.bottom];
+  };
+  const shown = (e) => { const r = e.getBoundingClientRect(); return r.width > 0 && r.height > 0; };
+  return {
+    images: [...document.querySelectorAll("img[src^='blob:']")].filter(shown).map(box),
+    charts: [...document.querySelectorAll(".u-wrap")].filter(shown).map(box),
+    command: [...document.querySelectorAll("p")].filter(
+      (p) => p.textContent.startsWith("tick ") && shown(p)).map(box),
+    viewport: [window.innerWidth, window.innerHeight],
+  };
+}
+"""
+
+# The text of the visible image label starting with `prefix`.
+_IMAGE_LABEL_JS = """
+(prefix) => {
+  for (const e of document.querySelectorAll("*")) {
+    if (e.children.length === 0 && e.textContent.startsWith(prefix)
+        && e.getBoundingClientRect().width > 0) return e.textContent;
+  }
+  return null;
+}
+"""
+
+
+# Like _IMAGE_HASH_JS, for the visible image only; null while its blob is being replaced.
+_VISIBLE_IMAGE_HASH_JS = _IMAGE_HASH_JS.replace(
+    'for (const img of document.querySelectorAll("img")) {',
+    'for (const img of document.querySelectorAll("img")) {\n'
+    "    if (img.getBoundingClientRect().width === 0) continue;",
+).replace(
+    "const data = await (await fetch(img.src)).arrayBuffer();",
+    "let data; try { data = await (await fetch(img.src)).arrayBuffer(); } catch { return null; }",
+)
+
+
+def _inside(box: list[float], viewport: list[float]) -> bool:
+    left, top, right, bottom = box
+    return left >= 0 and top >= 0 and right <= viewport[0] and bottom <= viewport[1]
+
+
+def _reset_and_step(page: Any, studio: Studio, steps: int) -> None:
+    """Pause, start the run again and step it `steps` ticks (the server has them all)."""
+    _set_playing(page, studio, False)
+    run = studio.sim.status.run_id
+    page.get_by_role("button", name="Reset", exact=True).click()
+    wait_until(lambda: studio.sim.status.run_id > run)
+    for _ in range(steps):
+        studio.post(Step())
+    wait_until(lambda: studio.sim.status.tick_id == steps)
+
+
+@pytest.mark.parametrize("viewport", [(1600, 1000), (1280, 800)])
+def test_overview_shows_four_live_images_and_the_chart_in_the_viewport(
+    live: dict[str, Any], viewport: tuple[int, int]
+) -> None:
+    page, studio = live["page"], live["studio"]
+    page.set_viewport_size({"width": viewport[0], "height": viewport[1]})
+    try:
+        # viser's "software WebGL" notice sits over the tabs at 1280 px: close it as a user would.
+        for close in page.locator(".mantine-Notification-root button").all():
+            close.click()
+        _tab(page, "Overview")
+        _restart(page, studio)
+        boxes: dict[str, Any] = {}
+
+        def all_inside() -> bool:
+            boxes.update(page.evaluate(_VISIBLE_BOXES_JS))
+            view = boxes["viewport"]
+            return (
+                len(boxes["images"]) >= 4
+                and len(boxes["charts"]) >= 1
+                and len(boxes["command"]) >= 1
+                and all(_inside(b, view) for b in boxes["images"] + boxes["charts"])
+                and all(_inside(b, view) for b in boxes["command"])
+            )
+
+        wait_until(all_inside, describe=lambda: f"boxes {boxes}")
+        assert boxes["viewport"] == list(viewport)
+        # Live: the shown images change while the sim runs.
+        sources = page.evaluate(
+            "() => [...document.querySelectorAll(\"img[src^='blob:']\")]"
+            ".filter((e) => e.getBoundingClientRect().width > 0).map((e) => e.src)"
+        )
+        wait_until(
+            lambda: (
+                len(
+                    set(sources)
+                    & set(
+                        page.evaluate(
+                            "() => [...document.querySelectorAll(\"img[src^='blob:']\")]"
+                            ".map((e) => e.src)"
+                        )
+                    )
+                )
+                < len(sources)
+            )
+        )
+    finally:
+        page.set_viewport_size(VIEWPORT)
+
+
+def test_hold_redecides_the_same_tick_when_alpha_moves(live: dict[str, Any]) -> None:
+    page, studio = live["page"], live["studio"]
+    _tab(page, "Overview")
+    # Tick 75 of head_on: the oncoming car has a finite hard cost, so α changes F.
+    _reset_and_step(page, studio, 75)
+    page.get_by_role("button", name="Hold frame", exact=True).click()
+    wait_until(lambda: studio.sim.status.held)
+    wait_until(lambda: page.get_by_role("button", name="Let go", exact=True).count() == 1)
+    overview = studio.overview_panel
+    wait_until(lambda: "HELD" in overview.command_text and "tick 75" in overview.command_text)
+    hard_before = hashlib.sha1(overview.images["F"]._data).hexdigest()
+    h_before = np.asarray(overview.plot.data[6]).copy()
+    wait_until(lambda: page.evaluate(_VISIBLE_IMAGE_HASH_JS, "F = C_h") is not None)
+    slider = page.locator(f"[id='{_control_id(page, 'alpha', 'Hard constraint')}'] [role=slider]")
+    slider.focus()
+    page.keyboard.press("End")  # α: 25 → 500
+    wait_until(lambda: studio.params.get().hard.alpha == 500.0)
+    wait_until(lambda: hashlib.sha1(overview.images["F"]._data).hexdigest() != hard_before)
+    # The same moment: still tick 75, held, with the new α's field and profile.
+    assert studio.sim.status.tick_id == 75
+    assert studio.sim.status.held
+    assert studio.sim.session.metrics.frames == 75
+    assert not np.array_equal(np.asarray(overview.plot.data[6]), h_before)
+    wait_until(
+        lambda: (
+            page.evaluate(_VISIBLE_IMAGE_HASH_JS, "F = C_h")
+            == hashlib.sha1(overview.images["F"]._data).hexdigest()
+        )
+    )
+    assert "tick 75" in (page.evaluate(_IMAGE_LABEL_JS, "F = C_h") or "")
+    page.get_by_role("button", name="Reset section").first.click()
+    wait_until(lambda: studio.params.get().hard.alpha == 25.0)
+    # Back to the preset's α: the held tick is decided as before.
+    wait_until(lambda: hashlib.sha1(overview.images["F"]._data).hexdigest() == hard_before)
+    page.get_by_role("button", name="Let go", exact=True).click()
+    wait_until(lambda: not studio.sim.status.held)
+    _set_playing(page, studio, True)
+
+
+def test_f_star_shows_the_margin_layer_when_an_object_is_near(live: dict[str, Any]) -> None:
+    page, studio = live["page"], live["studio"]
+    _tab(page, "Overview")
+    _reset_and_step(page, studio, 0)
+    overview = studio.overview_panel
+    # Step head_on until the oncoming car is near enough for its margins to widen it.
+    for tick in range(1, 200):
+        studio.post(Step())
+        wait_until(lambda tick=tick: studio.sim.status.tick_id == tick)
+        wait_until(lambda tick=tick: f"tick {tick}" in overview.command_text)
+        surface = overview.last_surface
+        if surface is not None and surface.margin_cols.any():
+            break
+    assert surface is not None and surface.margin_cols.any()
+    lowered = int(np.count_nonzero(surface.margin_cols))
+    wait_until(
+        lambda: f"margins lower {lowered}" in (page.evaluate(_IMAGE_LABEL_JS, "F* ·") or ""),
+        describe=lambda: f"the F* label reads {page.evaluate(_IMAGE_LABEL_JS, 'F* ·')!r}",
+    )
+    # The strip over the band is orange over the lowered columns (the layer is drawn) ...
+    image = overview.images["F*"].image
+    strip = image[: surface.margin_cols.shape[0]]  # rows above the band hold the strips
+    assert strip.shape[1] == surface.margin_cols.shape[0]
+    orange = np.all(np.abs(image.astype(int) - (102, 58, 17)) <= 2, axis=2) | np.all(
+        np.abs(image.astype(int) - (255, 146, 43)) <= 2, axis=2
+    )
+    assert orange[:, surface.margin_cols].any()
+    # ... and toggled off, it is gone.
+    page.get_by_text("hazard margins", exact=True).click()
+    wait_until(lambda: not overview.layer_controls["margins"].value)
+    wait_until(
+        lambda: (
+            not (
+                np.all(
+                    np.abs(overview.images["F*"].image.astype(int) - (255, 146, 43)) <= 2, axis=2
+                )
+                | np.all(
+                    np.abs(overview.images["F*"].image.astype(int) - (102, 58, 17)) <= 2, axis=2
+                )
+            ).any()
+        )
+    )
+    page.get_by_text("hazard margins", exact=True).click()
+    wait_until(lambda: overview.layer_controls["margins"].value)
+    _set_playing(page, studio, True)
+
+
+def test_keyboard_space_plays_and_pauses_dot_steps_r_resets(live: dict[str, Any]) -> None:
+    page, studio = live["page"], live["studio"]
+    _set_playing(page, studio, True)
+    page.locator("body").click(position={"x": 700, "y": 500})  # focus the page, not a control
+    page.keyboard.press(" ")
+    wait_until(lambda: not studio.sim.status.playing)
+    ticks = studio.sim.status.tick_id
+    page.keyboard.press(".")
+    wait_until(lambda: studio.sim.status.tick_id == ticks + 1)
+    run = studio.sim.status.run_id
+    page.keyboard.press("r")
+    wait_until(lambda: studio.sim.status.run_id == run + 1)
+    page.keyboard.press(" ")
+    wait_until(lambda: studio.sim.status.playing)
+
+
+def test_loading_a_preset_changes_the_shown_name(live: dict[str, Any]) -> None:
+    page, studio = live["page"], live["studio"]
+    _tab(page, "Overview")
+    if not page.get_by_text("save as", exact=True).is_visible():
+        page.get_by_text("Presets", exact=True).click()
+    for name in ("sharp", "default"):
+        _select(page, "preset", "Presets", name)
+        page.get_by_role("button", name="Load", exact=True).click()
+        wait_until(lambda name=name: studio.sim.status.preset == name)
+        wait_until(lambda name=name: f"preset {name}" in page.inner_text("body"))
+        wait_until(
+            lambda name=name: (
+                studio.latest().tick is None or (studio.sim.session.metrics.preset == name)
+            )
+        )
+
+
+def test_saving_writes_the_changed_values_and_the_chosen_regression_policy(
+    live: dict[str, Any],
+) -> None:
+    page, studio, presets_dir = live["page"], live["studio"], live["presets_dir"]
+    (presets_dir / "promised.yaml").write_text(
+        "schema_version: 1\nname: promised\nregression:\n"
+        "  - {scenario: open_road, seed: 0, duration_s: 1.0, expect: {collisions: 0}}\n"
+        "  - {scenario: open_road, seed: 0, duration_s: 1.0, expect: {reached_goal: true}}\n"
+    )
+    if not page.get_by_text("save as", exact=True).is_visible():
+        page.get_by_text("Presets", exact=True).click()
+    studio.presets_panel._refresh_choices("default")
+    _select(page, "preset", "Presets", "promised")
+    page.get_by_role("button", name="Load", exact=True).click()
+    wait_until(lambda: studio.sim.status.preset == "promised")
+    slider = page.locator(f"[id='{_control_id(page, 'alpha', 'Hard constraint')}'] [role=slider]")
+    slider.focus()
+    page.keyboard.press("End")
+    wait_until(lambda: studio.params.get().hard.alpha == 500.0)
+    row = f"//label[@for='{_control_id(page, 'save as', 'Presets')}']"
+    name = page.locator(
+        f"xpath={row}/ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input"
+    )
+    # Re-measured first: a saved preset becomes the loaded one, whose block the next save uses.
+    for policy, saved_as in (("re-measured by check", "tuned_checked"), ("none", "tuned_none")):
+        _select(page, "regression", "Presets", policy)
+        wait_until(
+            lambda policy=policy: studio.presets_panel.controls["regression"].value == policy
+        )
+        name.fill(saved_as)
+        name.press("Enter")
+        wait_until(lambda s=saved_as: studio.presets_panel.controls["name"].value == s)
+        page.get_by_role("button", name="Save", exact=True).click()
+        saved = presets_dir / f"{saved_as}.yaml"
+        wait_until(saved.exists, 60.0)
+        preset = load_preset(str(saved))
+        assert preset.params.hard.alpha == 500.0
+        if policy == "none":
+            assert preset.regression == ()
+            wait_until(lambda: "no regression block" in page.inner_text("body"))
+        else:
+            # A second of open road reaches no goal: only the collisions entry still passes.
+            assert [dict(e.expect) for e in preset.regression] == [
+                dict(load_preset("promised", presets_dir).regression[0].expect)
+            ]
+            wait_until(lambda: "1 of 2 entries" in page.inner_text("body"))
+    page.get_by_role("button", name="Reset section").first.click()
+    wait_until(lambda: studio.params.get().hard.alpha == 25.0)

@@ -40,6 +40,9 @@ from .views_panel import LEGENDS, _assign
 Apply = Callable[[], None]
 
 JPEG_QUALITY = 80
+#: The overview's F is coloured on symlog(F) from this value (F = −10⁴) up to the largest
+#: finite value: a fixed scale, so that colours compare across frames and parameters.
+HARD_SYMLOG_MIN = -4.0
 
 
 class OverviewPanel:
@@ -49,6 +52,8 @@ class OverviewPanel:
         gui: the GUI API that owns `panel`.
         panel: the tabbed views panel; the overview must be its first tab (the default).
         width_px, height_px: the camera size (for placeholders).
+        redraw: asks the display to draw the newest tick again (a paused sim publishes
+            nothing new, and a toggled layer must still show at once).
     """
 
     _SERIES = (
@@ -87,8 +92,10 @@ class OverviewPanel:
         *,
         width_px: int = 640,
         height_px: int = 480,
+        redraw: Callable[[], None] | None = None,
     ) -> None:
         self._gui = gui
+        self._redraw = redraw
         self._palette = render.label_palette(256)
         self._drawn_tick: object = None
         self._drawn_key: tuple[Any, ...] | None = None
@@ -140,6 +147,8 @@ class OverviewPanel:
         # The next frame redraws with the new layers (read once per frame).
         self._layers = frozenset(key for key, box in self._gui_layers.items() if box.value)
         self._drawn_tick = None
+        if self._redraw is not None:
+            self._redraw()
 
     # -- the display thread -----------------------------------------------------------------
 
@@ -210,11 +219,23 @@ class OverviewPanel:
         updates.append((self._gui_camera, "label", f"camera · band · chosen · desired · {where}"))
         updates.append((self._gui_tau, "image", render.gather(render.tau_colors(out.tau_s), crop)))
         updates.append((self._gui_tau, "label", f"τ [s] · {where}"))
+        # A fixed scale (not the frame's own range): the same potential has the same colour
+        # in every frame and under every parameter, so a held frame shows what α changed.
+        hard_symlog = render.symlog(out.hard_potential)
+        top = render.finite_range(hard_symlog)
+        hard_range = (HARD_SYMLOG_MIN, max(0.0, top[1] if top is not None else 0.0))
         hard_colors, _ = render.table_colors(
-            render.symlog(out.hard_potential), render.POTENTIAL_LUT
+            hard_symlog, render.POTENTIAL_LUT, value_range=hard_range
         )
         updates.append((self._gui_hard, "image", render.gather(hard_colors, crop)))
-        updates.append((self._gui_hard, "label", f"F = C_h(τ) · magenta = −∞ · {where}"))
+        updates.append(
+            (
+                self._gui_hard,
+                "label",
+                f"F = C_h(τ) · symlog [{hard_range[0]:g}, {hard_range[1]:.3g}] · magenta = −∞ "
+                f"· {where}",
+            )
+        )
 
         surface = decision_surface(tick, params)
         self.last_surface = surface

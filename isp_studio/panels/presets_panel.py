@@ -26,6 +26,7 @@ from ..preset import (
     MAX_PRESET_BYTES,
     Preset,
     PresetError,
+    RegressionEntry,
     Where,
     check_name,
     diff_params,
@@ -45,6 +46,22 @@ logger = logging.getLogger(__name__)
 DIFF_MAX_LINES = 40
 
 _NO_PRESETS = "(no presets)"
+
+
+#: What a saved preset's regression block holds: nothing, or the loaded preset's entries that
+#: `isp-studio check` still passes with the values being saved (re-measured before the save).
+REGRESSION_NONE = "none"
+REGRESSION_CHECKED = "re-measured by check"
+REGRESSION_NOTES = {
+    REGRESSION_NONE: (
+        "Saved without a regression block: the loaded preset's promises were measured for its "
+        "own values, not for these. Choose *re-measured by check* to keep those still kept."
+    ),
+    REGRESSION_CHECKED: (
+        "Before saving, `check` replays each regression entry of the loaded preset with the "
+        "current values; only the entries that pass are written."
+    ),
+}
 
 
 def diff_lines(baseline: Params, current: Params) -> list[str]:
@@ -99,6 +116,21 @@ class PresetsPanel:
         self._gui_overwrite = gui.add_checkbox(
             "overwrite", False, hint="confirm replacing an existing preset (clears after saving)"
         )
+        self._gui_regression = gui.add_dropdown(
+            "regression",
+            (REGRESSION_NONE, REGRESSION_CHECKED),
+            initial_value=REGRESSION_NONE,
+            hint="what the saved preset promises: nothing, or the loaded preset's entries that "
+            "still pass with these values",
+        )
+        self._gui_regression_note = gui.add_markdown(REGRESSION_NOTES[REGRESSION_NONE])
+        self._gui_regression.on_update(
+            lambda _: setattr(
+                self._gui_regression_note,
+                "content",
+                REGRESSION_NOTES[self._gui_regression.value],
+            )
+        )
         self._gui_save = gui.add_button("Save", icon=viser.Icon.DEVICE_FLOPPY)
         self._gui_download = gui.add_button("Download YAML", icon=viser.Icon.DOWNLOAD, color="gray")
         self._gui_upload = gui.add_upload_button(
@@ -129,6 +161,7 @@ class PresetsPanel:
             "name": self._gui_name,
             "description": self._gui_description,
             "overwrite": self._gui_overwrite,
+            "regression": self._gui_regression,
             "save": self._gui_save,
             "download": self._gui_download,
             "upload": self._gui_upload,
@@ -168,13 +201,13 @@ class PresetsPanel:
         """Save the current parameters under the "save as" name (overwrite needs the box)."""
         with self._lock:
             loaded = self._loaded
-        # The regression block travels with the parameters it was written for; a new preset
-        # keeps the loaded one's expectations, and `isp-studio check` says if they still hold.
+        params = self._slot.get()
+        regression, note = self._regression_block(loaded, params)
         preset = Preset(
             name=str(self._gui_name.value).strip(),
             description=str(self._gui_description.value),
-            params=self._slot.get(),
-            regression=loaded.regression,
+            params=params,
+            regression=regression,
         )
         overwrite = bool(self._gui_overwrite.value)
         try:
@@ -189,8 +222,24 @@ class PresetsPanel:
             self._gui_overwrite.value = False
         self._refresh_choices(preset.name)
         self._set_loaded(dataclasses.replace(preset, source=str(path)))
-        self._ok(f"saved **{preset.name}** to `{path}`")
+        self._ok(f"saved **{preset.name}** to `{path}` · {note}")
         return path
+
+    def _regression_block(
+        self, loaded: Preset, params: Params
+    ) -> tuple[tuple[RegressionEntry, ...], str]:
+        """The regression block the chosen policy gives `params`, and a note saying what."""
+        if self._gui_regression.value != REGRESSION_CHECKED:
+            return (), "no regression block"
+        from ..check import replay  # runs the simulator headless: only when asked
+
+        candidate = dataclasses.replace(loaded, params=params)
+        kept = tuple(entry for entry in loaded.regression if replay(candidate, entry).passed)
+        dropped = len(loaded.regression) - len(kept)
+        return kept, (
+            f"regression re-measured by check: {len(kept)} of {len(loaded.regression)} "
+            f"entries of {loaded.name} kept ({dropped} no longer pass)"
+        )
 
     def refuse_upload(
         self, filename: str, size_bytes: int, client: viser.ClientHandle | None
@@ -218,11 +267,12 @@ class PresetsPanel:
         with self._lock:
             loaded = self._loaded
         name = str(self._gui_name.value).strip() or loaded.name
+        params = self._slot.get()
         preset = Preset(
             name=name,
             description=str(self._gui_description.value),
-            params=self._slot.get(),
-            regression=loaded.regression,
+            params=params,
+            regression=self._regression_block(loaded, params)[0],
         )
         return dump_preset(preset)
 

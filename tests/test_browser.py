@@ -605,5 +605,7 @@ def test_saving_writes_the_changed_values_and_the_chosen_regression_policy(
                 dict(load_preset("promised", presets_dir).regression[0].expect)
             ]
             wait_until(lambda: "1 of 2 entries" in page.inner_text("body"))
-    page.get_by_role("button", name="Reset section").first.click()
+    # The saved preset is now the loaded one (α = 500): load the default back for what follows.
+    _select(page, "preset", "Presets", "default")
+    page.get_by_role("button", name="Load", exact=True).click()
     wait_until(lambda: studio.params.get().hard.alpha == 25.0)

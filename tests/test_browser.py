@@ -27,7 +27,7 @@ from isp_studio.browser import (
     wait_for_studio,
 )
 from isp_studio.isp.params import Params
-from isp_studio.panels import Step
+from isp_studio.panels import Play, Step, Switch
 from isp_studio.preset import Preset, load_preset, save_preset
 from isp_studio.server import Studio, quiet_websockets
 
@@ -51,6 +51,17 @@ async (prefix) => {
   return null;
 }
 """
+
+# Like _IMAGE_HASH_JS, for the visible image only; null while its blob is being replaced.
+_VISIBLE_IMAGE_HASH_JS = _IMAGE_HASH_JS.replace(
+    'for (const img of document.querySelectorAll("img")) {',
+    'for (const img of document.querySelectorAll("img")) {\n'
+    "    if (img.getBoundingClientRect().width === 0) continue;",
+).replace(
+    "const data = await (await fetch(img.src)).arrayBuffer();",
+    "let data; try { data = await (await fetch(img.src)).arrayBuffer(); } catch { return null; }",
+)
+
 
 _COMMAND_TEXT_JS = """
 () => {
@@ -151,7 +162,10 @@ def _set_playing(page: Any, studio: Studio, playing: bool) -> None:
     """Press Play or Pause (the button shows the other one) unless already there."""
     if studio.sim.status.playing != playing:
         page.get_by_role("button", name="Pause" if not playing else "Play", exact=True).click()
-    wait_until(lambda: studio.sim.status.playing == playing)
+    wait_until(
+        lambda: studio.sim.status.playing == playing,
+        describe=lambda: f"status {studio.sim.status}, panel {studio.sim_panel._playing}",
+    )
 
 
 def _select(page: Any, text: str, folder: str, option: str) -> None:
@@ -251,7 +265,7 @@ def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any
 
         def page_shows_the_server() -> bool:
             shown["page"] = (
-                page.evaluate(_IMAGE_HASH_JS, "F = C_h"),
+                page.evaluate(_VISIBLE_IMAGE_HASH_JS, "F = C_h"),
                 page.evaluate(_COMMAND_TEXT_JS),
             )
             shown["server"] = (
@@ -363,28 +377,30 @@ _IMAGE_LABEL_JS = """
 """
 
 
-# Like _IMAGE_HASH_JS, for the visible image only; null while its blob is being replaced.
-_VISIBLE_IMAGE_HASH_JS = _IMAGE_HASH_JS.replace(
-    'for (const img of document.querySelectorAll("img")) {',
-    'for (const img of document.querySelectorAll("img")) {\n'
-    "    if (img.getBoundingClientRect().width === 0) continue;",
-).replace(
-    "const data = await (await fetch(img.src)).arrayBuffer();",
-    "let data; try { data = await (await fetch(img.src)).arrayBuffer(); } catch { return null; }",
-)
-
-
 def _inside(box: list[float], viewport: list[float]) -> bool:
     left, top, right, bottom = box
     return left >= 0 and top >= 0 and right <= viewport[0] and bottom <= viewport[1]
 
 
+def _load(page: Any, studio: Studio, name: str) -> None:
+    """Load preset `name` in the Presets folder (opened if needed)."""
+    if not page.get_by_text("save as", exact=True).is_visible():
+        page.get_by_text("Presets", exact=True).click()
+    _select(page, "preset", "Presets", name)
+    page.get_by_role("button", name="Load", exact=True).click()
+    wait_until(lambda: studio.sim.status.preset == name)
+
+
 def _reset_and_step(page: Any, studio: Studio, steps: int) -> None:
-    """Pause, start the run again and step it `steps` ticks (the server has them all)."""
-    _set_playing(page, studio, False)
+    """Pause, start head_on seed 0 again and step it `steps` ticks (the server has them all).
+
+    Posted, not clicked: what these tests check comes after (the buttons have tests of their
+    own).
+    """
     run = studio.sim.status.run_id
-    page.get_by_role("button", name="Reset", exact=True).click()
-    wait_until(lambda: studio.sim.status.run_id > run)
+    studio.post(Play(False))
+    studio.post(Switch("head_on", 0, None))
+    wait_until(lambda: studio.sim.status.run_id > run and not studio.sim.status.playing)
     for _ in range(steps):
         studio.post(Step())
     wait_until(lambda: studio.sim.status.tick_id == steps)
@@ -442,6 +458,7 @@ def test_overview_shows_four_live_images_and_the_chart_in_the_viewport(
 
 def test_hold_redecides_the_same_tick_when_alpha_moves(live: dict[str, Any]) -> None:
     page, studio = live["page"], live["studio"]
+    _load(page, studio, "default")  # α = 25, and the baseline "Reset section" returns to
     _tab(page, "Overview")
     # Tick 75 of head_on: the oncoming car has a finite hard cost, so α changes F.
     _reset_and_step(page, studio, 75)

@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,10 +26,12 @@ from waiting import wait_until
 
 from isp_studio import render
 from isp_studio.isp.params import Params, declarations
-from isp_studio.panels import Play, Reset, SetSpeed, Step, Switch, control_kind
+from isp_studio.panels import Hold, Play, Reset, SetPreset, SetSpeed, Step, Switch, control_kind
 from isp_studio.panels.params_panel import CHANGED_MARK, SLIDER_MAX_STEPS
 from isp_studio.preset import Preset, load_preset, save_preset
+from isp_studio.runtime import Session, Tick
 from isp_studio.server import Studio, quiet_websockets
+from isp_studio.surface import CAUSE_EDGE_MEMORY, CAUSE_FINITE, crop_rows, decision_surface
 
 quiet_websockets()
 
@@ -385,3 +388,119 @@ def test_serve_prints_the_url_warns_off_localhost_and_stops_on_sigterm(tmp_path:
         for stream in (process.stdout, process.stderr):
             if stream is not None:
                 stream.close()
+
+
+# -- the overview: one moment, Hold, the decision surface, the preset in effect (issue 16) ------
+
+
+def _head_on_tick(ticks: int) -> tuple[Session, Tick]:
+    session = Session(Params(), "head_on", 0, full=True)
+    tick = None
+    for _ in range(ticks):
+        tick = session.tick()
+    assert tick is not None
+    return session, tick
+
+
+def test_redecide_with_the_same_params_repeats_the_tick_and_steps_nothing() -> None:
+    session, tick = _head_on_tick(75)
+    pose, frames = session.world.snapshot().ego_pose, session.metrics.frames
+    again = session.redecide(session.params)
+    assert again.frame is tick.frame and again.metrics is tick.metrics
+    assert again.command == tick.command
+    np.testing.assert_array_equal(again.output.decision.h_profile, tick.output.decision.h_profile)
+    assert session.world.snapshot().ego_pose == pose and session.metrics.frames == frames
+    assert session.last is tick
+    # Another α decides the same frame differently (tick 75: the car has a finite cost).
+    sharper = session.redecide(session.params.replace("hard.alpha", 500.0))
+    assert not np.array_equal(sharper.output.hard_potential, tick.output.hard_potential)
+    assert session.metrics.frames == frames
+
+
+def test_redecide_refuses_before_the_first_tick() -> None:
+    with pytest.raises(RuntimeError, match="no tick"):
+        Session(Params(), "head_on", 0).redecide(Params())
+
+
+def test_decision_surface_stages_are_the_pipelines_own() -> None:
+    _, tick = _head_on_tick(120)
+    params = Params()
+    surface = decision_surface(tick, params)
+    cset, decision = tick.output.control_set, tick.output.decision
+    np.testing.assert_array_equal(surface.margins, cset.band_potential)
+    np.testing.assert_array_equal(surface.edge, cset.eroded_potential)
+    np.testing.assert_array_equal(surface.h, decision.h_profile)
+    # Without edge memory, the recomputed erosion is the pipeline's eroded profile.
+    assert tick.output.state.edge_hold_s == (0.0, 0.0)
+    np.testing.assert_allclose(surface.eroded, cset.eroded_potential, rtol=1e-6)
+    # Every -inf column of H has a cause, every finite one none.
+    assert np.array_equal(surface.cause != CAUSE_FINITE, np.isneginf(surface.h))
+    # The car ahead is widened by its margins at tick 120.
+    assert surface.margin_cols.any()
+    assert not surface.margin_cols[np.isneginf(surface.yaw)].any()
+
+
+def test_decision_surface_names_the_edge_memory_for_held_columns() -> None:
+    _, tick = _head_on_tick(1)
+    out = tick.output
+    cset = out.control_set
+    blocked = np.arange(cset.eroded_potential.shape[0]) < 100
+    held = replace(
+        tick,
+        output=replace(
+            out,
+            control_set=replace(
+                cset, eroded_potential=np.where(blocked, -np.inf, cset.eroded_potential)
+            ),
+            decision=replace(
+                out.decision, h_profile=np.where(blocked, -np.inf, out.decision.h_profile)
+            ),
+        ),
+    )
+    surface = decision_surface(held, Params())
+    assert surface.neg_inf_by(CAUSE_EDGE_MEMORY) == 100
+    assert surface.edge_cols[:100].all() and not surface.edge_cols[100:].any()
+
+
+@pytest.mark.parametrize(
+    ("band", "height", "rows"),
+    [
+        (slice(228, 252), 480, slice(204, 276)),
+        (slice(0, 4), 100, slice(0, 9)),
+        (slice(95, 100), 100, slice(90, 100)),
+    ],
+)
+def test_crop_rows_keep_the_band_and_a_margin_inside_the_image(
+    band: slice, height: int, rows: slice
+) -> None:
+    assert crop_rows(band, height) == rows
+
+
+def test_hold_redecides_the_held_tick_on_every_change(studio: Studio) -> None:
+    studio.start()
+    for _ in range(75):
+        studio.post(Step())
+    wait_until(lambda: studio.sim.status.tick_id == 75, timeout_s=20.0)
+    studio.post(Hold(True))
+    wait_until(lambda: studio.sim.status.held)
+    held = studio.latest()
+    assert held is not None and held.tick is not None
+    studio.params.update(lambda p: p.replace("hard.alpha", 400.0))
+    wait_until(lambda: studio.latest().params.hard.alpha == 400.0)
+    view = studio.latest()
+    assert view.status.tick_id == 75 and view.status.held
+    assert view.tick.frame is held.tick.frame
+    assert not np.array_equal(view.tick.output.hard_potential, held.tick.output.hard_potential)
+    assert studio.sim.session.metrics.frames == 75
+    studio.post(Step())  # moving on lets go
+    wait_until(lambda: studio.sim.status.tick_id == 76 and not studio.sim.status.held)
+
+
+def test_a_loaded_preset_is_the_one_shown(studio: Studio) -> None:
+    studio.start()
+    studio.post(SetPreset("sharp"))
+    wait_until(lambda: studio.sim.status.preset == "sharp")
+    studio.post(Step())
+    wait_until(lambda: studio.sim.status.tick_id == 1)
+    assert studio.sim.session.metrics.to_dict()["preset"] == "sharp"
+    wait_until(lambda: "preset `sharp`" in studio.overview_panel.command_text)

@@ -13,7 +13,9 @@ a machine without a GPU. Two numbers each:
   display loop records the end of every frame it draws and which α that frame's tick used; the
   latency is the time from t0 until the page's first image update after the end of the first
   frame drawn with the new α. Python's `time.time()` and the page's `Date.now()` read the same
-  system clock. Also reported: from t0 to the server accepting the new value.
+  system clock. Also reported: from t0 to the server accepting the new value, and the same
+  latency with the frame held ("Hold": the pipeline re-runs on the held frame at each change,
+  so no tick has to come first).
 
 Never `playwright install`: /usr/bin/chromium is used (docs/architecture.md). The browser is closed
 before the server stops (viser's stop() waits ~6 s while a client is connected).
@@ -171,6 +173,7 @@ def _measure(scene_hz: float | None, window_s: float, steps: int) -> dict[str, A
                     )
                     result |= _frame_rate(page, studio, draws, window_s)
                     result |= _latency(page, studio, draws, steps)
+                    result |= _latency(page, studio, draws, steps, hold=True)
                 except TimeoutError as err:  # a loaded machine: report what was measured
                     result["error"] = str(err)
             finally:
@@ -214,8 +217,17 @@ def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dic
     }
 
 
-def _latency(page: Any, studio: Any, draws: _DrawLog, steps: int) -> dict[str, Any]:
-    log(f"studio: {steps} slider steps")
+def _latency(
+    page: Any, studio: Any, draws: _DrawLog, steps: int, *, hold: bool = False
+) -> dict[str, Any]:
+    """Slider → image latency over `steps` steps; with `hold`, on a held frame (the pipeline
+    re-runs on it at each change instead of waiting for the next tick)."""
+    from isp_studio.panels import Hold
+
+    log(f"studio: {steps} slider steps{' with the frame held' if hold else ''}")
+    if hold:
+        studio.post(Hold(True))
+        _wait(page, lambda: studio.sim.status.held)
     control_id = page.evaluate(CONTROL_ID_JS, ["alpha", "Hard constraint"])
     if not control_id:
         raise RuntimeError("no 'alpha' slider in the 'Hard constraint' folder")
@@ -228,11 +240,19 @@ def _latency(page: Any, studio: Any, draws: _DrawLog, steps: int) -> dict[str, A
     for i in range(steps):
         page.wait_for_timeout(rng.uniform(100, 300))  # sample every phase of the 30 Hz loops
         params_s, image_s = _one_step(
-            page, studio, draws, updates, "ArrowRight" if i % 2 == 0 else "ArrowLeft"
+            page, studio, draws, updates, "ArrowRight" if i % 2 == 0 else "ArrowLeft", hold=hold
         )
         to_params.append(params_s)
         latencies.append(image_s)
+    if hold:
+        studio.post(Hold(False))
     ms = np.asarray(latencies) * 1e3
+    if hold:
+        return {
+            "hold_slider_to_image_ms_p50": float(np.percentile(ms, 50)),
+            "hold_slider_to_image_ms_p95": float(np.percentile(ms, 95)),
+            "hold_slider_to_image_ms_max": float(ms.max()),
+        }
     return {
         "slider_steps": steps,
         "slider_to_image_ms_p50": float(np.percentile(ms, 50)),
@@ -267,7 +287,7 @@ class _UpdateLog:
 
 
 def _one_step(
-    page: Any, studio: Any, draws: _DrawLog, updates: _UpdateLog, key: str
+    page: Any, studio: Any, draws: _DrawLog, updates: _UpdateLog, key: str, *, hold: bool = False
 ) -> tuple[float, float]:
     """Press `key` on the focused slider; (seconds to the params snapshot, to the image).
 
@@ -278,7 +298,7 @@ def _one_step(
     from isp_studio.panels import Play, Reset
 
     status = studio.sim.status
-    if status.done or not status.playing:  # the run ended: start it again, keep it playing
+    if not hold and (status.done or not status.playing):  # the run ended: start it again
         studio.post(Reset())
         studio.post(Play(True))
         _wait(page, lambda: studio.sim.status.run_id > status.run_id and studio.sim.status.playing)
@@ -318,6 +338,8 @@ def report(result: dict[str, Any]) -> str:
         "browser",
         "slider→image p50 ms",
         "p95 ms",
+        "held: p50 ms",
+        "held: p95 ms",
         "slider→params p50 ms",
     ]
     rows, notes = [], []
@@ -338,6 +360,8 @@ def report(result: dict[str, Any]) -> str:
                 case["browser_cpu_cores"],
                 case["slider_to_image_ms_p50"],
                 case["slider_to_image_ms_p95"],
+                case.get("hold_slider_to_image_ms_p50", float("nan")),
+                case.get("hold_slider_to_image_ms_p95", float("nan")),
                 case["slider_to_params_ms_p50"],
             ]
         )

@@ -242,15 +242,15 @@ def surface_image(
     ), value_range
 
 
-#: Rows kept above and below the band in the cropped images, as a fraction of the image height
-#: (at least the band's own height): objects cross the band near the horizon, the rest of a
-#: 640×480 frame is sky and ground.
-CROP_MARGIN_FRAC = 0.05
+#: Rows kept above and below the band in the cropped images, as a fraction of the image height:
+#: objects cross the band near the horizon, the rest of a 640×480 frame is sky and ground.
+CROP_MARGIN_FRAC = 0.035
+#: At least the three layer strips above the band fit in the margin.
+MIN_MARGIN_PX = 3 * (STRIP_PX + 1) + 1
 
 
 def crop_rows(band: slice, height_px: int, margin_frac: float = CROP_MARGIN_FRAC) -> slice:
-    """The rows the overview shows: the band and a margin of max(band, margin_frac·H) rows
-    on each side, inside the image."""
-    rows = band.stop - band.start
-    margin = max(rows, round(margin_frac * height_px))
+    """The rows the overview shows: the band and a margin of max(margin_frac·H, MIN_MARGIN_PX)
+    rows on each side, inside the image."""
+    margin = max(round(margin_frac * height_px), MIN_MARGIN_PX)
     return slice(max(0, band.start - margin), min(height_px, band.stop + margin))

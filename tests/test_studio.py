@@ -465,9 +465,9 @@ def test_decision_surface_names_the_edge_memory_for_held_columns() -> None:
 @pytest.mark.parametrize(
     ("band", "height", "rows"),
     [
-        (slice(228, 252), 480, slice(204, 276)),
-        (slice(0, 4), 100, slice(0, 9)),
-        (slice(95, 100), 100, slice(90, 100)),
+        (slice(228, 252), 480, slice(211, 269)),
+        (slice(0, 4), 100, slice(0, 20)),
+        (slice(95, 100), 100, slice(79, 100)),
     ],
 )
 def test_crop_rows_keep_the_band_and_a_margin_inside_the_image(

@@ -120,7 +120,11 @@ class OverviewPanel:
                 title="decision profile",
                 width_px=width_px,
                 accel_label="accel",
-                aspect=4.2,
+                aspect=3.0,
+                # symlog values on a linear axis: uPlot's arcsinh axis drew every series over
+                # x = 0..1 in a chart this flat.
+                y_label="symlog potential",
+                y_scale={"auto": True},
             )
             self._gui_help = gui.add_button_group("colours ?", tuple(LEGENDS))
             self._gui_layers = {
@@ -257,7 +261,10 @@ class OverviewPanel:
         updates.append((self._gui_surface, "label", f"F* · {_causes(surface, layers)} · {where}"))
 
         floor = plot_floor(surface.raw, surface.yaw, surface.margins, surface.eroded, surface.h)
-        cap = surface.course_cap if surface.course_cap is not None else np.nan
+        # No NaN for uPlot (a NaN sample once left its scales broken for good): without a
+        # binding cap the line sits at the top of the accel range (nothing capped).
+        accel_max = params.control.accel_shape.range_max
+        cap = surface.course_cap if surface.course_cap is not None else accel_max
         x = np.arange(width, dtype=np.float64)
         updates.append(
             (
@@ -265,12 +272,12 @@ class OverviewPanel:
                 "data",
                 (
                     x,
-                    clip_neg_inf(surface.raw, floor),
-                    clip_neg_inf(surface.yaw, floor),
-                    clip_neg_inf(surface.margins, floor),
-                    clip_neg_inf(surface.eroded, floor),
-                    clip_neg_inf(surface.edge, floor),
-                    clip_neg_inf(surface.h, floor),
+                    _symlog(clip_neg_inf(surface.raw, floor)),
+                    _symlog(clip_neg_inf(surface.yaw, floor)),
+                    _symlog(clip_neg_inf(surface.margins, floor)),
+                    _symlog(clip_neg_inf(surface.eroded, floor)),
+                    _symlog(clip_neg_inf(surface.edge, floor)),
+                    _symlog(clip_neg_inf(surface.h, floor)),
                     np.asarray(out.control_set.a_max, dtype=np.float64),
                     np.full(width, cap),
                     _spike(width, command.column, -1.1, 1.1),
@@ -283,17 +290,27 @@ class OverviewPanel:
             (
                 self._gui_plot,
                 "title",
-                f"decision profile · tick {tick_id} · −∞ at {floor:.4g}{blocked}",
+                f"decision profile (symlog) · tick {tick_id} · −∞ at {floor:.4g}{blocked}",
             )
         )
         if layers != self._series_layers:
             self._series_layers = layers
             hidden = {i for k, idx in self._LAYER_SERIES.items() if k not in layers for i in idx}
-            series = tuple({**s, "show": i not in hidden} for i, s in enumerate(self._SERIES))
+            layer_series = {i for idx in self._LAYER_SERIES.values() for i in idx}
+            # Only the layers' own series carry "show": the x series must not (uPlot then drew
+            # every series over x = 0..1).
+            series = tuple(
+                {**s, "show": i not in hidden} if i in layer_series else s
+                for i, s in enumerate(self._SERIES)
+            )
             updates.append((self._gui_plot, "series", series))
 
         updates.append((self._gui_command, "content", _command_text(view, surface, state)))
         return _assign(updates)
+
+
+def _symlog(values: np.ndarray) -> np.ndarray:
+    return render.symlog(values).astype(np.float64)
 
 
 def _causes(surface: Surface, layers: frozenset[str]) -> str:

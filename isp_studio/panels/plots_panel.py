@@ -66,6 +66,8 @@ def add_profile_plot(
     width_px: int,
     accel_label: str,
     aspect: float = 1.3,
+    y_label: str = "potential (arcsinh axis)",
+    y_scale: dict | None = None,
 ) -> viser.GuiUplotHandle:
     """A uPlot chart over the image columns: potentials on an arcsinh axis (left), the
     series with `"scale": "accel"` on a fixed [-1.1, 1.1] axis (right), zeros to start."""
@@ -77,12 +79,12 @@ def add_profile_plot(
         title=title,
         scales={
             **_X_SCALE,
-            "y": {"distr": 4, "asinh": 1.0},
+            "y": y_scale if y_scale is not None else {"distr": 4, "asinh": 1.0},
             "accel": {"auto": False, "range": (-1.1, 1.1)},
         },
         axes=(
             {"label": "image column (0 = left)"},
-            {"label": "potential (arcsinh axis)"},
+            {"label": y_label},
             {"side": 1, "scale": "accel", "label": accel_label, "grid": {"show": False}},
         ),
         aspect=aspect,

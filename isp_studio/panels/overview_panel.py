@@ -16,7 +16,7 @@ a coloured strip over the columns it lowered (`LAYER_RGB`) and its stage in the 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import viser
@@ -75,15 +75,6 @@ class OverviewPanel:
             "dash": (3.0, 3.0),
         },
     )
-    #: The chart series each layer shows or hides.
-    _LAYER_SERIES: ClassVar[dict[str, tuple[int, ...]]] = {
-        "yaw": (2,),
-        "margins": (3,),
-        "erosion": (4,),
-        "edge": (5,),
-        "biases": (6,),
-        "course": (8,),
-    }
 
     def __init__(
         self,
@@ -100,7 +91,6 @@ class OverviewPanel:
         self._drawn_tick: object = None
         self._drawn_key: tuple[Any, ...] | None = None
         self._layers = frozenset(key for key, _, _ in LAYERS)
-        self._series_layers: frozenset[str] | None = None
         self.last_surface: Surface | None = None
         rows = crop_rows(slice(height_px // 2 - 12, height_px // 2 + 12), height_px)
         blank = render.blank(rows.stop - rows.start, width_px)
@@ -261,10 +251,23 @@ class OverviewPanel:
         updates.append((self._gui_surface, "label", f"F* · {_causes(surface, layers)} · {where}"))
 
         floor = plot_floor(surface.raw, surface.yaw, surface.margins, surface.eroded, surface.h)
-        # No NaN for uPlot (a NaN sample once left its scales broken for good): without a
-        # binding cap the line sits at the top of the accel range (nothing capped).
+        # No NaN for uPlot: without a binding cap the line sits at the top of the accel range.
         accel_max = params.control.accel_shape.range_max
         cap = surface.course_cap if surface.course_cap is not None else accel_max
+        # A hidden layer's stage repeats the stage before it (as if the rule changed nothing):
+        # the series and their number stay the same, so the chart is never rebuilt (replacing
+        # uPlot's series while data streamed in left it drawing every series over x = 0..1).
+        stages = [surface.raw]
+        for key, stage in (
+            ("yaw", surface.yaw),
+            ("margins", surface.margins),
+            ("erosion", surface.eroded),
+            ("edge", surface.edge),
+            ("biases", surface.h),
+        ):
+            stages.append(stage if key in layers else stages[-1])
+        if "course" not in layers:
+            cap = accel_max
         x = np.arange(width, dtype=np.float64)
         updates.append(
             (
@@ -272,12 +275,7 @@ class OverviewPanel:
                 "data",
                 (
                     x,
-                    _symlog(clip_neg_inf(surface.raw, floor)),
-                    _symlog(clip_neg_inf(surface.yaw, floor)),
-                    _symlog(clip_neg_inf(surface.margins, floor)),
-                    _symlog(clip_neg_inf(surface.eroded, floor)),
-                    _symlog(clip_neg_inf(surface.edge, floor)),
-                    _symlog(clip_neg_inf(surface.h, floor)),
+                    *(_symlog(clip_neg_inf(stage, floor)) for stage in stages),
                     np.asarray(out.control_set.a_max, dtype=np.float64),
                     np.full(width, cap),
                     _spike(width, command.column, -1.1, 1.1),
@@ -293,17 +291,6 @@ class OverviewPanel:
                 f"decision profile (symlog) · tick {tick_id} · −∞ at {floor:.4g}{blocked}",
             )
         )
-        if layers != self._series_layers:
-            self._series_layers = layers
-            hidden = {i for k, idx in self._LAYER_SERIES.items() if k not in layers for i in idx}
-            layer_series = {i for idx in self._LAYER_SERIES.values() for i in idx}
-            # Only the layers' own series carry "show": the x series must not (uPlot then drew
-            # every series over x = 0..1).
-            series = tuple(
-                {**s, "show": i not in hidden} if i in layer_series else s
-                for i, s in enumerate(self._SERIES)
-            )
-            updates.append((self._gui_plot, "series", series))
 
         updates.append((self._gui_command, "content", _command_text(view, surface, state)))
         return _assign(updates)

@@ -671,10 +671,16 @@ class Studio:
             width_px=camera.width_px,
             height_px=camera.height_px,
             redraw=self._redraw,
+            changed=self._changed_count,
         )
         self.views_panel = ViewsPanel(
-            gui, views, width_px=camera.width_px, height_px=camera.height_px
+            gui,
+            views,
+            width_px=camera.width_px,
+            height_px=camera.height_px,
+            layers=lambda: self.overview_panel.layers,
         )
+        self.overview_panel.attach(self.views_panel)
         self.profiles_panel = ProfilesPanel(gui, views, width_px=camera.width_px)
         self.curves_panel = CurvesPanel(gui, views, preset.params)
         with gui.add_folder("Recording"):
@@ -700,8 +706,8 @@ class Studio:
             preparers=(
                 deferred(self.sim_panel.draw),
                 deferred(self.metrics_panel.draw),
-                self.overview_panel.prepare,
                 self.views_panel.prepare,
+                self.overview_panel.prepare,  # after the views: it shows crops of theirs
                 deferred(self.profiles_panel.draw),
                 deferred(self.world_panel.draw),
                 deferred(self.recording_panel.draw),
@@ -714,6 +720,11 @@ class Studio:
             ),
             housekeeping=(self.echoes.run_due, MemoryTrimmer(), self.recording_panel.draw_replay),
         )
+
+    def _changed_count(self, params: Params) -> int:
+        # The display thread, once per drawn frame: a dict comparison of ~70 values.
+        baseline = self.params_panel.baseline.flat()
+        return sum(1 for key, value in params.flat().items() if baseline.get(key) != value)
 
     def _redraw(self) -> None:
         # Any thread: the newest tick goes back into the slot, so the display draws it again.

@@ -206,9 +206,11 @@ def surface_image(
 ) -> tuple[np.ndarray, tuple[float, float] | None]:
     """The F* image of the rows `rows` (RGB) and the finite range its colours span.
 
-    `tick_field` is the hard field's potential over `rows`; the band rows show H; each layer
-    in `layers` with a strip colour paints its columns in a strip just above the band (margins,
-    erosion, edge memory, top to bottom) or below it (course).
+    `tick_field` is the hard field's potential over `rows`: w·F + the biases outside the band,
+    H in the band rows, symlog on viridis (magenta = −∞). Each layer in `layers` with a strip
+    colour paints a strip: just above the band (margins, erosion, edge memory, bottom to top),
+    dim over the columns the rule lowered and in full colour where it made them −∞; or, for the
+    course, just below the band over the columns of objects on a collision course.
     """
     weights = surface.weights.astype(np.float32)
     values = tick_field * weights[None, :] + bias.astype(np.float32)[None, :]

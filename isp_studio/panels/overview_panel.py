@@ -22,6 +22,7 @@ import numpy as np
 import viser
 
 from .. import render
+from ..isp.params import Params
 from ..surface import (
     CAUSE_EDGE_MEMORY,
     CAUSE_EROSION,
@@ -30,12 +31,10 @@ from ..surface import (
     LAYERS,
     Surface,
     crop_rows,
-    decision_surface,
-    surface_image,
 )
 from .commands import Published
 from .plots_panel import _spike, add_profile_plot, clip_neg_inf, plot_floor
-from .views_panel import LEGENDS, _assign
+from .views_panel import LEGENDS, ViewsPanel, _assign
 
 Apply = Callable[[], None]
 
@@ -54,6 +53,8 @@ class OverviewPanel:
         width_px, height_px: the camera size (for placeholders).
         redraw: asks the display to draw the newest tick again (a paused sim publishes
             nothing new, and a toggled layer must still show at once).
+        changed: how many parameters of a snapshot differ from the loaded preset (shown
+            beside its name).
     """
 
     _SERIES = (
@@ -84,10 +85,12 @@ class OverviewPanel:
         width_px: int = 640,
         height_px: int = 480,
         redraw: Callable[[], None] | None = None,
+        changed: Callable[[Params], int] | None = None,
     ) -> None:
         self._gui = gui
         self._redraw = redraw
-        self._palette = render.label_palette(256)
+        self._changed = changed
+        self._views: ViewsPanel | None = None
         self._drawn_tick: object = None
         self._drawn_key: tuple[Any, ...] | None = None
         self._layers = frozenset(key for key, _, _ in LAYERS)
@@ -124,6 +127,15 @@ class OverviewPanel:
         self._gui_help.on_click(self._on_help)
         for checkbox in self._gui_layers.values():
             checkbox.on_update(lambda _: self._on_layers())
+
+    def attach(self, views: ViewsPanel) -> None:
+        """Show crops of the images `views` draws (its prepare must run before this one's)."""
+        self._views = views
+
+    @property
+    def layers(self) -> frozenset[str]:
+        """The layers of F* shown (the checkboxes)."""
+        return self._layers
 
     # -- callbacks (viser's pool): handle assignments only -----------------------------------
 
@@ -183,7 +195,6 @@ class OverviewPanel:
         key = (layers, state, status.tick_id, status.preset)
         if tick is self._drawn_tick and key == self._drawn_key:
             return None
-        self._drawn_tick, self._drawn_key = tick, key
         params = view.params
         out = tick.output
         command = tick.command
@@ -192,26 +203,21 @@ class OverviewPanel:
         band = out.band
         rows = crop_rows(band, height)
         crop = labels[rows]
-        label_band = slice(band.start - rows.start, band.stop - rows.start)
         tick_id = status.tick_id
         where = f"tick {tick_id} · rows {rows.start}–{rows.stop - 1}/{height}"
-        count = out.tau_s.shape[0]
-        if count > self._palette.shape[0]:
-            self._palette = render.label_palette(max(count, 2 * self._palette.shape[0]))
         updates: list[tuple[Any, str, Any]] = []
 
-        horizon = height / 2 - rows.start
-        backdrop = render.sky_and_ground(crop.shape[0], width, horizon)
-        camera_rgb = render.label_image(crop, self._palette[:count], backdrop)
-        render.draw_overlay(
-            camera_rgb,
-            band=label_band,
-            chosen_column=command.column,
-            desired_column=command.desired_column,
-        )
-        updates.append((self._gui_camera, "image", camera_rgb))
+        # Crops of the full-size images the views panel drew for this tick (it draws first);
+        # only F has a scale of its own here.
+        shared = self._views.last_images if self._views is not None else None
+        if shared is None or shared[0] is not tick:
+            return None
+        self._drawn_tick, self._drawn_key = tick, key
+        images, surface = shared[1], shared[2]
+        self.last_surface = surface
+        updates.append((self._gui_camera, "image", images["camera"][rows]))
         updates.append((self._gui_camera, "label", f"camera · band · chosen · desired · {where}"))
-        updates.append((self._gui_tau, "image", render.gather(render.tau_colors(out.tau_s), crop)))
+        updates.append((self._gui_tau, "image", images["τ"][rows]))
         updates.append((self._gui_tau, "label", f"τ [s] · {where}"))
         # A fixed scale (not the frame's own range): the same potential has the same colour
         # in every frame and under every parameter, so a held frame shows what α changed.
@@ -230,24 +236,7 @@ class OverviewPanel:
                 f"· {where}",
             )
         )
-
-        surface = decision_surface(tick, params)
-        self.last_surface = surface
-        field = (
-            out.hard_field.potential[rows]
-            if out.hard_field is not None
-            else render.gather_values(out.hard_potential, crop)
-        )
-        decision = out.decision
-        bias = decision.guidance_bias + decision.control_set_bias
-        surface_rgb, _ = surface_image(field, surface, bias, rows=rows, band=band, layers=layers)
-        render.draw_overlay(
-            surface_rgb,
-            band=label_band,
-            chosen_column=command.column,
-            desired_column=command.desired_column,
-        )
-        updates.append((self._gui_surface, "image", surface_rgb))
+        updates.append((self._gui_surface, "image", images["F*"][rows]))
         updates.append((self._gui_surface, "label", f"F* · {_causes(surface, layers)} · {where}"))
 
         floor = plot_floor(surface.raw, surface.yaw, surface.margins, surface.eroded, surface.h)
@@ -292,7 +281,8 @@ class OverviewPanel:
             )
         )
 
-        updates.append((self._gui_command, "content", _command_text(view, surface, state)))
+        changed = self._changed(params) if self._changed is not None else None
+        updates.append((self._gui_command, "content", _command_text(view, surface, state, changed)))
         return _assign(updates)
 
 
@@ -316,7 +306,7 @@ def _causes(surface: Surface, layers: frozenset[str]) -> str:
     return text
 
 
-def _command_text(view: Published, surface: Surface, state: str) -> str:
+def _command_text(view: Published, surface: Surface, state: str, changed: int | None) -> str:
     tick = view.tick
     assert tick is not None
     command = tick.command
@@ -327,7 +317,8 @@ def _command_text(view: Published, surface: Surface, state: str) -> str:
         cap = f" (course cap: {surface.allowed_accel:+.2f} → {surface.course_cap:+.2f})"
     return (
         f"**tick {view.status.tick_id}** · t = {view.snapshot.t_s:.2f} s · **{state}** · "
-        f"preset `{view.status.preset}`  \n"
+        f"preset `{view.status.preset}`"
+        f"{'' if changed is None else f' · {changed} changed'}  \n"
         f"**command** steer {steer:+.1f}° · accel {command.accel:+.2f}{cap}{blocked} · "
         f"column {command.column} (desired {command.desired_column})"
     )

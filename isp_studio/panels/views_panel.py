@@ -27,7 +27,7 @@ import numpy as np
 import viser
 
 from .. import render
-from ..surface import LAYER_RGB, crop_rows, decision_surface, surface_image
+from ..surface import LAYER_RGB, Surface, crop_rows, decision_surface, surface_image
 from .commands import Published
 
 #: What `prepare` returns: assigns the prepared values to the handles (inside atomic()).
@@ -90,12 +90,18 @@ class ViewsPanel:
         *,
         width_px: int = 640,
         height_px: int = 480,
+        layers: Callable[[], frozenset[str]] | None = None,
     ) -> None:
         blank = render.blank(height_px, width_px)
         self._palette = render.label_palette(256)
         self._backdrop = render.sky_and_ground(height_px, width_px, height_px / 2)
         self._blank_run: int | None = None
         self._drawn_tick: object = None
+        self._drawn_layers: frozenset[str] | None = None
+        self._layers = layers if layers is not None else lambda: frozenset(LAYER_RGB)
+        #: The last tick drawn and its full-size images by view name ("camera", "τ", "F*")
+        #: and its decision surface: the overview shows crops of the same arrays.
+        self.last_images: tuple[object, dict[str, np.ndarray], Surface] | None = None
         self._drawn_biases: tuple[np.ndarray, np.ndarray, tuple[float, float]] | None = None
 
         def image(label: str) -> viser.GuiImageHandle:
@@ -194,9 +200,10 @@ class ViewsPanel:
         if tick is None:
             return self._blank_all(view.status.run_id, camera.height_px, camera.width_px)
         self._blank_run = None
-        if tick is self._drawn_tick:
+        layers = self._layers()
+        if tick is self._drawn_tick and layers == self._drawn_layers:
             return None  # the same tick republished with a new status: nothing to redraw
-        self._drawn_tick = tick
+        self._drawn_tick, self._drawn_layers = tick, layers
         updates: list[tuple[Any, str, Any]] = []
         labels = tick.frame.labels
         out = tick.output
@@ -219,7 +226,8 @@ class ViewsPanel:
         dots = (np.arange(labels.shape[1]) // 3) % 2 == 0
         for row in (rows.start, rows.stop - 1):
             labels_rgb[row, dots] = CROP_RGB
-        updates.append((self._gui_labels, "image", render.draw_overlay(labels_rgb, **overlay)))
+        render.draw_overlay(labels_rgb, **overlay)
+        updates.append((self._gui_labels, "image", labels_rgb))
         tick_text = f"tick {view.status.tick_id}"
         updates.append(
             (
@@ -228,9 +236,8 @@ class ViewsPanel:
                 f"labels · band (white) · chosen (green) · desired (cyan) · {tick_text}",
             )
         )
-        updates.append(
-            (self._gui_tau, "image", render.gather(render.tau_colors(out.tau_s), labels))
-        )
+        tau_rgb = render.gather(render.tau_colors(out.tau_s), labels)
+        updates.append((self._gui_tau, "image", tau_rgb))
         updates.append((self._gui_tau, "label", f"τ [s] · {tick_text}"))
 
         # The hard field is a lookup of per-label tables: colour the tables, then gather.
@@ -297,9 +304,11 @@ class ViewsPanel:
             decision.guidance_bias + decision.control_set_bias,
             rows=slice(0, height),
             band=out.band,
-            layers=frozenset(LAYER_RGB),
+            layers=layers,
         )
-        updates.append((self._gui_combined, "image", render.draw_overlay(combined_rgb, **overlay)))
+        render.draw_overlay(combined_rgb, **overlay)
+        updates.append((self._gui_combined, "image", combined_rgb))
+        self.last_images = (tick, {"camera": labels_rgb, "τ": tau_rgb, "F*": combined_rgb}, surface)
         updates.append(
             (
                 self._gui_combined,

@@ -107,10 +107,11 @@ class OverviewPanel:
             self._gui_tau = image("τ")
             self._gui_hard = image("F")
             self._gui_surface = image("F*")
+            self._gui_plot_note = gui.add_markdown("decision profile")
             self._gui_plot = add_profile_plot(
                 gui,
                 self._SERIES,
-                title="decision profile",
+                title="decision profile (symlog)",
                 width_px=width_px,
                 accel_label="accel",
                 aspect=3.0,
@@ -273,11 +274,13 @@ class OverviewPanel:
             )
         )
         blocked = " · BLOCKED" if command.blocked else ""
+        # In a markdown line, not the chart's title: a title changing every frame rebuilt the
+        # uPlot chart, which under load was left drawing every series over x = 0..1.
         updates.append(
             (
-                self._gui_plot,
-                "title",
-                f"decision profile (symlog) · tick {tick_id} · −∞ at {floor:.4g}{blocked}",
+                self._gui_plot_note,
+                "content",
+                f"decision profile · tick {tick_id} · −∞ drawn at {floor:.4g}{blocked}",
             )
         )
 

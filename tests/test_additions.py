@@ -1141,6 +1141,10 @@ def side_scales(cols: range | None):
     return measure_label_scales(labels, max_label=2)
 
 
+#: The side memory is off by default; these tests turn it on for 1 s.
+MEMORY_ON = Params().replace("control.course_memory_s", 1.0)
+
+
 class TestSideMemory:
     def test_a_label_cut_by_a_side_keeps_the_larger_weight(self):
         # Rule: at the side edge the weight is max(now, last whole); the remembered weight is
@@ -1150,7 +1154,7 @@ class TestSideMemory:
         for now, used in [(0.1, 0.6), (0.8, 0.8)]:
             course = np.array([0.0, now, 0.0])
             weight, got_tau, nxt = _side_memory(
-                course, tau, side_scales(range(0, 2)), state, state, Params(), dt_s=DT_S
+                course, tau, side_scales(range(0, 2)), state, state, MEMORY_ON, dt_s=DT_S
             )
             assert weight.tolist() == [0.0, used, 0.0]
             assert got_tau.tolist() == tau.tolist()  # in view: its own τ
@@ -1162,7 +1166,7 @@ class TestSideMemory:
         course = np.array([0.0, 0.1, 0.0])
         tau = np.array([np.inf, 2.0, np.inf])
         weight, _, nxt = _side_memory(
-            course, tau, side_scales(range(2, 4)), state, state, Params(), dt_s=DT_S
+            course, tau, side_scales(range(2, 4)), state, state, MEMORY_ON, dt_s=DT_S
         )
         assert weight[1] == 0.1
         assert nxt.course_weight[1] == 0.1 and nxt.course_age_s[1] == 0.0
@@ -1173,7 +1177,7 @@ class TestSideMemory:
             (1, False, 0.2, 1.3, 0.1, 0.6, 1.3),  # just left on the right: remembered
             (0, True, 0.5, 0.9, 0.6, 0.6, 0.9),  # left earlier, still out of sight
             (-1, False, 0.2, 0.02, 0.1, 0.6, DT_S),  # coasted below dt: floored at dt
-            (1, False, 0.95, 1.3, 0.1, 0.0, np.inf),  # weight 1.05 s old > edge_memory_s
+            (1, False, 0.95, 1.3, 0.1, 0.0, np.inf),  # weight 1.05 s old > course_memory_s
             (0, False, 0.2, 1.3, 0.1, 0.0, np.inf),  # vanished mid-image: not through a side
             (1, False, 0.2, -0.4, 0.3, 0.0, np.inf),  # receding when measured: not a hazard
         ],
@@ -1182,7 +1186,7 @@ class TestSideMemory:
         self, at_side, exited, age, coasted, coast_age, weight, tau
     ):
         # Rule: gone after touching a side (or gone through one before), its weight is the
-        # remembered one while that is at most edge_memory_s (1 s) old, and its τ is the
+        # remembered one while that is at most course_memory_s (1 s here) old, and its τ is the
         # coasted τ floored at dt, if it was approaching when measured; otherwise 0 and +inf.
         state = side_state(
             weight=0.6,
@@ -1195,15 +1199,16 @@ class TestSideMemory:
         course = np.zeros(3)
         course_tau = np.full(3, np.inf)
         got_weight, got_tau, nxt = _side_memory(
-            course, course_tau, side_scales(None), state, state, Params(), dt_s=DT_S
+            course, course_tau, side_scales(None), state, state, MEMORY_ON, dt_s=DT_S
         )
         assert got_weight[1] == pytest.approx(weight, abs=1e-12)
         assert got_tau[1] == pytest.approx(tau, abs=1e-12)
         assert nxt.exited_side[1] == (at_side != 0 or exited)
         assert nxt.course_age_s[1] == pytest.approx(age + DT_S, abs=1e-12)
 
-    def test_edge_memory_zero_turns_it_off(self):
-        params = replace(Params(), control=replace(Params().control, edge_memory_s=0.0))
+    def test_course_memory_zero_the_default_turns_it_off(self):
+        params = Params()
+        assert params.control.course_memory_s == 0.0
         state = side_state(weight=0.6, age=0.0, at_side=1, exited=False, coasted=1.3, coast_age=0)
         course = np.array([0.0, 0.0, 0.0])
         weight, _, _ = _side_memory(
@@ -1215,15 +1220,14 @@ class TestSideMemory:
         # The wiring: label 1 was on a collision course (weight 1) at the right edge in the
         # previous frame, its τ measured 1.0 s then; now the image is empty. Coasted, its τ is
         # 0.9 s, inside the hard range [0, 1.5]: C_h = -inf, so the cap is a_min and the
-        # command brakes fully though guidance asks for full throttle. With edge_memory_s = 0
-        # it is forgotten and the command is free to accelerate.
+        # command brakes fully though guidance asks for full throttle. With course_memory_s =
+        # 0 (the default) it is forgotten and the command is free to accelerate.
         state = side_state(weight=1.0, age=0.0, at_side=1, exited=False, coasted=1.0, coast_age=0)
         empty = np.zeros((8, 8), dtype=np.uint16)
         frame = frame_of(empty, desired_accel=1.0)
-        out = run_pipeline(frame, Params(), state)
+        out = run_pipeline(frame, MEMORY_ON, state)
         assert out.command.accel == Params().control.accel_shape.range_min
         assert bool(out.on_course[1])
-        off = replace(Params(), control=replace(Params().control, edge_memory_s=0.0))
-        free = run_pipeline(frame, off, state)
+        free = run_pipeline(frame, Params(), state)
         assert free.command.accel > 0.0
         assert not free.on_course.any()

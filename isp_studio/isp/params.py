@@ -332,8 +332,19 @@ class ControlParams(_Section):
         1.0,
         Spec(
             "after a near object leaves the image at a side, the steering stays off that "
-            "side for this long, and an object on a collision course keeps capping the "
-            "acceleration: the camera cannot see beside the vehicle (0 = off)",
+            "side for this long: the camera cannot see beside the vehicle (0 = off)",
+            unit="s",
+            lo=0.0,
+            hi=10.0,
+            step=0.1,
+        ),
+    )
+    course_memory_s: float = param(
+        0.0,
+        Spec(
+            "an object on a collision course cut by a side edge, or gone through it, keeps "
+            "its course weight and caps the acceleration for this long (0 = off: it helps "
+            "with a wide camera, not with the default 90°; see docs/conventions.md)",
             unit="s",
             lo=0.0,
             hi=10.0,

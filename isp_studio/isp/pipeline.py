@@ -745,9 +745,14 @@ def _side_memory(
     and the ego, steering away, accelerated into it (crossing: true TTC 0.2 s). Gone through
     the side, it was forgotten at once. Such a label keeps the weight it had when last seen
     whole across (the larger of that and its current one) until that is
-    `control.edge_memory_s` old (0 = off); once out of sight its τ is its latest
-    measurement advanced at τ̇ = −1, floored at one frame interval, if that was approaching.
-    The edge memory keeps the steering off that side meanwhile (`_edge_memory`).
+    `control.course_memory_s` old (0 = off, the default); once out of sight its τ is its
+    latest measurement advanced at τ̇ = −1, floored at one frame interval, if that was
+    approaching. The edge memory keeps the steering off that side (`_edge_memory`).
+
+    Off by default: with the default 90° camera a person beside the ego, out of sight, is
+    still there when the memory ends, and the ego then accelerated into it (crossing seeds
+    0-49: contacts in 3 runs, none without it). With a 120° camera it keeps crossing free of
+    contact with a true TTC of at least 0.87 s (docs/conventions.md).
 
     Args:
         course: (L,) this frame's course weights (`course.course_weight`).
@@ -773,7 +778,7 @@ def _side_memory(
     whole = visible & ~side
     remembered = np.where(whole, course, next_state.course_weight[:size])
     age = np.where(whole, 0.0, next_state.course_age_s[:size] + dt_s)
-    recent = (side | exited) & (age <= params.control.edge_memory_s)
+    recent = (side | exited) & (age <= params.control.course_memory_s)
     weight = np.where(recent, np.maximum(course, remembered), course)
     assert next_state.coasted_tau_s is not None and next_state.coast_age_s is not None
     coasted, coast_age = next_state.coasted_tau_s[:size], next_state.coast_age_s[:size]

@@ -35,6 +35,7 @@ control:
   erosion_width_frac: 0.1
   margin_height_frac: 0.7
   edge_memory_s: 1.0
+  course_memory_s: 0.0
   course_margin: 2.0
   course_cap: hard
   erosion_edge: open

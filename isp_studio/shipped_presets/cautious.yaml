@@ -36,6 +36,7 @@ control:
   erosion_width_frac: 0.1
   margin_height_frac: 1.2
   edge_memory_s: 1.0
+  course_memory_s: 0.0
   course_margin: 2.0
   course_cap: all
   erosion_edge: open

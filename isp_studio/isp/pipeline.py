@@ -478,7 +478,6 @@ def run_pipeline(
         potential=hard_potential,
         rate=hard_rate,
     )
-    accel_shape = _shape(control.accel_shape)
     cset, next_state = _control_set_with_edge_memory(
         fields,
         hazards,
@@ -502,38 +501,19 @@ def run_pipeline(
     )
     adequate = _braking_adequate_in_band(fields.band_labels, tau, rate)
     command = replace(decision.command, braking_adequate=adequate)
-    # Objects on a collision course cap the command's acceleration whichever column is chosen.
-    # The cap is applied to the chosen command, not to every column's a_max before the choice:
-    # capping every column alike erased the differences between columns that the control-set
-    # bias F_B^u reads, and a static obstacle dead ahead then held the ego creeping toward it
-    # at a constant τ instead of steering around it (docs/conventions.md).
-    weight, course_tau, next_state = _side_memory(
-        course, course_tau, scales, state, next_state, params, dt_s=frame.dt_s
+    on_course, command, next_state = _capped_by_course(
+        command,
+        course,
+        course_tau,
+        tau,
+        rate,
+        fields,
+        scales,
+        state,
+        next_state,
+        params,
+        dt_s=frame.dt_s,
     )
-    on_course = weight > 0.0
-    # Labels out of sight have τ = +inf in the field: their potential comes from the coasted τ.
-    course_potential, course_rate = hard_constraint(
-        course_tau[on_course], _shape(params.hard), -np.ones(int(on_course.sum()))
-    )
-    in_view = np.isfinite(tau[on_course])
-    course_potential = np.where(in_view, hard_potential[on_course], course_potential)
-    course_rate = np.where(in_view, hard_rate[on_course], course_rate)
-    cap = _course_accel_cap(course_potential, course_rate, weight[on_course], params)
-    cap = min(
-        cap,
-        tau_rate_brake_cap(
-            course_tau[on_course],
-            np.where(in_view, rate[on_course], -1.0),
-            weight[on_course],
-            brake=control.tau_rate_brake,
-            horizon_s=control.tau_rate_horizon_s,
-            hard_max_s=params.hard.range_max,
-            accel_max=accel_shape.range_max,
-        ),
-    )
-    if cap < command.accel:
-        # Inside the allowed set: [a_min, a_max] contains every value between a_min and accel.
-        command = replace(command, accel=max(cap, accel_shape.range_min))
     decision = replace(decision, command=command)
     timings["control"] = (time.perf_counter() - lap2) * 1e3
     timings["total"] = (time.perf_counter() - start) * 1e3
@@ -725,6 +705,65 @@ def _check_frame(frame: Frame) -> None:
                 f"frame.column_span_px: column {col} must be NaN or 0 <= top <= bottom <= "
                 f"{height}, got {span[col].tolist()}"
             )
+
+
+def _capped_by_course(
+    command: Command,
+    course: np.ndarray,
+    course_tau: np.ndarray,
+    tau: np.ndarray,
+    rate: np.ndarray,
+    fields: _HardFields,
+    scales: LabelScales,
+    state: PipelineState,
+    next_state: PipelineState,
+    params: Params,
+    *,
+    dt_s: float,
+) -> tuple[np.ndarray, Command, PipelineState]:
+    """The command with its acceleration capped by the objects on a collision course.
+
+    Objects on a collision course cap the command's acceleration whichever column is chosen.
+    The cap is applied to the chosen command, not to every column's a_max before the choice:
+    capping every column alike erased the differences between columns that the control-set
+    bias F_B^u reads, and a static obstacle dead ahead then held the ego creeping toward it at
+    a constant τ instead of steering around it (docs/conventions.md).
+
+    Returns:
+        (on_course, command, next_state): the (L,) mask of the labels that cap it (those out
+        of sight that `_side_memory` remembers included), the command, and the state.
+    """
+    control = params.control
+    accel_shape = _shape(control.accel_shape)
+    hard_potential, hard_rate = fields.hard_potential, fields.hard_rate
+    weight, course_tau, next_state = _side_memory(
+        course, course_tau, scales, state, next_state, params, dt_s=dt_s
+    )
+    on_course = weight > 0.0
+    # Labels out of sight have τ = +inf in the field: their potential comes from the coasted τ.
+    course_potential, course_rate = hard_constraint(
+        course_tau[on_course], _shape(params.hard), -np.ones(int(on_course.sum()))
+    )
+    in_view = np.isfinite(tau[on_course])
+    course_potential = np.where(in_view, hard_potential[on_course], course_potential)
+    course_rate = np.where(in_view, hard_rate[on_course], course_rate)
+    cap = _course_accel_cap(course_potential, course_rate, weight[on_course], params)
+    cap = min(
+        cap,
+        tau_rate_brake_cap(
+            course_tau[on_course],
+            np.where(in_view, rate[on_course], -1.0),
+            weight[on_course],
+            brake=control.tau_rate_brake,
+            horizon_s=control.tau_rate_horizon_s,
+            hard_max_s=params.hard.range_max,
+            accel_max=accel_shape.range_max,
+        ),
+    )
+    if cap < command.accel:
+        # Inside the allowed set: [a_min, a_max] contains every value between a_min and accel.
+        command = replace(command, accel=max(cap, accel_shape.range_min))
+    return on_course, command, next_state
 
 
 def _side_memory(

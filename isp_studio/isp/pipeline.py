@@ -322,8 +322,11 @@ def estimate_tau(
     remembered = np.where(visible, tau, np.nan)
     fresh = measured & ~first_seen
     assert state.coasted_tau_s is not None and state.coast_age_s is not None  # _grown
-    coasted = np.where(fresh, tau, state.coasted_tau_s - dt_s)
-    age = np.where(fresh, 0.0, state.coast_age_s + dt_s)
+    # Saturating: with frame intervals near the float range an age overflows to +inf (older
+    # than any memory) and a coasted τ to -inf (past), which is what they mean.
+    with np.errstate(over="ignore"):
+        coasted = np.where(fresh, tau, state.coasted_tau_s - dt_s)
+        age = np.where(fresh, 0.0, state.coast_age_s + dt_s)
     return (
         tau,
         rate,
@@ -816,13 +819,15 @@ def _side_memory(
     exited = (next_state.exited_side[:size] | was_at_side) & ~visible
     whole = visible & ~side
     remembered = np.where(whole, course, next_state.course_weight[:size])
-    age = np.where(whole, 0.0, next_state.course_age_s[:size] + dt_s)
+    with np.errstate(over="ignore"):  # saturating at +inf: older than any memory
+        age = np.where(whole, 0.0, next_state.course_age_s[:size] + dt_s)
     recent = (side | exited) & (age <= params.control.course_memory_s)
     weight = np.where(recent, np.maximum(course, remembered), course)
     assert next_state.coasted_tau_s is not None and next_state.coast_age_s is not None
     coasted, coast_age = next_state.coasted_tau_s[:size], next_state.coast_age_s[:size]
     # Approaching when measured (τ then = coasted + age > 0), as in `_course_tau`.
-    approaching = np.isfinite(coasted) & (coasted + coast_age > 0.0)
+    with np.errstate(over="ignore", invalid="ignore"):  # -inf + inf: NaN, not approaching
+        approaching = np.isfinite(coasted) & (coasted + coast_age > 0.0)
     gone = exited & recent & approaching
     tau = np.where(gone, np.maximum(coasted, dt_s), course_tau)
     # Only approaching objects count (a remembered weight does not revive a receding one).
@@ -854,7 +859,8 @@ def _course_tau(
     cut[0] = False
     recent = cut & (state.coast_age_s <= params.perception.memory_s)
     # Approaching when measured (τ then = coasted + age > 0); a receding label stays receding.
-    recent &= np.isfinite(state.coasted_tau_s) & (state.coasted_tau_s + state.coast_age_s > 0.0)
+    with np.errstate(over="ignore", invalid="ignore"):  # -inf + inf: NaN, not approaching
+        recent &= np.isfinite(state.coasted_tau_s) & (state.coasted_tau_s + state.coast_age_s > 0.0)
     course_tau = tau.copy()
     course_tau[recent] = np.maximum(state.coasted_tau_s[recent], dt_s)
     return course_tau

@@ -169,6 +169,21 @@ def open_pages(browser: Any, url: str, count: int = 1) -> list[tuple[Any, Any]]:
     return opened
 
 
+def close_notices(page: Any, *, settle_ms: int = 300) -> None:
+    """Close viser's notifications as a user would (the "software WebGL" notice sits over the
+    tab strip of a narrow page). A notice may close by itself between finding and clicking it:
+    that is fine, the next round looks again."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
+
+    buttons = page.locator(".mantine-Notification-root button")
+    for _ in range(10):
+        if buttons.count() == 0:
+            return
+        with contextlib.suppress(PlaywrightTimeoutError):
+            buttons.first.click(timeout=2_000)
+        page.wait_for_timeout(settle_ms)
+
+
 def wait_for_studio(page: Any, timeout_s: float = 90.0) -> None:
     """Wait until `page` shows the studio's controls (the hard constraint's α slider).
 

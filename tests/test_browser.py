@@ -24,6 +24,7 @@ from isp_studio.browser import (
     CONTROL_ID_JS,
     COUNT_FRAMES_JS,
     VIEWPORT,
+    close_notices,
     wait_for_studio,
 )
 from isp_studio.isp.params import Params
@@ -414,8 +415,7 @@ def test_overview_shows_four_live_images_and_the_chart_in_the_viewport(
     page.set_viewport_size({"width": viewport[0], "height": viewport[1]})
     try:
         # viser's "software WebGL" notice sits over the tabs at 1280 px: close it as a user would.
-        for close in page.locator(".mantine-Notification-root button").all():
-            close.click()
+        close_notices(page)
         _tab(page, "Overview")
         _restart(page, studio)
         boxes: dict[str, Any] = {}

@@ -34,6 +34,7 @@ from isp_studio.browser import (
     MIN_FPS_RATIO,
     ErrorRecords,
     Live,
+    close_notices,
     live_studio,
     open_page,
     open_pages,
@@ -230,6 +231,7 @@ def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
     def connect_and_vanish(count: int) -> None:
         opened = open_pages(browser, url, count)
         for index, (_, page) in enumerate(opened):
+            close_notices(page)
             page.get_by_role("tab", name="Camera").click()
             image = page.locator("img[src^='blob:']").first
             for _ in range(2):  # images are streaming

@@ -34,7 +34,6 @@ from isp_studio.browser import (
     MIN_FPS_RATIO,
     ErrorRecords,
     Live,
-    close_notices,
     live_studio,
     open_page,
     open_pages,
@@ -231,8 +230,9 @@ def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
     def connect_and_vanish(count: int) -> None:
         opened = open_pages(browser, url, count)
         for index, (_, page) in enumerate(opened):
-            close_notices(page)
-            page.get_by_role("tab", name="Camera").click()
+            # A DOM click, not Playwright's: with several pages drawing the overview on two
+            # cores, its scroll-into-view and stability waits outlasted 30 s.
+            page.get_by_role("tab", name="Camera").evaluate("(tab) => tab.click()")
             image = page.locator("img[src^='blob:']").first
             for _ in range(2):  # images are streaming
                 src = image.get_attribute("src")

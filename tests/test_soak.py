@@ -228,13 +228,9 @@ def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
     browser, studio, server, url = live.browser, live.studio, live.server, live.url
 
     def connect_and_vanish(count: int) -> None:
-        # One page at a time, each moved to the Camera tab before the next opens: several
-        # pages drawing the overview at once on two cores kept Playwright's clicks and
-        # locators waiting past 30 s.
-        opened = []
-        for _ in range(count):
-            opened += open_pages(browser, url, 1)
-            opened[-1][1].get_by_role("tab", name="Camera").click(timeout=90_000)
+        # The overview (the default tab) streams images: no tab switch. A click on the Camera
+        # tab of the second round's pages waited past 90 s (something over the tab strip).
+        opened = open_pages(browser, url, count)
         for index, (_, page) in enumerate(opened):
             image = page.locator("img[src^='blob:']").first
             for _ in range(2):  # images are streaming

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import viser
 
 from .panels import Play
@@ -221,10 +222,23 @@ def soak(
     # loop takes most of a core on a GPU-less box (world_panel.py) and would make the page's
     # frame rate measure the box's CPU contention rather than the studio.
     rate = slider(page, "3D view [Hz]", "Simulation")
+    max_hz = studio.world_panel.max_hz
     rate.focus()
     page.keyboard.press("Home")
     pump(page, lambda: rate.get_attribute("aria-valuenow") == "0")  # on the page
     pump(page, lambda: studio.world_panel.max_hz == 0.0)  # and on the server
+    try:
+        return _soak(page, studio, duration_s=duration_s, out=out)
+    finally:
+        # The rate is the studio's, not the page's: put it back for the pages that come next
+        # (with the scene frozen, a page opened on a loaded 2-core box took over 20 s to show
+        # its first image, or never did).
+        studio.world_panel.max_hz = max_hz
+
+
+def _soak(
+    page: Any, studio: Studio, *, duration_s: float, out: io.TextIOBase | None
+) -> dict[str, Any]:
     page.get_by_role("tab", name="Camera").click()
     image = page.locator("img[src^='blob:']").first
     first = image.get_attribute("src")
@@ -254,31 +268,39 @@ def soak(
 
 
 def summarize(result: dict[str, Any], *, warmup_s: float, window_s: float) -> dict[str, Any]:
-    """RSS growth after the warm-up and frames/s in the first and last windows after it."""
+    """RSS growth after the warm-up and frames/s in the first and last windows after it.
+
+    A window's frames/s is the median of its per-second rates, not frames over the window:
+    a run restart rebuilds the 3-D scene and starves the page for a second or two, and one
+    such dip in the last window but not the first read as a 21 % "slow-down" (0.79) on a
+    2-core box. A leak that slows every frame still moves the median.
+    """
     samples = result["samples"]
+    times = np.array([s[0] for s in samples], dtype=float)
+    frames = np.array([s[1] for s in samples], dtype=float)
+    rss = np.array([s[2] for s in samples], dtype=float)
+    rates = np.diff(frames) / np.diff(times)  # over (times[i], times[i + 1]]
+    ends = times[1:]
 
-    def at(t_s: float) -> tuple[float, int, float]:
-        return min(samples, key=lambda s: abs(s[0] - t_s))
+    def fps(start_s: float, stop_s: float) -> float:
+        inside = rates[(ends > start_s + 1e-9) & (ends <= stop_s + 1e-9)]
+        return float(np.median(inside)) if inside.size else 0.0
 
-    end_t = samples[-1][0]
-    warm = at(warmup_s)
-    first_end = at(warmup_s + window_s)
-    last_start = at(end_t - window_s)
-    end = samples[-1]
-    fps_first = (first_end[1] - warm[1]) / (first_end[0] - warm[0])
-    fps_last = (end[1] - last_start[1]) / (end[0] - last_start[0])
-    after_warmup = [s[2] for s in samples if s[0] >= warm[0]]
+    end_t = float(times[-1])
+    warm = int(np.argmin(np.abs(times - warmup_s)))
+    fps_first = fps(times[warm], times[warm] + window_s)
+    fps_last = fps(end_t - window_s, end_t)
     return {
         "duration_s": end_t,
-        "rss_start_mb": samples[0][2],
-        "rss_warm_mb": warm[2],
-        "rss_end_mb": end[2],
-        "rss_max_mb": max(after_warmup),
-        "rss_growth_mb": end[2] - warm[2],
+        "rss_start_mb": float(rss[0]),
+        "rss_warm_mb": float(rss[warm]),
+        "rss_end_mb": float(rss[-1]),
+        "rss_max_mb": float(rss[warm:].max()),
+        "rss_growth_mb": float(rss[-1] - rss[warm]),
         "fps_first": fps_first,
         "fps_last": fps_last,
         "fps_ratio": fps_last / fps_first if fps_first > 0 else 0.0,
-        "frames": end[1],
+        "frames": int(frames[-1]),
         "errors": result["errors"],
     }
 

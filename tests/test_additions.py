@@ -1,10 +1,10 @@
 """The additions to the report's Algorithms 1 and 2, each on tiny cases worked out by hand.
 
-Hazard margins (`control.Hazards`, `control_set(hazards=...)`, `pipeline._collision_course`,
-the snapping of their ends `pipeline._snapped`), the collision-course weight and its
-acceleration cap on the chosen command (`course.course_weight`, `pipeline._course_accel_cap`,
-their wiring in `run_pipeline`) and the edge memory (`pipeline._edge_memory`,
-`pipeline._block_sides`). Every expected value below is derived in the comments from the rule
+Hazard margins (`control.Hazards`, `control_set(hazards=...)`, `guards.collision_course`,
+the snapping of their ends `guards.snapped`), the collision-course weight and its
+acceleration cap on the chosen command (`course.course_weight`, `guards.course_accel_cap`,
+their wiring in `run_pipeline`) and the edge memory (`guards.edge_memory`,
+`guards.block_sides`). Every expected value below is derived in the comments from the rule
 in the docstring, never copied from a run. Each test says which rule it pins and how breaking
 that rule would make it fail.
 
@@ -36,21 +36,18 @@ from isp_studio.isp.course import (
 )
 from isp_studio.isp.frame import Frame
 from isp_studio.isp.params import Params
-from isp_studio.isp.pipeline import (
-    _COLUMN_SNAP_PX,
+from isp_studio.isp.guards import (
+    COLUMN_SNAP_PX,
     EDGE_MEMORY_TAU_S,
-    PipelineState,
-    _block_sides,
-    _collision_course,
-    _course_accel_cap,
-    _course_tau,
-    _edge_memory,
-    _side_memory,
-    _snapped,
-    estimate_tau,
-    initial_state,
-    run_pipeline,
+    block_sides,
+    collision_course,
+    course_accel_cap,
+    edge_memory,
+    side_memory,
+    snapped,
+    tau_for_course,
 )
+from isp_studio.isp.pipeline import PipelineState, estimate_tau, initial_state, run_pipeline
 from isp_studio.isp.tau import measure_label_runs, measure_label_scales
 from isp_studio.isp.transforms import ShapeParams, soft_constraint
 
@@ -90,13 +87,13 @@ def course_of(
     runs: bool = False,
     heading_rad: float = 0.0,
 ):
-    """`_collision_course` on one label image, as `run_pipeline` calls it."""
+    """`collision_course` on one label image, as `run_pipeline` calls it."""
     size = potential.shape[0]
     scales, label_runs = measure_label_runs(labels, max_label=size - 1)
     height, width = labels.shape
     camera = PinholeCamera.from_hfov(width, height, 90.0)
     band_labels = label_runs.band(band) if runs else labels[band]
-    return _collision_course(
+    return collision_course(
         band_labels,
         np.full(size, np.inf) if tau is None else tau,
         initial_state(labels=size) if state is None else state,
@@ -180,7 +177,7 @@ class TestHazardMargins:
         assert np.isneginf(cset.eroded_potential).tolist() == [1 <= c <= 4 for c in range(7)]
 
     # Label 1 on columns 3..4 of an 8x4 image, seen in band row 2. band_centroids gives its
-    # centre column 3.5 and its width 2 px, so _collision_course's hazard spans
+    # centre column 3.5 and its width 2 px, so collision_course's hazard spans
     # first_col = 3.5 - 1 + 0.5 - m = 3 - m and last_col = 3.5 + 1 - 0.5 + m = 4 + m, with
     # m = margin_height_frac·(image height of the label). Covered: ceil(3 - m)..floor(4 + m).
     @pytest.mark.parametrize(
@@ -195,7 +192,7 @@ class TestHazardMargins:
     )
     @pytest.mark.parametrize("runs", [False, True], ids=["pixels", "runs"])
     def test_margin_is_the_fraction_of_the_objects_image_height(self, rows, frac, covered, runs):
-        # Rule (_collision_course): an object's hazard is its band columns widened on both
+        # Rule (collision_course): an object's hazard is its band columns widened on both
         # sides by margin_height_frac × its image height (not its width: both objects are 2
         # px wide, yet h = 4 widens twice as much as h = 2). The hazard carries the object's
         # own (p, ṗ), so the painted columns are paired with its rate.
@@ -270,19 +267,19 @@ class TestHazardMargins:
         assert course_of(labels, potential, rate, off, band=slice(2, 3))[1] is None
 
     def test_ends_within_the_snap_of_a_whole_column_are_that_column(self):
-        # Rule (_snapped): a value within _COLUMN_SNAP_PX = 1e-6 px of a whole number is set
+        # Rule (snapped): a value within COLUMN_SNAP_PX = 1e-6 px of a whole number is set
         # to it; anything farther keeps its bits. Clear of the 1e-6 boundary on both sides.
-        assert _COLUMN_SNAP_PX == 1e-6
+        assert COLUMN_SNAP_PX == 1e-6
         near = np.array(
             [2.9999999999999996, 3.0000000000000004, 3.0 + 5e-7, 3.0 - 5e-7, -1.0 - 4e-16]
         )
-        assert _snapped(near).tolist() == [3.0, 3.0, 3.0, 3.0, -1.0]
+        assert snapped(near).tolist() == [3.0, 3.0, 3.0, 3.0, -1.0]
         far = np.array([3.0 + 2e-6, 3.0 - 2e-6, 2.5, 0.1, -0.75, 7.0])
-        assert _snapped(far).tobytes() == far.tobytes()
+        assert snapped(far).tobytes() == far.tobytes()
 
     @pytest.mark.parametrize("runs", [False, True], ids=["pixels", "runs"])
     def test_a_whole_numbered_end_paints_its_column(self, runs):
-        # Rule (_collision_course): the hazard ends are snapped. Label 1 on columns 0..2 (3 px,
+        # Rule (collision_course): the hazard ends are snapped. Label 1 on columns 0..2 (3 px,
         # centre 1.5) of an 8x4 image, rows 1..2 (h = 2), frac 0.5: margin 1, so the span is
         # [0 − 1, 2 + 1] = [-1, 3], covering columns 0..3. Rebuilt from the rounded centroid and
         # the width sqrt(12·var + 1), the unsnapped last end is a few ulps below 3, and floor
@@ -521,7 +518,7 @@ class TestCollisionCourse:
     def test_the_pipeline_takes_the_egos_rotation_out_of_the_bearing(
         self, turn_rad_s, margin, weight
     ):
-        # Rule (_collision_course): the bearing fitted is atan(u) + heading, heading-
+        # Rule (collision_course): the bearing fitted is atan(u) + heading, heading-
         # stabilised, and the result is the course weight of each label. The object stays on
         # columns 0..1 while the ego turns at ω: in the stabilised frame its bearing moves at
         # ω, m = 12.5·ω: 0 (w = 1), 5 for ω = 0.4 (passes, w = 0) and -1.5 for ω = -0.12,
@@ -561,8 +558,8 @@ def cap_params(**leaves) -> Params:
 
 
 def course_cap(potential, rate, weight, params: Params) -> float:
-    """`_course_accel_cap` on lists."""
-    return _course_accel_cap(
+    """`course_accel_cap` on lists."""
+    return course_accel_cap(
         np.array(potential, dtype=np.float64),
         np.array(rate, dtype=np.float64),
         np.array(weight, dtype=np.float64),
@@ -642,7 +639,7 @@ class TestCourseAccelCap:
         assert course_cap(p, pd, [0.0, 0.0], params) == 1.0
 
     def test_the_blended_cap_of_a_weight_from_the_pipeline(self):
-        # The weight as _collision_course computes it feeds the cap: the inward drift m = -1.5
+        # The weight as collision_course computes it feeds the cap: the inward drift m = -1.5
         # (the ego turning at -0.12 rad/s past a fixed object, see above) with margin 1.6 has
         # w = 0.625; the object's p = -3 (k_p = 1, k_d = 0): c = tanh(0.4·3) and the cap
         # 1 − 0.625·(1 − tanh 1.2). The ego as wide as the object (radius 0.85 m, see above).
@@ -665,7 +662,7 @@ class TestCourseAccelCap:
             )
         on = weight > 0
         assert on.tolist() == [False, True]
-        cap = _course_accel_cap(potential[on], rate[on], weight[on], params)
+        cap = course_accel_cap(potential[on], rate[on], weight[on], params)
         assert cap == pytest.approx(1.0 - 0.625 * (1.0 - math.tanh(1.2)), abs=1e-9)
 
     def test_all_uses_every_parameter_of_the_accel_shape(self):
@@ -708,16 +705,16 @@ def test_the_cap_is_monotone_and_all_is_never_looser_than_hard(data, count, drop
     rate = np.zeros_like(potential)
     soft = cap_params(control__course_cap="all")
     hard = cap_params(control__course_cap="hard")
-    cap = _course_accel_cap(potential, rate, weight, soft)
-    assert -1.0 <= cap <= _course_accel_cap(potential, rate, weight, hard) <= 1.0
+    cap = course_accel_cap(potential, rate, weight, soft)
+    assert -1.0 <= cap <= course_accel_cap(potential, rate, weight, hard) <= 1.0
     lower = potential.copy()
     lower[which % count] -= drop
-    assert _course_accel_cap(lower, rate, weight, soft) <= cap
+    assert course_accel_cap(lower, rate, weight, soft) <= cap
     more = weight.copy()
     more[which % count] = min(more[which % count] + heavier, 1.0)
     for params in (soft, hard):
-        before = _course_accel_cap(potential, rate, weight, params)
-        after = _course_accel_cap(potential, rate, more, params)
+        before = course_accel_cap(potential, rate, weight, params)
+        after = course_accel_cap(potential, rate, more, params)
         assert after <= before
         assert before - after <= 2.0 * float(np.max(more - weight)) + 1e-12
 
@@ -828,12 +825,12 @@ class TestEdgeMemory:
         ],
     )
     def test_a_near_object_leaving_at_a_side_holds_that_side(self, side, tau, hold):
-        # Rule (_edge_memory): a label with τ < EDGE_MEMORY_TAU_S in the previous frame that
+        # Rule (edge_memory): a label with τ < EDGE_MEMORY_TAU_S in the previous frame that
         # touched the left (right) edge then and is gone now sets the left (right) hold to
         # edge_memory_s; anything else leaves both at 0. A receding object (τ < 0) is not
         # near. Swapping the sides, dropping the τ test or the edge test each breaks a row.
         state = previous_state([0, side], [np.nan, tau])
-        got, now = _edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        got, now = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
         assert got == hold
         assert now.tolist() == [0, 0]
 
@@ -842,7 +839,7 @@ class TestEdgeMemory:
         # visible (columns 3..4) and sets nothing. Its current side is 0 (no edge).
         now = measure_label_scales(label_image(8, 4, range(3, 5), range(1, 3)), max_label=1)
         state = previous_state([0, -1], [np.nan, 1.0])
-        got, side = _edge_memory(now, state, EDGE_PARAMS, dt_s=DT_S)
+        got, side = edge_memory(now, state, EDGE_PARAMS, dt_s=DT_S)
         assert got == (0.0, 0.0)
         assert side.tolist() == [0, 0]
 
@@ -854,27 +851,27 @@ class TestEdgeMemory:
         labels[1:3, 6:8] = 2
         labels[1:3, 3:5] = 3
         now = measure_label_scales(labels, max_label=3)
-        _, side = _edge_memory(now, initial_state(labels=4), EDGE_PARAMS, dt_s=DT_S)
+        _, side = edge_memory(now, initial_state(labels=4), EDGE_PARAMS, dt_s=DT_S)
         assert side.tolist() == [0, -1, 1, 0]
 
     def test_a_label_beyond_the_current_images_labels_is_gone(self):
         # Rule: labels beyond this image's largest label count as gone. Label 2 touched the
         # right edge with τ = 1 s; the image now holds only labels up to 1.
         state = previous_state([0, 0, 1], [np.nan, np.nan, 1.0])
-        got, _ = _edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        got, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
         assert got == (0.0, MEMORY_S)
 
     def test_the_hold_counts_down_by_dt_and_stops_at_zero(self):
         # Rule: each frame the holds fall by dt, never below 0, and a new departure resets
         # the side to edge_memory_s (not adds to it).
         state = previous_state([0, 0], [np.nan, np.nan], hold=(0.5, 0.25))
-        got, _ = _edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        got, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
         assert got == pytest.approx((0.4, 0.15), abs=1e-12)
-        got, _ = _edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=0.3)
+        got, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=0.3)
         assert got[0] == pytest.approx(0.2, abs=1e-12)
         assert got[1] == 0.0
         again = previous_state([0, -1], [np.nan, 1.0], hold=(0.3, 0.25))
-        got, _ = _edge_memory(EMPTY_NOW, again, EDGE_PARAMS, dt_s=DT_S)
+        got, _ = edge_memory(EMPTY_NOW, again, EDGE_PARAMS, dt_s=DT_S)
         assert got[0] == MEMORY_S
         assert got[1] == pytest.approx(0.15, abs=1e-12)
 
@@ -882,7 +879,7 @@ class TestEdgeMemory:
         # Rule: edge_memory_s = 0 is off: a near object leaving sets nothing.
         off = Params().replace("control.edge_memory_s", 0.0)
         state = previous_state([0, -1], [np.nan, 1.0])
-        assert _edge_memory(EMPTY_NOW, state, off, dt_s=DT_S)[0] == (0.0, 0.0)
+        assert edge_memory(EMPTY_NOW, state, off, dt_s=DT_S)[0] == (0.0, 0.0)
 
 
 def profile_cset(width: int) -> object:
@@ -906,12 +903,12 @@ class TestBlockSides:
         ],
     )
     def test_exactly_the_held_half_is_a_hard_constraint(self, hold, blocked):
-        # Rule (_block_sides): a left hold makes the columns with bearing > 0 -inf (rate 0,
+        # Rule (block_sides): a left hold makes the columns with bearing > 0 -inf (rate 0,
         # a_max = a_min); a right hold those with bearing < 0; every other column and the
         # band profile are untouched. `>=` instead of `>` would also block column 2.
         assert self.CAMERA_5.bearings()[2] == 0.0
         cset = profile_cset(5)
-        out = _block_sides(cset, hold, self.CAMERA_5)
+        out = block_sides(cset, hold, self.CAMERA_5)
         for c in range(5):
             if c in blocked:
                 assert out.eroded_potential[c] == NEG
@@ -926,9 +923,9 @@ class TestBlockSides:
 
     def test_on_an_even_image_the_hold_is_the_half_from_edge_to_centre(self):
         # W = 8, cx = 4: columns 0..3 are left (bearing > 0), 4..7 right.
-        out = _block_sides(profile_cset(8), (1.0, 0.0), CAMERA_8)
+        out = block_sides(profile_cset(8), (1.0, 0.0), CAMERA_8)
         assert np.isneginf(out.eroded_potential).tolist() == [c < 4 for c in range(8)]
-        out = _block_sides(profile_cset(8), (0.0, 1.0), CAMERA_8)
+        out = block_sides(profile_cset(8), (0.0, 1.0), CAMERA_8)
         assert np.isneginf(out.eroded_potential).tolist() == [c >= 4 for c in range(8)]
 
     def test_the_steering_stays_off_the_held_side(self):
@@ -947,7 +944,7 @@ class TestBlockSides:
             "inertia": 0.0,
         }
         assert sd_control(cset, **kwargs).command.column == 1
-        held = sd_control(_block_sides(cset, (0.3, 0.0), CAMERA_8), **kwargs).command
+        held = sd_control(block_sides(cset, (0.3, 0.0), CAMERA_8), **kwargs).command
         assert held.column == 4
         assert held.steer_rad == pytest.approx(float(CAMERA_8.column_bearing(4)))
 
@@ -960,11 +957,11 @@ class TestBlockSides:
     hold=st.tuples(st.sampled_from([0.0, 0.5]), st.sampled_from([0.0, 0.5])),
 )
 def test_blocking_a_side_never_allows_more_and_touches_only_that_side(band, hold):
-    # Rule: _block_sides only lowers: a_max and the eroded profile never rise, and columns
+    # Rule: block_sides only lowers: a_max and the eroded profile never rise, and columns
     # outside the held half keep their values bit for bit.
     camera = PinholeCamera.from_hfov(band.shape[1], 4, 90.0)
     cset = control_set(band, np.zeros_like(band), k_p=1.0, k_d=0.0, accel_shape=ACCEL)
-    out = _block_sides(cset, hold, camera)
+    out = block_sides(cset, hold, camera)
     bearings = camera.bearings()
     held = ((bearings > 0) & (hold[0] > 0)) | ((bearings < 0) & (hold[1] > 0))
     assert np.all(out.a_max <= cset.a_max)
@@ -1035,13 +1032,13 @@ class TestCoastedCourseTau:
         ],
     )
     def test_a_cut_label_takes_its_latest_measurement_advanced(self, coasted, age, expected):
-        # Rule (_course_tau): a label cut by the top or bottom edge gets max(coasted, dt) when
+        # Rule (tau_for_course): a label cut by the top or bottom edge gets max(coasted, dt) when
         # its measurement is at most memory_s old and was approaching (coasted + age > 0);
         # otherwise its τ (0: blocked) is kept. A rule without the approaching test would floor
         # the receding rows at dt (on course); one without the age test would use row 3.
         params = Params()
         tau = np.array([np.inf, 0.0, np.inf])
-        got = _course_tau(tau, cut_scales(True), coasting_state(coasted, age), params, dt_s=DT_S)
+        got = tau_for_course(tau, cut_scales(True), coasting_state(coasted, age), params, dt_s=DT_S)
         assert got[[0, 2]].tolist() == [np.inf, np.inf]
         assert got[1] == pytest.approx(expected, abs=1e-12)
 
@@ -1050,7 +1047,7 @@ class TestCoastedCourseTau:
         # the coasted value is 1.2 s).
         tau = np.array([np.inf, 3.0, np.inf])
         state = coasting_state(1.2, 0.3)
-        got = _course_tau(tau, cut_scales(False), state, Params(), dt_s=DT_S)
+        got = tau_for_course(tau, cut_scales(False), state, Params(), dt_s=DT_S)
         assert got.tolist() == tau.tolist()
 
     def test_estimate_tau_coasts_the_latest_measurement_at_minus_one(self):
@@ -1153,7 +1150,7 @@ class TestSideMemory:
         tau = np.array([np.inf, 2.0, np.inf])
         for now, used in [(0.1, 0.6), (0.8, 0.8)]:
             course = np.array([0.0, now, 0.0])
-            weight, got_tau, nxt = _side_memory(
+            weight, got_tau, nxt = side_memory(
                 course, tau, side_scales(range(0, 2)), state, state, MEMORY_ON, dt_s=DT_S
             )
             assert weight.tolist() == [0.0, used, 0.0]
@@ -1165,7 +1162,7 @@ class TestSideMemory:
         state = side_state(weight=0.6, age=0.5, at_side=-1, exited=False, coasted=2.0, coast_age=0)
         course = np.array([0.0, 0.1, 0.0])
         tau = np.array([np.inf, 2.0, np.inf])
-        weight, _, nxt = _side_memory(
+        weight, _, nxt = side_memory(
             course, tau, side_scales(range(2, 4)), state, state, MEMORY_ON, dt_s=DT_S
         )
         assert weight[1] == 0.1
@@ -1198,7 +1195,7 @@ class TestSideMemory:
         )
         course = np.zeros(3)
         course_tau = np.full(3, np.inf)
-        got_weight, got_tau, nxt = _side_memory(
+        got_weight, got_tau, nxt = side_memory(
             course, course_tau, side_scales(None), state, state, MEMORY_ON, dt_s=DT_S
         )
         assert got_weight[1] == pytest.approx(weight, abs=1e-12)
@@ -1211,7 +1208,7 @@ class TestSideMemory:
         assert params.control.course_memory_s == 0.0
         state = side_state(weight=0.6, age=0.0, at_side=1, exited=False, coasted=1.3, coast_age=0)
         course = np.array([0.0, 0.0, 0.0])
-        weight, _, _ = _side_memory(
+        weight, _, _ = side_memory(
             course, np.full(3, np.inf), side_scales(None), state, state, params, dt_s=DT_S
         )
         assert weight.tolist() == [0.0, 0.0, 0.0]

@@ -33,6 +33,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import isp_studio.isp.control as control_module
+import isp_studio.isp.guards as guards_module
 import isp_studio.isp.pipeline as pipeline_module
 from isp_studio.isp.camera import PinholeCamera
 from isp_studio.isp.control import (
@@ -284,8 +285,9 @@ def straightforward() -> Iterator[None]:
             pipeline_module, "_camera_and_weights", pipeline_module._camera_and_weights.__wrapped__
         )
         patch.setattr(pipeline_module, "_band_rows", pipeline_module._band_rows.__wrapped__)
-        patch.setattr(pipeline_module, "_shape", lambda section: section.shape())
-        patch.setattr(pipeline_module, "soft_potential", plain_soft_potential)
+        for module in (pipeline_module, guards_module):
+            patch.setattr(module, "section_shape", lambda section: section.shape())
+        patch.setattr(guards_module, "soft_potential", plain_soft_potential)
         patch.setattr(control_module, "soft_potential", plain_soft_potential)
         patch.setattr(
             control_module, "_soft_at_zero", lambda shape: plain_soft_potential(0.0, shape)
@@ -467,7 +469,7 @@ def test_the_straightforward_switch_reaches_the_plain_paths(monkeypatch):
         raise AssertionError("a fast path ran inside straightforward()")
 
     monkeypatch.setattr(pipeline_module, "trusted_field", forbidden)
-    monkeypatch.setattr(pipeline_module, "band_centroids_of_runs", forbidden)
+    monkeypatch.setattr(guards_module, "band_centroids_of_runs", forbidden)
     rng = np.random.default_rng(7)
     labels = random_labels(rng, 20, 30, 20)
     with straightforward():

@@ -199,6 +199,16 @@ class ShapeSection(_Section):
         )
 
 
+@functools.lru_cache(maxsize=16)
+def section_shape(section: ShapeSection) -> ShapeParams:
+    """`section.shape()`, cached per (immutable, hashable) section.
+
+    The pipeline asks for four shapes every frame; a run uses a few parameter snapshots, and
+    rebuilding them (dataclass validation) cost more than the per-label work.
+    """
+    return section.shape()
+
+
 @dataclass(frozen=True)
 class HardParams(ShapeSection):
     """C_h on τ [s]: τ in [range_min, range_max] is a hard constraint (-inf)."""

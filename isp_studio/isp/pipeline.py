@@ -29,6 +29,7 @@ from typing import Literal, cast
 
 import numpy as np
 
+from . import guards
 from .camera import PinholeCamera
 from .control import (
     Command,
@@ -41,19 +42,12 @@ from .control import (
     sd_control,
     yaw_decay_weights,
 )
-from .course import (
-    COURSE_WINDOW_FRAMES,
-    band_centroids,
-    band_centroids_of_runs,
-    bearing_rate,
-    course_weight,
-    size_ratio,
-)
 from .field import ISPField, rounded_field, trusted_field
 from .frame import Frame
-from .params import Params, ShapeSection
+from .guards import tau_rate_brake_cap
+from .params import Params, section_shape
+from .state import Odometry, PipelineState, grown, initial_state
 from .tau import (
-    BRAKING_TAU_RATE_THRESHOLD,
     LabelRuns,
     LabelScales,
     braking_adequate,
@@ -63,83 +57,23 @@ from .tau import (
     tau_rate,
     with_span_heights,
 )
-from .transforms import ShapeParams, hard_constraint, soft_potential
+from .transforms import hard_constraint
+
+__all__ = [
+    "MIN_DT_S",
+    "Odometry",
+    "PipelineOutput",
+    "PipelineState",
+    "estimate_tau",
+    "initial_state",
+    "run_pipeline",
+    "stabilised_scales",
+    "tau_rate_brake_cap",
+]
 
 #: The shortest frame interval accepted. Rates are differences over dt: below about 1e-308 s
 #: (subnormal) they overflow, and no camera delivers frames a nanosecond apart.
 MIN_DT_S = 1e-9
-
-#: Labels a state has room for before it grows (it grows by doubling, never shrinks).
-_INITIAL_LABELS = 64
-
-
-@dataclass(frozen=True)
-class PipelineState:
-    """What the pipeline remembers between frames, per label id.
-
-    Attributes:
-        scale_history: (K, L) scale per frame, oldest first, NaN where not measured.
-        tau_s: (L,) the previous frame's τ per label (NaN where none).
-        frames: number of frames run so far.
-        bearing_history: (COURSE_WINDOW_FRAMES, L) heading-stabilised bearing of each label's
-            centre in the band, oldest first, NaN where absent (see `course`).
-        edge_side: (L,) int8, the image edge each label touched in the previous frame (-1 left,
-            +1 right, 0 neither).
-        edge_hold_s: (left, right) time the steering stays off that side because a near
-            object left the image there (`control.edge_memory_s`).
-        odometry: the ego's recent poses and the labels' camera bearings, for the "odometry"
-            τ estimator (None until it first runs).
-        coasted_tau_s: (L,) each label's latest measured τ, advanced at τ̇ = −1 (constant
-            velocity) over the frames since; NaN where never measured. The τ of a label whose
-            scale cannot be measured now (cut by the image edge), for the course test.
-        coast_age_s: (L,) time since that measurement [s] (+inf where never measured).
-        course_weight: (L,) each label's course weight in the latest frame it was seen whole
-            across (in view, touching neither the left nor the right edge; 0 where never).
-        course_age_s: (L,) time since that frame [s] (+inf where never).
-        exited_side: (L,) bool, the label left the image through its left or right edge and has
-            not been seen since.
-    """
-
-    scale_history: np.ndarray
-    tau_s: np.ndarray
-    frames: int = 0
-    bearing_history: np.ndarray | None = None
-    edge_side: np.ndarray | None = None
-    edge_hold_s: tuple[float, float] = (0.0, 0.0)
-    odometry: Odometry | None = None
-    coasted_tau_s: np.ndarray | None = None
-    coast_age_s: np.ndarray | None = None
-    course_weight: np.ndarray | None = None
-    course_age_s: np.ndarray | None = None
-    exited_side: np.ndarray | None = None
-
-
-@dataclass(frozen=True)
-class Odometry:
-    """The ego's motion over the τ window, dead-reckoned from the frames' speed and heading.
-
-    Attributes:
-        xy_m: (K, 2) ego position per frame in a frame fixed at the start of the run, oldest
-            first, NaN before the first frame. Frame k's `speed_mps` is the speed driven since
-            frame k−1 (what odometry reports), so p_k = p_{k−1} + v_k·Δt·(cos, sin) of the mean
-            of the two headings.
-        heading_rad: (K,) ego heading per frame (unwrapped: consecutive values differ by less
-            than π), NaN before the first frame.
-        bearing_rad: (K, L) camera bearing of each label's mean pixel column per frame, NaN
-            where the label was not seen.
-    """
-
-    xy_m: np.ndarray
-    heading_rad: np.ndarray
-    bearing_rad: np.ndarray
-
-
-def initial_state(window_frames: int = 12, labels: int = _INITIAL_LABELS) -> PipelineState:
-    """An empty state: no label has been seen."""
-    return PipelineState(
-        scale_history=np.full((window_frames, labels), np.nan),
-        tau_s=np.full(labels, np.nan),
-    )
 
 
 @dataclass(frozen=True)
@@ -159,7 +93,7 @@ class PipelineOutput:
         timings_ms: wall time of each stage, in milliseconds.
         on_course: (L,) bool, labels on a collision course; their hazard caps the
             acceleration of every column (`course`). It includes the labels out of sight
-            that still cap it (`_exited_hazards`).
+            that still cap it (`guards.side_memory`).
     """
 
     state: PipelineState
@@ -183,66 +117,6 @@ class PipelineOutput:
     def tau_image(self, labels: np.ndarray) -> np.ndarray:
         """The τ image of `labels` (float32, +inf where nothing)."""
         return np.take(self.tau_s.astype(np.float32), labels)
-
-
-def _resized(array: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """`array` (2-D, oldest row first) as (rows, cols): its newest rows and first columns kept,
-    the rest NaN."""
-    kept = array[-rows:, :cols]
-    out = np.full((rows, cols), np.nan)
-    out[rows - kept.shape[0] :, : kept.shape[1]] = kept
-    return out
-
-
-def _grown(state: PipelineState, labels: int, window: int) -> PipelineState:
-    """`state` with room for `labels` label ids and a history of `window` frames."""
-    history, tau = state.scale_history, state.tau_s
-    size = history.shape[1]
-    if labels > size:
-        size = max(labels, 2 * size)
-    if history.shape != (window, size):
-        history = _resized(history, window, size)
-    if tau.shape[0] != size:
-        tau = np.concatenate([tau, np.full(size - tau.shape[0], np.nan)])
-    bearings = state.bearing_history
-    if bearings is None:
-        bearings = np.full((COURSE_WINDOW_FRAMES, size), np.nan)
-    elif bearings.shape[1] != size:
-        bearings = _resized(bearings, bearings.shape[0], size)
-    odometry = state.odometry
-    if odometry is not None and odometry.bearing_rad.shape != (window, size):
-        odometry = Odometry(
-            _resized(odometry.xy_m, window, 2),
-            _resized(odometry.heading_rad[:, np.newaxis], window, 1)[:, 0],
-            _resized(odometry.bearing_rad, window, size),
-        )
-    coasted, age = state.coasted_tau_s, state.coast_age_s
-    if coasted is None or age is None:
-        coasted, age = np.full(size, np.nan), np.full(size, np.inf)
-    elif coasted.shape[0] != size:
-        coasted = np.concatenate([coasted, np.full(size - coasted.shape[0], np.nan)])
-        age = np.concatenate([age, np.full(size - age.shape[0], np.inf)])
-    return PipelineState(
-        history,
-        tau,
-        state.frames,
-        bearings,
-        odometry=odometry,
-        coasted_tau_s=coasted,
-        coast_age_s=age,
-        course_weight=_padded(state.course_weight, size, 0.0),
-        course_age_s=_padded(state.course_age_s, size, np.inf),
-        exited_side=_padded(state.exited_side, size, False),
-    )
-
-
-def _padded(array: np.ndarray | None, size: int, fill: float | bool) -> np.ndarray:
-    """`array` (1-D) extended with `fill` to `size` entries; all `fill` when None."""
-    if array is None:
-        return np.full(size, fill)
-    if array.shape[0] >= size:
-        return array
-    return np.concatenate([array, np.full(size - array.shape[0], fill, dtype=array.dtype)])
 
 
 def estimate_tau(
@@ -277,7 +151,7 @@ def estimate_tau(
     }
     degree = degrees.get(perception.estimator, 1)
     count = scales.area_px.shape[0]
-    state = _grown(state, count, window)
+    state = grown(state, count, window)
     size = state.tau_s.shape[0]
 
     scale = np.full(size, np.nan)
@@ -321,7 +195,7 @@ def estimate_tau(
     rate[first_seen] = 0.0
     remembered = np.where(visible, tau, np.nan)
     fresh = measured & ~first_seen
-    assert state.coasted_tau_s is not None and state.coast_age_s is not None  # _grown
+    assert state.coasted_tau_s is not None and state.coast_age_s is not None  # grown
     # Saturating: with frame intervals near the float range an age overflows to +inf (older
     # than any memory) and a coasted τ to -inf (past), which is what they mean.
     with np.errstate(over="ignore"):
@@ -469,8 +343,8 @@ def run_pipeline(
     lap2 = time.perf_counter()
     timings["fields"] = (lap2 - lap) * 1e3
 
-    course_tau = _course_tau(tau, scales, next_state, params, dt_s=frame.dt_s)
-    course, hazards, next_state = _collision_course(
+    course_tau = guards.tau_for_course(tau, scales, next_state, params, dt_s=frame.dt_s)
+    course, hazards, next_state = guards.collision_course(
         fields.band_source,
         course_tau,
         next_state,
@@ -497,20 +371,21 @@ def run_pipeline(
         camera=camera,
         desired_bearing_rad=desired_bearing_rad,
         desired_accel=frame.desired_accel,
-        soft_shape=_shape(params.soft),
+        soft_shape=section_shape(params.soft),
         guidance_gain=control.guidance_gain,
         control_set_gain=control.control_set_gain,
         inertia=control.inertia,
     )
     adequate = _braking_adequate_in_band(fields.band_labels, tau, rate)
     command = replace(decision.command, braking_adequate=adequate)
-    on_course, command, next_state = _capped_by_course(
+    on_course, command, next_state = guards.capped_by_course(
         command,
         course,
         course_tau,
         tau,
         rate,
-        fields,
+        hard_potential,
+        hard_rate,
         scales,
         state,
         next_state,
@@ -566,7 +441,7 @@ class _HardFields:
         hard_field: the full-frame field, or None when not asked for.
         band_potential, band_rate: (B, W) the field's band rows (float32).
         band_labels: every label of the band at least once (its pixels or its runs' labels).
-        band_source: what `_collision_course` reads the band from: its label image, or its
+        band_source: what `collision_course` reads the band from: its label image, or its
             runs when the frame was measured run by run.
     """
 
@@ -596,7 +471,7 @@ def _hard_fields(
     # would brake for an object pulling away (docs/conventions.md).
     receding = tau < 0.0
     hard_potential, hard_rate = hard_constraint(
-        np.where(receding, np.inf, tau), _shape(params.hard), np.where(receding, 0.0, rate)
+        np.where(receding, np.inf, tau), section_shape(params.hard), np.where(receding, 0.0, rate)
     )
     # Rounded to float32 by the field's own overflow rule (a potential below float32's range is
     # -inf with rate 0, a rate beyond it saturates), so that every table entry, and hence every
@@ -652,14 +527,14 @@ def _control_set_with_edge_memory(
     dt_s: float,
 ) -> tuple[ControlSet, PipelineState]:
     """Algorithm 1 on the band with the hazards' margins, then the edge memory's blocked side
-    (`_edge_memory`, `_block_sides`); the state with this frame's edge sides and holds."""
+    (`edge_memory`, `block_sides`); the state with this frame's edge sides and holds."""
     control = params.control
     cset = control_set(
         fields.band_potential,
         fields.band_rate,
         k_p=control.k_p,
         k_d=control.k_d,
-        accel_shape=_shape(control.accel_shape),
+        accel_shape=section_shape(control.accel_shape),
         band_reduce=control.band_reduce,
         erosion_width_px=erosion_width_px(
             camera.width_px, erosion_width_frac=control.erosion_width_frac
@@ -668,10 +543,10 @@ def _control_set_with_edge_memory(
         erosion_edge=control.erosion_edge,
         column_weights=weights,
     )
-    hold, edge_side = _edge_memory(scales, state, params, dt_s=dt_s)
+    hold, edge_side = guards.edge_memory(scales, state, params, dt_s=dt_s)
     next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold)
     if hold[0] > 0 or hold[1] > 0:
-        cset = _block_sides(cset, hold, camera)
+        cset = guards.block_sides(cset, hold, camera)
     return cset, next_state
 
 
@@ -710,353 +585,6 @@ def _check_frame(frame: Frame) -> None:
             )
 
 
-def _capped_by_course(
-    command: Command,
-    course: np.ndarray,
-    course_tau: np.ndarray,
-    tau: np.ndarray,
-    rate: np.ndarray,
-    fields: _HardFields,
-    scales: LabelScales,
-    state: PipelineState,
-    next_state: PipelineState,
-    params: Params,
-    *,
-    dt_s: float,
-) -> tuple[np.ndarray, Command, PipelineState]:
-    """The command with its acceleration capped by the objects on a collision course.
-
-    Objects on a collision course cap the command's acceleration whichever column is chosen.
-    The cap is applied to the chosen command, not to every column's a_max before the choice:
-    capping every column alike erased the differences between columns that the control-set
-    bias F_B^u reads, and a static obstacle dead ahead then held the ego creeping toward it at
-    a constant τ instead of steering around it (docs/conventions.md).
-
-    Returns:
-        (on_course, command, next_state): the (L,) mask of the labels that cap it (those out
-        of sight that `_side_memory` remembers included), the command, and the state.
-    """
-    control = params.control
-    accel_shape = _shape(control.accel_shape)
-    hard_potential, hard_rate = fields.hard_potential, fields.hard_rate
-    weight, course_tau, next_state = _side_memory(
-        course, course_tau, scales, state, next_state, params, dt_s=dt_s
-    )
-    on_course = weight > 0.0
-    # Labels out of sight have τ = +inf in the field: their potential comes from the coasted τ.
-    course_potential, course_rate = hard_constraint(
-        course_tau[on_course], _shape(params.hard), -np.ones(int(on_course.sum()))
-    )
-    in_view = np.isfinite(tau[on_course])
-    course_potential = np.where(in_view, hard_potential[on_course], course_potential)
-    course_rate = np.where(in_view, hard_rate[on_course], course_rate)
-    cap = _course_accel_cap(course_potential, course_rate, weight[on_course], params)
-    cap = min(
-        cap,
-        tau_rate_brake_cap(
-            course_tau[on_course],
-            np.where(in_view, rate[on_course], -1.0),
-            weight[on_course],
-            brake=control.tau_rate_brake,
-            horizon_s=control.tau_rate_horizon_s,
-            hard_max_s=params.hard.range_max,
-            accel_max=accel_shape.range_max,
-        ),
-    )
-    if cap < command.accel:
-        # Inside the allowed set: [a_min, a_max] contains every value between a_min and accel.
-        command = replace(command, accel=max(cap, accel_shape.range_min))
-    return on_course, command, next_state
-
-
-def _side_memory(
-    course: np.ndarray,
-    course_tau: np.ndarray,
-    scales: LabelScales,
-    state: PipelineState,
-    next_state: PipelineState,
-    params: Params,
-    *,
-    dt_s: float,
-) -> tuple[np.ndarray, np.ndarray, PipelineState]:
-    """Course weights and τ that remember objects cut by, or gone through, a side edge.
-
-    The course test reads the bearing rate of an object's centre. Cut by the left or right
-    image edge, the visible part's centre follows the edge, not the object, and its width
-    shrinks: the weight of a person walking into the path fell to 0 as it reached the edge,
-    and the ego, steering away, accelerated into it (crossing: true TTC 0.2 s). Gone through
-    the side, it was forgotten at once. Such a label keeps the weight it had when last seen
-    whole across (the larger of that and its current one) until that is
-    `control.course_memory_s` old (0 = off, the default); once out of sight its τ is its
-    latest measurement advanced at τ̇ = −1, floored at one frame interval, if that was
-    approaching. The edge memory keeps the steering off that side (`_edge_memory`).
-
-    Off by default: with the default 90° camera a person beside the ego, out of sight, is
-    still there when the memory ends, and the ego then accelerated into it (crossing seeds
-    0-49: contacts in 3 runs, none without it). With a 120° camera it keeps crossing free of
-    contact with a true TTC of at least 0.87 s (docs/conventions.md).
-
-    Args:
-        course: (L,) this frame's course weights (`course.course_weight`).
-        course_tau: (L,) the τ they were computed with (`_course_tau`).
-        scales: this frame's label scales.
-        state: the previous frame's state (its `edge_side`: the labels at a side edge then).
-        next_state: this frame's state so far (coasted τ and ages include this frame).
-
-    Returns:
-        (weight, tau, next_state): the weights and τ for the acceleration cap, (L,) each,
-        and the state with the remembered weights.
-    """
-    size = course.shape[0]
-    count = min(size, scales.area_px.shape[0])
-    visible = np.zeros(size, dtype=bool)
-    visible[:count] = scales.area_px[:count] > 0
-    side = np.zeros(size, dtype=bool)
-    side[:count] = visible[:count] & (scales.touches_left[:count] | scales.touches_right[:count])
-    was_at_side = _padded(state.edge_side, size, 0)[:size] != 0
-    assert next_state.exited_side is not None and next_state.course_weight is not None  # _grown
-    assert next_state.course_age_s is not None
-    exited = (next_state.exited_side[:size] | was_at_side) & ~visible
-    whole = visible & ~side
-    remembered = np.where(whole, course, next_state.course_weight[:size])
-    with np.errstate(over="ignore"):  # saturating at +inf: older than any memory
-        age = np.where(whole, 0.0, next_state.course_age_s[:size] + dt_s)
-    recent = (side | exited) & (age <= params.control.course_memory_s)
-    weight = np.where(recent, np.maximum(course, remembered), course)
-    assert next_state.coasted_tau_s is not None and next_state.coast_age_s is not None
-    coasted, coast_age = next_state.coasted_tau_s[:size], next_state.coast_age_s[:size]
-    # Approaching when measured (τ then = coasted + age > 0), as in `_course_tau`.
-    with np.errstate(over="ignore", invalid="ignore"):  # -inf + inf: NaN, not approaching
-        approaching = np.isfinite(coasted) & (coasted + coast_age > 0.0)
-    gone = exited & recent & approaching
-    tau = np.where(gone, np.maximum(coasted, dt_s), course_tau)
-    # Only approaching objects count (a remembered weight does not revive a receding one).
-    weight = np.where(np.isfinite(tau) & (tau > 0.0), weight, 0.0)
-    weight[0] = 0.0
-    return (
-        weight,
-        tau,
-        replace(next_state, course_weight=remembered, course_age_s=age, exited_side=exited),
-    )
-
-
-def _course_tau(
-    tau: np.ndarray, scales: LabelScales, state: PipelineState, params: Params, *, dt_s: float
-) -> np.ndarray:
-    """τ for the collision-course test: `tau`, except for labels cut by the top or bottom edge.
-
-    Such a label is blocked (τ = 0) because its scale is not measurable, and with τ = 0 the
-    course test has nothing to predict with (m = τ·u̇/a needs τ > 0). A person a metre ahead
-    walking into the path is cut exactly then. Its τ is predicted instead from its latest
-    measurement at constant velocity (τ̇ = −1) while that is at most `perception.memory_s`
-    old and was approaching, floored at one frame interval (contact is near, not past); older,
-    receding or never measured: 0, no course weight, as before.
-    """
-    assert state.coasted_tau_s is not None and state.coast_age_s is not None  # _grown
-    count = scales.area_px.shape[0]
-    cut = np.zeros(tau.shape[0], dtype=bool)
-    cut[:count] = (scales.area_px > 0) & (scales.touches_top | scales.touches_bottom)
-    cut[0] = False
-    recent = cut & (state.coast_age_s <= params.perception.memory_s)
-    # Approaching when measured (τ then = coasted + age > 0); a receding label stays receding.
-    with np.errstate(over="ignore", invalid="ignore"):  # -inf + inf: NaN, not approaching
-        recent &= np.isfinite(state.coasted_tau_s) & (state.coasted_tau_s + state.coast_age_s > 0.0)
-    course_tau = tau.copy()
-    course_tau[recent] = np.maximum(state.coasted_tau_s[recent], dt_s)
-    return course_tau
-
-
-def _collision_course(
-    band_labels: np.ndarray | LabelRuns,
-    tau: np.ndarray,
-    state: PipelineState,
-    params: Params,
-    *,
-    camera: PinholeCamera,
-    frame: Frame,
-    scales: LabelScales,
-    potential: np.ndarray,
-    rate: np.ndarray,
-) -> tuple[np.ndarray, Hazards | None, PipelineState]:
-    """The labels on a collision course (`course`), the band's hazards with their margins,
-    and the next state.
-
-    Each object in the band with a negative potential is a hazard over its columns widened on
-    both sides by `control.margin_height_frac` of its image height (the ego's half-width is
-    about that fraction of a typical object's height, at any range).
-    """
-    size = tau.shape[0]
-    if isinstance(band_labels, LabelRuns):
-        u, half_width = band_centroids_of_runs(band_labels, labels=size, camera=camera)
-    else:
-        u, half_width = band_centroids(band_labels, labels=size, camera=camera)
-    # Each label's image height, NaN where absent: the hazard margins and the size ratio.
-    height = np.full(size, np.nan)
-    height[: scales.height_px.shape[0]] = scales.height_px
-    hazards = None
-    margin_frac = params.control.margin_height_frac
-    in_band = np.flatnonzero(np.isfinite(u) & (potential[:size] < 0))
-    if margin_frac > 0 and in_band.size:
-        margin = margin_frac * np.nan_to_num(height[in_band], nan=0.0)
-        centre = camera.cx_px - u[in_band] * camera.fx_px - 0.5
-        half = half_width[in_band] * camera.fx_px
-        hazards = Hazards(
-            potential=potential[in_band],
-            rate=rate[in_band],
-            first_col=_snapped(centre - half + 0.5 - margin),
-            last_col=_snapped(centre + half - 0.5 + margin),
-        )
-    bearing = np.arctan(u) + frame.heading_rad
-    previous = state.bearing_history
-    if previous is None or previous.shape[1] != size:
-        previous = _grown(replace(state, bearing_history=None), size, 1).bearing_history
-        assert previous is not None  # _grown
-        if state.bearing_history is not None:
-            previous[:, : state.bearing_history.shape[1]] = state.bearing_history
-    history = np.concatenate([previous[1:], bearing[None, :]], axis=0)
-    rate = bearing_rate(history, frame.dt_s)
-    ratio = size_ratio(height, half_width, fx_px=camera.fx_px, ego_radius_m=params.vehicle.radius_m)
-    weight = course_weight(
-        tau, u, half_width, rate, margin=params.control.course_margin, size=ratio
-    )
-    return weight, hazards, replace(state, bearing_history=history)
-
-
-#: Hazard ends within this of a whole column are that column [px]. The ends are rebuilt from
-#: the rounded centroid and width, so an end meant to be a whole number (a run's first column
-#: plus a whole-pixel margin, common) lands a few ulps to either side, and ceil/floor would
-#: then add or drop a column on the last bit (about 10 % of spans at 640 px). Ends that truly
-#: fall within 1e-6 px of a whole number are as rare as any other value.
-_COLUMN_SNAP_PX = 1e-6
-
-
-def _snapped(col: np.ndarray) -> np.ndarray:
-    """`col` with values within _COLUMN_SNAP_PX of a whole number set to it."""
-    whole = np.round(col)
-    return np.where(np.abs(col - whole) <= _COLUMN_SNAP_PX, whole, col)
-
-
-#: Only objects that left the image with τ below this count for the edge memory [s].
-EDGE_MEMORY_TAU_S = 3.0
-
-
-def _edge_memory(
-    scales: LabelScales, state: PipelineState, params: Params, *, dt_s: float
-) -> tuple[tuple[float, float], np.ndarray]:
-    """The edge holds after this frame, and the edge each label touches now.
-
-    A near object (τ < EDGE_MEMORY_TAU_S) that touched the left or right image edge in the
-    previous frame and is gone now has left the field of view beside the vehicle, where the
-    camera cannot see it: the steering stays off that side for `control.edge_memory_s`.
-    """
-    side = np.zeros(scales.area_px.shape[0], dtype=np.int8)
-    side[scales.touches_left] = -1
-    side[scales.touches_right] = 1
-    side[0] = 0
-    left, right = (max(0.0, h - dt_s) for h in state.edge_hold_s)
-    memory_s = params.control.edge_memory_s
-    previous = state.edge_side
-    if memory_s > 0 and previous is not None:
-        gone = np.ones(previous.shape[0], dtype=bool)  # labels beyond this image's max too
-        n = min(previous.shape[0], side.shape[0])
-        gone[:n] = scales.area_px[:n] == 0
-        tau = np.full(previous.shape[0], np.nan)
-        m = min(previous.shape[0], state.tau_s.shape[0])
-        tau[:m] = state.tau_s[:m]
-        near = np.isfinite(tau) & (tau >= 0.0) & (tau < EDGE_MEMORY_TAU_S)  # receding: not near
-        left_now = gone & near & (previous == -1)
-        right_now = gone & near & (previous == 1)
-        left = memory_s if left_now.any() else left
-        right = memory_s if right_now.any() else right
-    return (left, right), side
-
-
-def _block_sides(cset: ControlSet, hold: tuple[float, float], camera: PinholeCamera) -> ControlSet:
-    """`cset` with the held half of the image (edge to centre) a hard constraint."""
-    blocked = np.zeros(cset.eroded_potential.shape[0], dtype=bool)
-    bearings = camera.bearings()
-    if hold[0] > 0:
-        blocked |= bearings > 0
-    if hold[1] > 0:
-        blocked |= bearings < 0
-    return replace(
-        cset,
-        eroded_potential=np.where(blocked, -np.inf, cset.eroded_potential),
-        eroded_rate=np.where(blocked, 0.0, cset.eroded_rate),
-        a_max=np.where(blocked, cset.a_min, cset.a_max),
-    )
-
-
-def _course_accel_cap(
-    potential: np.ndarray, rate: np.ndarray, weight: np.ndarray, params: Params
-) -> float:
-    """The largest acceleration the objects on a collision course allow the command.
-
-    Per object the cap of its hazard, c = a_min where its potential is -inf, else
-    C_s(k_p·p + k_d·ṗ; accel_shape) (`course_cap: all`) or a_hi (`hard`), blended by its course
-    weight w (`course.course_weight`): a_hi − w·(a_hi − c), continuous in w. The minimum over
-    the objects, +inf when there are none.
-    """
-    control = params.control
-    shape = _shape(control.accel_shape)
-    if potential.size == 0:
-        return math.inf
-    hi = shape.range_max
-    if control.course_cap == "hard":
-        own = np.full(potential.shape, hi)
-    else:
-        finite = np.isfinite(potential)
-        u = control.k_p * np.where(finite, potential, 0.0) + control.k_d * rate
-        own = soft_potential(u, shape)  # soft_constraint's potential, bit for bit
-    own = np.where(np.isneginf(potential), shape.range_min, own)
-    return float(np.min(hi - weight * (hi - own)))
-
-
-def tau_rate_brake_cap(
-    tau_s: np.ndarray,
-    tau_rate: np.ndarray,
-    weight: np.ndarray,
-    *,
-    brake: float,
-    horizon_s: float,
-    hard_max_s: float,
-    accel_max: float = 1.0,
-) -> float:
-    """The acceleration cap of eq. (9) used as a decision: brake harder when braking is not
-    adequate.
-
-    Per object, deficit = clip((−0.5 − τ̇)/0.5, 0, 1) is 0 while the current deceleration
-    stops short of contact (τ̇ >= −0.5, Lee 1976) and 1 without any braking (τ̇ = −1), and
-    urgency = clip((horizon_s − τ)/(horizon_s − hard_max_s), 0, 1) rises from 0 at the horizon
-    to 1 where the hard constraint begins. With k = weight·deficit·urgency, the cap is
-    min over objects of `a_hi − (a_hi + brake)·k` (normalised acceleration): `a_hi` (full
-    throttle, no restriction) at k = 0, −brake at k = 1; +inf when no object counts or brake
-    is 0. It is continuous in (τ, τ̇): a last-bit change of an estimate changes the cap by as
-    little, where an on/off test of τ̇ >= −0.5 would flip between no braking and full braking.
-
-    Args:
-        tau_s, tau_rate: (N,) τ [s] and τ̇ of the candidate objects (those on a collision
-            course); non-approaching ones (τ <= 0, non-finite) and non-finite τ̇ are ignored.
-        weight: (N,) their course weights in [0, 1].
-        brake: the largest extra braking, normalised (0 = off).
-        horizon_s: objects with τ >= horizon_s do not count.
-        hard_max_s: where urgency reaches 1 (the hard range's upper end).
-        accel_max: a_hi, the accel range's upper end (the cap where k = 0).
-
-    Reference: eq. (9).
-    """
-    if brake <= 0.0 or tau_s.size == 0:
-        return math.inf
-    ok = np.isfinite(tau_s) & (tau_s > 0.0) & np.isfinite(tau_rate)
-    if not ok.any():
-        return math.inf
-    deficit = np.clip((BRAKING_TAU_RATE_THRESHOLD - tau_rate[ok]) / 0.5, 0.0, 1.0)
-    span = max(horizon_s - hard_max_s, 1e-6)
-    urgency = np.clip((horizon_s - tau_s[ok]) / span, 0.0, 1.0)
-    k = weight[ok] * deficit * urgency
-    return float(np.min(accel_max - (accel_max + brake) * k))
-
-
 def _braking_adequate_in_band(band_labels: np.ndarray, tau: np.ndarray, rate: np.ndarray) -> bool:
     """Eq. (9) on the approaching label with the smallest τ in the band (True if there is none).
 
@@ -1080,12 +608,6 @@ def _braking_adequate_in_band(band_labels: np.ndarray, tau: np.ndarray, rate: np
 def _band_rows(height_px: int, horizon_frac: float, band_height_frac: float) -> slice:
     """`band_rows`, cached per image height and band parameters."""
     return band_rows(height_px, horizon_frac=horizon_frac, band_height_frac=band_height_frac)
-
-
-@lru_cache(maxsize=16)
-def _shape(section: ShapeSection) -> ShapeParams:
-    """`section.shape()`, cached per (immutable) section."""
-    return section.shape()
 
 
 @lru_cache(maxsize=16)

@@ -35,7 +35,6 @@ from isp_studio.isp.course import (
     size_ratio,
 )
 from isp_studio.isp.frame import Frame
-from isp_studio.isp.params import Params
 from isp_studio.isp.guards import (
     COLUMN_SNAP_PX,
     EDGE_MEMORY_TAU_S,
@@ -47,6 +46,7 @@ from isp_studio.isp.guards import (
     snapped,
     tau_for_course,
 )
+from isp_studio.isp.params import Params
 from isp_studio.isp.pipeline import PipelineState, estimate_tau, initial_state, run_pipeline
 from isp_studio.isp.tau import measure_label_runs, measure_label_scales
 from isp_studio.isp.transforms import ShapeParams, soft_constraint

@@ -8,6 +8,7 @@ The studies are tiny (2-8 trials) on open_road with a 96×64 camera: one full ru
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pwd
@@ -19,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import optuna
@@ -308,12 +310,25 @@ def test_compare_bad_input_is_one_line_and_exit_code_2(
 # Worker processes: a shared journal file, a real PostgreSQL server, a worker killed mid-trial
 
 
-def tune_process(base: Path, name: str, trials: int, *more: str) -> subprocess.Popen[str]:
-    """`isp-studio tune` with 2 workers, 4 open_road seeds of 3 s per trial (about 0.5 s)."""
+@contextlib.contextmanager
+def tune_process(base: Path, name: str, trials: int, *more: str) -> Iterator[subprocess.Popen[str]]:
+    """`isp-studio tune` with 2 workers, 4 open_road seeds of 3 s per trial (about 0.5 s).
+
+    Killed and its pipes closed on the way out if the test failed first (an open pipe left
+    behind is a ResourceWarning, an error when pytest collects it at exit).
+    """
     argv = [sys.executable, "-m", "isp_studio.cli", "tune", str(base), "--name", name]
     argv += ["--seeds", "0-3", "--trials", str(trials), "--workers", "2", "--no-progress"]
     argv += ["--params", "vehicle.cruise_speed_mps=4:6", *more]
-    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    ) as process:
+        try:
+            yield process
+        finally:
+            if process.poll() is None:
+                process.kill()
+            process.communicate()
 
 
 def kill_a_worker_mid_trial(
@@ -365,9 +380,9 @@ def test_two_workers_share_a_journal_file_and_survive_a_killed_one(
 ) -> None:
     base = write_base(tmp_path, "base", SHORT)
     storage = open_storage(None, "journal", paths.studies_dir())  # the file the workers share
-    process = tune_process(base, "journal", 3)
-    killed = kill_a_worker_mid_trial(process, "journal", None, storage)
-    check_killed_study(process, "journal", None, killed, 3, storage)
+    with tune_process(base, "journal", 3) as process:
+        killed = kill_a_worker_mid_trial(process, "journal", None, storage)
+        check_killed_study(process, "journal", None, killed, 3, storage)
     assert journal_path("journal", paths.studies_dir()).stat().st_size > 0
 
 
@@ -425,14 +440,49 @@ def test_two_workers_share_a_postgres_study_and_survive_a_killed_one(
     tmp_path: Path, data_home: Path, postgres_url: str
 ) -> None:
     base = write_base(tmp_path, "base", SHORT)
-    process = tune_process(base, "pg", 3, "--storage", postgres_url)
-    storage = open_storage(postgres_url, "pg", paths.studies_dir())
-    try:
-        killed = kill_a_worker_mid_trial(process, "pg", postgres_url, storage)
-        check_killed_study(process, "pg", postgres_url, killed, 3, storage)
-    finally:
-        storage.engine.dispose()  # close the pooled connections before the server stops
+    with tune_process(base, "pg", 3, "--storage", postgres_url) as process:
+        storage = open_storage(postgres_url, "pg", paths.studies_dir())
+        try:
+            killed = kill_a_worker_mid_trial(process, "pg", postgres_url, storage)
+            check_killed_study(process, "pg", postgres_url, killed, 3, storage)
+        finally:
+            storage.engine.dispose()  # close the pooled connections before the server stops
     assert not journal_path("pg", paths.studies_dir()).exists()  # nothing in a journal file
+
+
+# Opens the storage at a wall-clock instant (argv: url, instant) and lists its studies.
+_OPEN_AT_ONCE = """
+import sys, time
+from pathlib import Path
+from isp_studio.tuning.storage import open_storage
+url, instant = sys.argv[1], float(sys.argv[2])
+time.sleep(max(0.0, instant - time.time()))
+print(len(open_storage(url, "race", Path(".")).get_all_studies()))
+"""
+
+
+@pytest.mark.slow
+def test_workers_reaching_a_new_database_at_once_all_open_it(postgres_url: str) -> None:
+    # Without the schema lock, 4 processes started at once on a fresh database failed 2-3 of 4
+    # with UniqueViolation or DuplicateTable, in each of 3 rounds.
+    import psycopg
+
+    server = postgres_url.removeprefix("postgresql+psycopg://").rsplit("/", 1)[0]
+    for round_ in range(2):
+        name = f"fresh{round_}"
+        with psycopg.connect(f"postgresql://{server}/isp", autocommit=True) as connection:
+            connection.execute(f"CREATE DATABASE {name}")
+        url = f"postgresql+psycopg://{server}/{name}"
+        instant = time.time() + 4.0  # after every interpreter has imported Optuna
+        argv = [sys.executable, "-c", _OPEN_AT_ONCE, url, str(instant)]
+        workers = [
+            subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for _ in range(4)
+        ]
+        results = [(w.communicate(timeout=120), w.returncode) for w in workers]
+        assert [(code, out.strip()) for (out, _), code in results] == [(0, "0")] * 4, [
+            err.strip().splitlines()[-1:] for (_, err), _ in results
+        ]
 
 
 # ----------------------------------------------------------------------------------------------

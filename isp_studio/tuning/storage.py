@@ -7,7 +7,10 @@
 - `postgresql+psycopg://user@host:port/db` (or `postgresql://`, read with psycopg 3): an
   `RDBStorage` that workers on many machines share. Its heartbeat (`HEARTBEAT_INTERVAL_S`) lets
   any worker fail the trial of a worker that stopped beating for `HEARTBEAT_GRACE_S`, wherever
-  it ran; Optuna's `optimize` does that before each trial.
+  it ran; Optuna's `optimize` does that before each trial. The first workers to reach a new
+  database create Optuna's tables one at a time, under a PostgreSQL advisory lock
+  (`SCHEMA_LOCK_KEY`): started at once, four processes on a fresh database failed two or three
+  of four with `UniqueViolation` (pg_type) or `DuplicateTable` ("studies") without it.
 
 Whatever the storage, each trial records the host and process id of the worker running it
 (`WORKER_ATTR`), and `fail_dead_trials` fails the running trials of this host whose process is
@@ -18,9 +21,11 @@ where the process table is the heartbeat.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -31,6 +36,7 @@ __all__ = [
     "HEARTBEAT_GRACE_S",
     "HEARTBEAT_INTERVAL_S",
     "JOURNAL_LOCK_GRACE_S",
+    "SCHEMA_LOCK_KEY",
     "WORKER_ATTR",
     "StorageError",
     "fail_dead_trials",
@@ -49,6 +55,10 @@ HEARTBEAT_GRACE_S = 30
 JOURNAL_LOCK_GRACE_S = 5
 #: Trial user attribute holding `"host:pid"` of the worker running it.
 WORKER_ATTR = "worker"
+
+#: The PostgreSQL advisory lock (a database-wide 64-bit key) under which a worker opens the
+#: storage, so that Optuna creates or upgrades its tables in one process at a time.
+SCHEMA_LOCK_KEY = 0x15B5_7D10_0000_0001
 
 _RDB_SCHEMES = ("postgresql+psycopg://", "postgresql://")
 
@@ -90,15 +100,38 @@ def open_storage(
         # killed on another machine, so it is used deliberately.
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         try:
-            return optuna.storages.RDBStorage(
-                url,
-                heartbeat_interval=HEARTBEAT_INTERVAL_S,
-                grace_period=HEARTBEAT_GRACE_S,
-                engine_kwargs={"pool_pre_ping": True},
-            )
+            with _schema_lock(url):
+                return optuna.storages.RDBStorage(
+                    url,
+                    heartbeat_interval=HEARTBEAT_INTERVAL_S,
+                    grace_period=HEARTBEAT_GRACE_S,
+                    engine_kwargs={"pool_pre_ping": True},
+                )
         except Exception as err:  # sqlalchemy's OperationalError etc.: one line for the CLI
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
             raise StorageError(f"--storage: cannot open {url}: {first}") from None
+
+
+@contextlib.contextmanager
+def _schema_lock(url: str) -> Iterator[None]:
+    """Hold `SCHEMA_LOCK_KEY` on the database of `url` (a connection of its own) meanwhile.
+
+    A session-level advisory lock: it waits while another worker holds it, and PostgreSQL
+    releases it if this process dies holding it.
+    """
+    import sqlalchemy
+
+    engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool)
+    try:
+        with engine.connect() as connection:
+            key = {"key": SCHEMA_LOCK_KEY}
+            connection.execute(sqlalchemy.text("SELECT pg_advisory_lock(:key)"), key)
+            try:
+                yield
+            finally:
+                connection.execute(sqlalchemy.text("SELECT pg_advisory_unlock(:key)"), key)
+    finally:
+        engine.dispose()
 
 
 def _worker_id() -> str:

@@ -64,7 +64,7 @@ code=(isp_studio tests benchmarks)
     echo "scripts/test.sh: ruff check, ruff format --check and mypy --strict isp_studio/isp: clean"
 
 suite=0
-.venv/bin/python -m pytest "${color[@]}" --ignore=tests/test_user_path.py "$@" | tee "$log" ||
+.venv/bin/python -m pytest "${color[@]}" --durations=20 --ignore=tests/test_user_path.py "$@" | tee "$log" ||
     suite=$?  # pipefail: pytest's
 user_path=0
 wait "$user_path_pid" || user_path=$?

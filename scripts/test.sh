@@ -10,9 +10,9 @@
 # are what ran in the first pass too) and also replays every entry under 5 negligible
 # perturbations (`isp-studio check --perturb 5`), so a regression that holds on one CPU's bits
 # only fails here, not on a user's machine. The exit code is 0 only if every pass succeeds.
-# Arguments go to pytest (the first pass). tests/test_user_path.py runs beside it, in the
-# background, and is folded into the last line; ruff (lint and format) and mypy (--strict over
-# isp_studio/isp/, the pure library) run first and count as one more check.
+# Arguments go to pytest (the first pass). tests/test_user_path.py and then the second pass run
+# beside it, in the background, and are folded into the last line; ruff (lint and format) and
+# mypy (--strict over isp_studio/isp/, the pure library) run first and count as one more check.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -37,43 +37,13 @@ started=$SECONDS
 log=$(mktemp)
 regressions_log=$(mktemp)
 user_path_log=$(mktemp)
-user_path_tmp=$(mktemp -d)
+side_tmp=$(mktemp -d)
 color=()
 [ -t 1 ] && color=(--color=yes)
 
-# The user's path (tests/test_user_path.py: build the wheel, install it into a fresh venv, use
-# it from outside the checkout) takes about a minute, most of it `check default` in its worker
-# processes: it runs beside the main pass, in a pytest of its own, and is reported after it.
-.venv/bin/python -m pytest -q -p no:cacheprovider --basetemp="$user_path_tmp/pytest" \
-    tests/test_user_path.py >"$user_path_log" 2>&1 &
-user_path_pid=$!
-cleanup() {
-    kill "$user_path_pid" 2>/dev/null || true
-    rm -rf "$log" "$regressions_log" "$user_path_log" "$user_path_tmp"
-}
-trap cleanup EXIT
-
-# The house style first (seconds): ruff's lint rules and formatting over the code, and mypy's
-# strict mode over the pure library (its settings: [tool.mypy] in pyproject.toml).
-lint=0
-code=(isp_studio tests benchmarks)
-.venv/bin/ruff check --quiet "${code[@]}" || lint=1
-.venv/bin/ruff format --check --quiet "${code[@]}" || lint=1
-.venv/bin/mypy --strict --no-error-summary isp_studio/isp || lint=1
-[ "$lint" -eq 0 ] &&
-    echo "scripts/test.sh: ruff check, ruff format --check and mypy --strict isp_studio/isp: clean"
-
-suite=0
-.venv/bin/python -m pytest "${color[@]}" --durations=20 --ignore=tests/test_user_path.py "$@" | tee "$log" ||
-    suite=$?  # pipefail: pytest's
-user_path=0
-wait "$user_path_pid" || user_path=$?
-echo
-echo "scripts/test.sh: the user's path (tests/test_user_path.py), run beside the main pass"
-cat "$user_path_log"
-
+# The regression pass's environment (its own only: the main pass keeps this CPU's kernels).
 # numpy >= 2.4 names its x86 feature groups; naming one the CPU lacks is accepted silently.
-export NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR"
+npy_off="X86_V4 AVX512_ICL AVX512_SPR"
 # OpenCV's names (`cv2.getCPUFeaturesLine()` shows the dispatched ones). OpenCV prints a note for
 # every name this CPU lacks, so only the ones it has are passed; an unknown name is a bug here.
 opencv_avx512="AVX512F AVX512CD AVX512BW AVX512DQ AVX512VL AVX512IFMA AVX512VBMI AVX512VBMI2"
@@ -88,18 +58,61 @@ present=()
 for name in $opencv_avx512; do
     grep -qF "'$name'" <<<"$notes" || present+=("$name")
 done
-OPENCV_CPU_DISABLE=$(IFS=,; echo "${present[*]}")
-export OPENCV_CPU_DISABLE
-
-echo
-echo "scripts/test.sh: shipped regressions again, numpy without $NPY_DISABLE_CPU_FEATURES," \
-    "OpenCV without ${OPENCV_CPU_DISABLE:-AVX-512 (this CPU has none)}, 5 perturbed replays each"
-regressions=0
+opencv_off=$(IFS=,; echo "${present[*]}")
 # The shipped presets only: an empty user presets folder, whatever this machine's user saved.
-no_user_presets=$(mktemp -d)
-ISP_STUDIO_PRESETS_DIR="$no_user_presets" .venv/bin/isp-studio check --perturb 5 |
-    tee "$regressions_log" || regressions=$?
-rmdir "$no_user_presets"
+mkdir "$side_tmp/no_user_presets"
+
+# Beside the main pass, one after the other in one background job (the main pass is mostly one
+# process: this uses the other core, and the whole command takes minutes less):
+# - the user's path (tests/test_user_path.py: build the wheel, install it into a fresh venv, use
+#   it from outside the checkout), in a pytest of its own;
+# - the shipped regressions again without AVX-512 and with 5 perturbed replays each, in one
+#   worker process (its results do not depend on the load; `--workers 1` leaves a core to the
+#   main pass).
+# Both are reported after the main pass.
+(
+    status=0
+    .venv/bin/python -m pytest -q -p no:cacheprovider --basetemp="$side_tmp/pytest" \
+        tests/test_user_path.py >"$user_path_log" 2>&1 || status=$?
+    echo "$status" >"$side_tmp/user_path.rc"
+    status=0
+    env NPY_DISABLE_CPU_FEATURES="$npy_off" OPENCV_CPU_DISABLE="$opencv_off" \
+        ISP_STUDIO_PRESETS_DIR="$side_tmp/no_user_presets" \
+        .venv/bin/isp-studio check --perturb 5 --workers 1 --no-progress \
+        >"$regressions_log" 2>&1 || status=$?
+    echo "$status" >"$side_tmp/regressions.rc"
+) &
+side_pid=$!
+cleanup() {
+    pkill -P "$side_pid" 2>/dev/null || true
+    kill "$side_pid" 2>/dev/null || true
+    rm -rf "$log" "$regressions_log" "$user_path_log" "$side_tmp"
+}
+trap cleanup EXIT
+
+# The house style first (seconds): ruff's lint rules and formatting over the code, and mypy's
+# strict mode over the pure library (its settings: [tool.mypy] in pyproject.toml).
+lint=0
+code=(isp_studio tests benchmarks)
+.venv/bin/ruff check --quiet "${code[@]}" || lint=1
+.venv/bin/ruff format --check --quiet "${code[@]}" || lint=1
+.venv/bin/mypy --strict --no-error-summary isp_studio/isp || lint=1
+[ "$lint" -eq 0 ] &&
+    echo "scripts/test.sh: ruff check, ruff format --check and mypy --strict isp_studio/isp: clean"
+
+suite=0
+.venv/bin/python -m pytest "${color[@]}" --durations=20 --ignore=tests/test_user_path.py "$@" |
+    tee "$log" || suite=$?  # pipefail: pytest's
+wait "$side_pid" || true
+user_path=$(cat "$side_tmp/user_path.rc" 2>/dev/null || echo 1)
+regressions=$(cat "$side_tmp/regressions.rc" 2>/dev/null || echo 1)
+echo
+echo "scripts/test.sh: the user's path (tests/test_user_path.py), run beside the main pass"
+cat "$user_path_log"
+echo
+echo "scripts/test.sh: shipped regressions again, run beside the main pass: numpy without" \
+    "$npy_off, OpenCV without ${opencv_off:-AVX-512 (this CPU has none)}, 5 perturbed replays each"
+cat "$regressions_log"
 
 # One last line for both passes: "N passed, M failed in T s (...)"; errors count as failed.
 count() {  # count WORD FILE: the number before WORD in the file's last summary line

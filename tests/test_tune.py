@@ -463,8 +463,8 @@ print(len(open_storage(url, "race", Path(".")).get_all_studies()))
 
 @pytest.mark.slow
 def test_workers_reaching_a_new_database_at_once_all_open_it(postgres_url: str) -> None:
-    # Without the schema lock, 4 processes started at once on a fresh database failed 2-3 of 4
-    # with UniqueViolation or DuplicateTable, in each of 3 rounds.
+    # Without the schema lock, 4 processes started at once on a fresh database failed 2, 3
+    # and 1 of 4 in 3 rounds, with UniqueViolation or DuplicateTable.
     import psycopg
 
     server = postgres_url.removeprefix("postgresql+psycopg://").rsplit("/", 1)[0]

@@ -9,8 +9,8 @@
   any worker fail the trial of a worker that stopped beating for `HEARTBEAT_GRACE_S`, wherever
   it ran; Optuna's `optimize` does that before each trial. The first workers to reach a new
   database create Optuna's tables one at a time, under a PostgreSQL advisory lock
-  (`SCHEMA_LOCK_KEY`): started at once, four processes on a fresh database failed two or three
-  of four with `UniqueViolation` (pg_type) or `DuplicateTable` ("studies") without it.
+  (`SCHEMA_LOCK_KEY`). Without it, four processes started at once on a fresh database failed
+  2, 3 and 1 of four in 3 rounds (`UniqueViolation` on pg_type, `DuplicateTable` "studies").
 
 Whatever the storage, each trial records the host and process id of the worker running it
 (`WORKER_ATTR`), and `fail_dead_trials` fails the running trials of this host whose process is

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .camera import PinholeCamera
+from .tau import run_column_sums
 
 if TYPE_CHECKING:
     from .tau import LabelRuns
@@ -70,17 +71,9 @@ def band_centroids_of_runs(
     if 2.0 * cx != round(2.0 * cx) or band_runs.labels.size == 0:
         return band_centroids(band_runs.gather(np.arange(labels)), labels=labels, camera=camera)
     n = band_runs.lengths.astype(np.float64)
-    start = band_runs.cols.astype(np.float64)
-    tri = n * (n - 1.0)
-    offset = start - cx
-    # Σ over the run's columns a..a+n-1 of c, and of (c - cx)² with d = a - cx:
-    # n·a + n(n-1)/2 and n·d² + d·n(n-1) + (n-1)n(2n-1)/6.
-    col_sum = n * start
-    col_sum += 0.5 * tri
-    sq_sum = offset * offset
-    sq_sum *= n
-    sq_sum += offset * tri
-    sq_sum += tri * (2.0 * n - 1.0) / 6.0
+    # Σ (c - cx) and Σ (c - cx)² per run; Σ c = Σ (c - cx) + n·cx, exact like every term.
+    offset_sum, sq_sum = run_column_sums(band_runs.cols - cx, n)
+    col_sum = offset_sum + n * cx
     count = np.bincount(band_runs.labels, weights=n, minlength=labels)[:labels]
     total = np.bincount(band_runs.labels, weights=col_sum, minlength=labels)[:labels]
     total_sq = np.bincount(band_runs.labels, weights=sq_sum, minlength=labels)[:labels]

@@ -39,6 +39,7 @@ __all__ = [
     "label_runs",
     "measure_label_runs",
     "measure_label_scales",
+    "run_column_sums",
     "tau_from_scale",
     "tau_from_scale_history",
     "tau_from_scale_odometry",
@@ -698,6 +699,24 @@ def label_runs(image: np.ndarray) -> LabelRuns:
     return LabelRuns((height_px, width_px), rows, cols, lengths, flat[first])
 
 
+def run_column_sums(first: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Σ c and Σ c² over each run's columns c = first .. first + n - 1 (float64 arrays).
+
+    Closed forms of arithmetic series: n·a + n(n-1)/2 and n·a² + a·n(n-1) + (n-1)n(2n-1)/6
+    (n(n-1)(2n-1) is a multiple of 6: the quotient is exact). With `first` a multiple of 1/2
+    and the sums below 2**50, every intermediate is exact in float64, so totals over runs are
+    the per-pixel sums in any order of summation.
+    """
+    tri = n * (n - 1.0)
+    total = n * first
+    total += 0.5 * tri
+    squares = first * first
+    squares *= n
+    squares += first * tri
+    squares += tri * (2.0 * n - 1.0) / 6.0
+    return total, squares
+
+
 def _run_extents(
     runs: LabelRuns, n_labels: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -716,15 +735,7 @@ def _run_extents(
     n = runs.lengths[objects].astype(np.float64)
     row = runs.rows[objects] - float(height_px // 2)
     col = runs.cols[objects] - float(width_px // 2)
-    # Σ over the run's columns a..a+n-1 of c and c², with a = col: n·a + n(n-1)/2 and
-    # n·a² + a·n(n-1) + (n-1)n(2n-1)/6 (n(n-1)(2n-1) is a multiple of 6: the quotient is exact).
-    tri = n * (n - 1.0)
-    col_sum = n * col
-    col_sum += 0.5 * tri
-    col_sq_sum = col * col
-    col_sq_sum *= n
-    col_sq_sum += col * tri
-    col_sq_sum += tri * (2.0 * n - 1.0) / 6.0
+    col_sum, col_sq_sum = run_column_sums(col, n)
     row_sum = n * row
     row_sq_sum = row_sum * row
 

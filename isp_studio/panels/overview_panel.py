@@ -33,7 +33,14 @@ from ..surface import (
     crop_rows,
 )
 from .commands import Published
-from .plots_panel import _spike, add_profile_plot, clip_neg_inf, plot_floor
+from .plots_panel import (
+    CHOSEN_SERIES,
+    DESIRED_SERIES,
+    _spike,
+    add_profile_plot,
+    clip_neg_inf,
+    plot_floor,
+)
 from .views_panel import LEGENDS, ViewsPanel, _assign
 
 Apply = Callable[[], None]
@@ -67,14 +74,8 @@ class OverviewPanel:
         {"label": "H", "stroke": "#e8590c", "width": 2.5},
         {"label": "a_max", "stroke": "#adb5bd", "width": 1.0, "scale": "accel"},
         {"label": "course cap", "stroke": "#e03131", "width": 1.5, "scale": "accel"},
-        {"label": "chosen", "stroke": "#2f9e44", "width": 2.0, "scale": "accel"},
-        {
-            "label": "desired",
-            "stroke": "#1c7ed6",
-            "width": 1.0,
-            "scale": "accel",
-            "dash": (3.0, 3.0),
-        },
+        CHOSEN_SERIES,
+        DESIRED_SERIES,
     )
 
     def __init__(

@@ -58,6 +58,18 @@ def _spike(width: int, column: int, lo: float, hi: float) -> np.ndarray:
     return out
 
 
+#: The chosen and desired columns' spikes on the accel axis, the last two series of every
+#: profile chart (`_spike` draws them).
+CHOSEN_SERIES = {"label": "chosen", "stroke": "#2f9e44", "width": 2.0, "scale": "accel"}
+DESIRED_SERIES = {
+    "label": "desired",
+    "stroke": "#1c7ed6",
+    "width": 1.0,
+    "scale": "accel",
+    "dash": (3.0, 3.0),
+}
+
+
 def add_profile_plot(
     gui: viser.GuiApi,
     series: tuple[dict, ...],
@@ -102,14 +114,8 @@ class ProfilesPanel:
         {"label": "guidance F_B^d", "stroke": "#37b24d", "width": 1.0, "dash": (6.0, 4.0)},
         {"label": "control set F_B^u", "stroke": "#ae3ec9", "width": 1.0, "dash": (2.0, 3.0)},
         {"label": "a_max", "stroke": "#868e96", "width": 1.5, "scale": "accel"},
-        {"label": "chosen", "stroke": "#2f9e44", "width": 2.0, "scale": "accel"},
-        {
-            "label": "desired",
-            "stroke": "#1c7ed6",
-            "width": 1.0,
-            "scale": "accel",
-            "dash": (3.0, 3.0),
-        },
+        CHOSEN_SERIES,
+        DESIRED_SERIES,
     )
 
     def __init__(self, gui: viser.GuiApi, panel: viser.PanelHandle, *, width_px: int = 640) -> None:

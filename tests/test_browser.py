@@ -466,7 +466,7 @@ def test_hold_redecides_the_same_tick_when_alpha_moves(live: dict[str, Any]) -> 
     wait_until(lambda: studio.sim.status.held)
     wait_until(lambda: page.get_by_role("button", name="Let go", exact=True).count() == 1)
     overview = studio.overview_panel
-    wait_until(lambda: "HELD" in overview.command_text and "tick 75" in overview.command_text)
+    wait_until(lambda: "HELD" in overview.command_text and "**tick 75**" in overview.command_text)
     hard_before = hashlib.sha1(overview.images["F"]._data).hexdigest()
     h_before = np.asarray(overview.plot.data[6]).copy()
     wait_until(lambda: page.evaluate(_VISIBLE_IMAGE_HASH_JS, "F = C_h") is not None)
@@ -486,7 +486,7 @@ def test_hold_redecides_the_same_tick_when_alpha_moves(live: dict[str, Any]) -> 
             == hashlib.sha1(overview.images["F"]._data).hexdigest()
         )
     )
-    assert "tick 75" in (page.evaluate(_IMAGE_LABEL_JS, "F = C_h") or "")
+    assert "tick 75 ·" in (page.evaluate(_IMAGE_LABEL_JS, "F = C_h") or "")
     page.get_by_role("button", name="Reset section").first.click()
     wait_until(lambda: studio.params.get().hard.alpha == 25.0)
     # Back to the preset's α: the held tick is decided as before.
@@ -505,14 +505,19 @@ def test_f_star_shows_the_margin_layer_when_an_object_is_near(live: dict[str, An
     for tick in range(1, 200):
         studio.post(Step())
         wait_until(lambda tick=tick: studio.sim.status.tick_id == tick)
-        wait_until(lambda tick=tick: f"tick {tick}" in overview.command_text)
+        # The whole tick number: the text left by the run before (say "tick 130") contains
+        # "tick 1", and its surface is not this run's.
+        wait_until(lambda tick=tick: f"**tick {tick}**" in overview.command_text)
         surface = overview.last_surface
         if surface is not None and surface.margin_cols.any():
             break
     assert surface is not None and surface.margin_cols.any()
     lowered = int(np.count_nonzero(surface.margin_cols))
     wait_until(
-        lambda: f"margins lower {lowered}" in (page.evaluate(_IMAGE_LABEL_JS, "F* ·") or ""),
+        lambda: (
+            f"margins lower {lowered} · tick {tick} ·"
+            in (page.evaluate(_IMAGE_LABEL_JS, "F* ·") or "")
+        ),
         describe=lambda: f"the F* label reads {page.evaluate(_IMAGE_LABEL_JS, 'F* ·')!r}",
     )
     # The strip over the band is orange over the lowered columns (the layer is drawn) ...

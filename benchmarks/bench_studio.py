@@ -6,8 +6,10 @@ with the 3-D view frozen, which shows what the browser's software WebGL costs th
 a machine without a GPU. Two numbers each:
 
 - frames per second delivered: every `src` change of an `<img>` in the page is counted by a
-  MutationObserver over a fixed wall-clock window; the rate of each image (one per view tab)
-  and their median are reported.
+  MutationObserver over a fixed wall-clock window; the rate of each image of the overview (the
+  default tab: camera, τ, F, F*) and their median are reported; then, over a third of the
+  window, the rate of the Camera tab's full-size image (detail tabs redraw at most "Detail
+  tabs [Hz]" times a second while the sim plays).
 - slider-to-image latency: the hard-constraint α slider is moved one step with the keyboard
   (time t0: the page's `Date.now()` when its keydown listener sees the key); the server's
   display loop records the end of every frame it draws and which α that frame's tick used; the
@@ -172,6 +174,7 @@ def _measure(scene_hz: float | None, window_s: float, steps: int) -> dict[str, A
                         timeout_s=60.0,
                     )
                     result |= _frame_rate(page, studio, draws, window_s)
+                    result |= _detail_rate(page, studio, window_s / 3)
                     result |= _latency(page, studio, draws, steps)
                     result |= _latency(page, studio, draws, steps, hold=True)
                 except TimeoutError as err:  # a loaded machine: report what was measured
@@ -215,6 +218,22 @@ def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dic
         "load_avg_1min": os.getloadavg()[0],
         "sim_pipeline_ms_median": studio.sim.session.metrics.to_dict()["pipeline_ms_median"],
     }
+
+
+def _detail_rate(page: Any, studio: Any, window_s: float) -> dict[str, Any]:
+    """Frames a second the Camera tab's full-size image shows (the detail tabs redraw at most
+    "Detail tabs [Hz]" times a second while the sim plays), then back to the overview."""
+    log(f"studio: the Camera tab for {window_s:g} s")
+    page.get_by_role("tab", name="Camera").click()
+    page.wait_for_timeout(1000)  # the tab's image mounts with the newest frame
+    page.evaluate("() => { window.__imageTimes = []; }")
+    start = time.time()
+    page.wait_for_timeout(window_s * 1e3)
+    elapsed = time.time() - start
+    times = page.evaluate("() => window.__imageTimes")
+    page.get_by_role("tab", name="Overview").click()
+    page.wait_for_timeout(1000)
+    return {"detail_hz": studio.detail_hz, "detail_tab_fps": len(times) / elapsed}
 
 
 def _latency(
@@ -341,6 +360,7 @@ def report(result: dict[str, Any]) -> str:
         "held: p50 ms",
         "held: p95 ms",
         "slider→params p50 ms",
+        "Camera tab frames/s (limit)",
     ]
     rows, notes = [], []
     for case in result["cases"]:
@@ -363,6 +383,8 @@ def report(result: dict[str, Any]) -> str:
                 case.get("hold_slider_to_image_ms_p50", float("nan")),
                 case.get("hold_slider_to_image_ms_p95", float("nan")),
                 case["slider_to_params_ms_p50"],
+                f"{case.get('detail_tab_fps', float('nan')):.1f} "
+                f"({case.get('detail_hz', float('nan')):g} Hz)",
             ]
         )
     text = (

@@ -246,6 +246,28 @@ def label_image(labels: np.ndarray, palette: np.ndarray, backdrop: np.ndarray) -
     return image
 
 
+class LabelColours:
+    """Label images in the 3-D world's colours on a sky-and-ground backdrop, whole or cropped.
+
+    Keeps the palette (grown when a frame has more labels) and the backdrop of the last image
+    size, so a frame costs one gather and one masked copy.
+    """
+
+    def __init__(self) -> None:
+        self._palette = label_palette(256)
+        self._backdrop = sky_and_ground(0, 0, 0.0)
+
+    def image(self, labels: np.ndarray, count: int, rows: slice | None = None) -> np.ndarray:
+        """The label image of `labels` (H, W) with `count` labels, or of its `rows` only."""
+        if count > self._palette.shape[0]:
+            self._palette = label_palette(max(count, 2 * self._palette.shape[0]))
+        if self._backdrop.shape[:2] != labels.shape:
+            # The camera is centred (cy = H/2): its horizon is the middle row.
+            self._backdrop = sky_and_ground(*labels.shape, labels.shape[0] / 2)
+        rows = rows if rows is not None else slice(0, labels.shape[0])
+        return label_image(labels[rows], self._palette[:count], self._backdrop[rows])
+
+
 def rows_image(
     profile: np.ndarray,
     height_px: int,
@@ -264,19 +286,22 @@ def draw_overlay(
     band: slice,
     chosen_column: int,
     desired_column: int,
+    first_row: int = 0,
 ) -> np.ndarray:
     """Draw the band's edges, the desired column (dashed) and the chosen column, in place.
 
-    A chosen column of -1 (blocked) draws no chosen line. Returns `image`.
+    `image` shows the camera's rows from `first_row` on (a crop) and `band` is in the camera's
+    rows: a crop's lines are the whole image's, dashes included. A chosen column of -1
+    (blocked) draws no chosen line. Returns `image`.
     """
     height, width = image.shape[:2]
-    top = max(0, min(band.start, height - 1))
-    bottom = max(0, min(band.stop - 1, height - 1))
+    top = max(0, min(band.start - first_row, height - 1))
+    bottom = max(0, min(band.stop - 1 - first_row, height - 1))
     image[top, :] = BAND_RGB
     image[bottom, :] = BAND_RGB
     if 0 <= desired_column < width:
         # Dashed: every other 6-pixel run, so the chosen line stays visible when they coincide.
-        dashes = (np.arange(height) // 6) % 2 == 0
+        dashes = ((np.arange(height) + first_row) // 6) % 2 == 0
         image[dashes, desired_column] = DESIRED_RGB
     if 0 <= chosen_column < width:
         lo, hi = max(0, chosen_column - 1), min(width, chosen_column + 2)

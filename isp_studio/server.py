@@ -66,6 +66,7 @@ from .panels import (
 from .panels.commands import SPEED_MAX, SPEED_MIN
 from .panels.recording_panel import RecordingPanel
 from .panels.tune_panel import TunePanel
+from .panels.views_panel import DETAIL_HZ_LIMIT, DetailGate, SurfaceOfTick, add_detail_rate
 from .preset import MAX_PRESET_BYTES, Preset, Where
 from .recording.reader import Recording
 from .recording.source import ReplaySource, opening_params
@@ -649,6 +650,7 @@ class Studio:
                 notify=self._notify_all,
             )
             self.world_panel = WorldPanel(server, preset.params, gui)
+            self._gui_detail_hz = add_detail_rate(gui)
             self.metrics_panel = MetricsPanel(gui)
         with gui.add_folder("Parameters"):
             self.params_panel = ParamsPanel(gui, self.params, preset.params)
@@ -665,6 +667,7 @@ class Studio:
                 gui, slot=self.params, promises_from=preset, scenario=scenario
             )
         # First: the overview is the views panel's first tab, so the one shown at start.
+        surfaces = SurfaceOfTick()
         self.overview_panel = OverviewPanel(
             gui,
             views,
@@ -672,6 +675,7 @@ class Studio:
             height_px=camera.height_px,
             redraw=self._redraw,
             changed=self._changed_count,
+            surfaces=surfaces,
         )
         self.views_panel = ViewsPanel(
             gui,
@@ -679,9 +683,12 @@ class Studio:
             width_px=camera.width_px,
             height_px=camera.height_px,
             layers=lambda: self.overview_panel.layers,
+            gate=DetailGate(self._detail_hz),
+            surfaces=surfaces,
         )
-        self.overview_panel.attach(self.views_panel)
-        self.profiles_panel = ProfilesPanel(gui, views, width_px=camera.width_px)
+        self.profiles_panel = ProfilesPanel(
+            gui, views, width_px=camera.width_px, gate=DetailGate(self._detail_hz)
+        )
         self.curves_panel = CurvesPanel(gui, views, preset.params)
         with gui.add_folder("Recording"):
             self.recording_panel = RecordingPanel(
@@ -707,7 +714,7 @@ class Studio:
                 deferred(self.sim_panel.draw),
                 deferred(self.metrics_panel.draw),
                 self.views_panel.prepare,
-                self.overview_panel.prepare,  # after the views: it shows crops of theirs
+                self.overview_panel.prepare,
                 deferred(self.profiles_panel.draw),
                 deferred(self.world_panel.draw),
                 deferred(self.recording_panel.draw),
@@ -720,6 +727,18 @@ class Studio:
             ),
             housekeeping=(self.echoes.run_due, MemoryTrimmer(), self.recording_panel.draw_replay),
         )
+
+    @property
+    def detail_hz(self) -> float:
+        """The "Detail tabs [Hz]" control's value (0: the detail tabs draw once per run)."""
+        return self._detail_hz()
+
+    @detail_hz.setter
+    def detail_hz(self, value: float) -> None:
+        self._gui_detail_hz.value = float(min(max(value, 0.0), DETAIL_HZ_LIMIT))
+
+    def _detail_hz(self) -> float:
+        return float(self._gui_detail_hz.value)
 
     def _changed_count(self, params: Params) -> int:
         # The display thread, once per drawn frame: a dict comparison of ~70 values.

@@ -18,6 +18,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -28,10 +29,17 @@ from isp_studio import render
 from isp_studio.isp.params import Params, declarations
 from isp_studio.panels import Hold, Play, Reset, SetPreset, SetSpeed, Step, Switch, control_kind
 from isp_studio.panels.params_panel import CHANGED_MARK, SLIDER_MAX_STEPS
+from isp_studio.panels.views_panel import DetailGate
 from isp_studio.preset import Preset, load_preset, save_preset
 from isp_studio.runtime import Session, Tick
 from isp_studio.server import Studio, quiet_websockets
-from isp_studio.surface import CAUSE_EDGE_MEMORY, CAUSE_FINITE, crop_rows, decision_surface
+from isp_studio.surface import (
+    CAUSE_EDGE_MEMORY,
+    CAUSE_FINITE,
+    LAYER_RGB,
+    crop_rows,
+    decision_surface,
+)
 
 quiet_websockets()
 
@@ -474,6 +482,122 @@ def test_crop_rows_keep_the_band_and_a_margin_inside_the_image(
     band: slice, height: int, rows: slice
 ) -> None:
     assert crop_rows(band, height) == rows
+
+
+def _status(playing: bool, run_id: int = 1, held: bool = False) -> SimpleNamespace:
+    return SimpleNamespace(status=SimpleNamespace(playing=playing, held=held, run_id=run_id))
+
+
+def test_the_detail_gate_keeps_its_rate_while_playing_and_lets_every_change_through() -> None:
+    hz = [10.0]
+    gate = DetailGate(lambda: hz[0])
+    playing = _status(True)
+    # (time [s], drawn?): the first frame of a run; then one period after the last due time,
+    # on schedule when a frame comes a little late (0.21 → next due 0.3, not 0.31) ...
+    for now, drawn in [
+        (0.00, True),
+        (0.03, False),
+        (0.09, False),
+        (0.10, True),
+        (0.21, True),
+        (0.29, False),
+        (0.31, True),
+        # ... and a period from now after a stall (not a burst of catching up).
+        (1.50, True),
+        (1.55, False),
+        (1.60, True),
+    ]:
+        assert gate(playing, now_s=now) is drawn, now
+    # Paused or held, every frame is a user's change: all are drawn.
+    assert all(gate(_status(False), now_s=1.61 + i * 1e-3) for i in range(3))
+    assert all(gate(_status(True, held=True), now_s=1.62 + i * 1e-3) for i in range(3))
+    # Playing again: the next is due a period after the last change.
+    assert not gate(playing, now_s=1.65)
+    assert gate(playing, now_s=1.73)
+    # A new run draws its first frame at once.
+    assert gate(_status(True, run_id=2), now_s=1.74)
+    # At 0 Hz nothing more in the run, until the rate is raised.
+    hz[0] = 0.0
+    assert not gate(_status(True, run_id=2), now_s=2.0)
+    assert not gate(_status(True, run_id=2), now_s=9.0)
+    assert gate(_status(True, run_id=3), now_s=9.1)
+    assert not gate(_status(True, run_id=3), now_s=9.2)
+    hz[0] = 5.0
+    assert gate(_status(True, run_id=3), now_s=9.3)
+    assert not gate(_status(True, run_id=3), now_s=9.4)
+
+
+def _label_tick(label: str) -> int:
+    found = re.search(r"tick (\d+)", label)
+    assert found is not None, label
+    return int(found.group(1))
+
+
+def test_detail_tabs_follow_at_their_rate_and_catch_up_on_pause(studio: Studio) -> None:
+    studio.detail_hz = 0.0
+    studio.start()
+    studio.post(Play(True))
+    views, overview = studio.views_panel, studio.overview_panel
+    wait_until(lambda: studio.display.frames >= 3 and studio.sim.status.tick_id >= 3)
+    first = _label_tick(views.images["τ"].label)
+    wait_until(lambda: studio.sim.status.tick_id >= first + 20)
+    wait_until(lambda: _label_tick(overview.command_text) >= first + 20)
+    # At 0 Hz the detail tabs kept the run's first frame while the overview went on.
+    assert _label_tick(views.images["τ"].label) == first
+    assert _label_tick(studio.profiles_panel.note) == first
+    studio.post(Play(False))
+    wait_until(lambda: not studio.sim.status.playing)
+    # Paused: every tab shows the overview's tick.
+    wait_until(
+        lambda: (
+            _label_tick(views.images["τ"].label)
+            == _label_tick(studio.profiles_panel.note)
+            == _label_tick(overview.command_text)
+            == studio.sim.status.tick_id
+        )
+    )
+    # Playing at 10 Hz, the detail tabs move on (the display draws up to 30 frames a second).
+    studio.detail_hz = 10.0
+    paused_at = studio.sim.status.tick_id
+    studio.post(Play(True))
+    wait_until(lambda: _label_tick(views.images["τ"].label) > paused_at)
+    assert studio.display.errors == ()
+
+
+def test_the_overview_crops_are_the_views_rows(studio: Studio) -> None:
+    studio.start()
+    for _ in range(120):  # head_on tick 120: the car ahead, widened by its margins
+        studio.post(Step())
+    wait_until(lambda: studio.sim.status.tick_id == 120, timeout_s=20.0)
+    overview, views = studio.overview_panel, studio.views_panel
+    wait_until(
+        lambda: (
+            views.images["F*"].label.endswith(" tick 120")
+            and "**tick 120**" in overview.command_text
+        )
+    )
+    view = studio.latest()
+    assert view is not None and view.tick is not None
+    rows = crop_rows(view.tick.output.band, view.params.camera.height_px)
+    assert f"rows {rows.start}–{rows.stop - 1}/" in overview.images["camera"].label
+    for name in ("camera", "τ"):
+        assert np.array_equal(overview.images[name].image, views.images[name].image[rows])
+    # F* is coloured over the crop's own range, but −∞, the strips and the lines fall on the
+    # same pixels.
+    surface = overview.last_surface
+    assert surface is not None and surface.margin_cols.any()
+    crop, whole = overview.images["F*"].image, views.images["F*"].image[rows]
+    dim_margins = tuple(int(0.4 * c) for c in LAYER_RGB["margins"])
+    for rgb in (
+        render.NEG_INF_RGB,
+        LAYER_RGB["margins"],
+        dim_margins,
+        render.BAND_RGB,
+        render.CHOSEN_RGB,
+    ):
+        assert np.array_equal(np.all(crop == rgb, axis=2), np.all(whole == rgb, axis=2)), rgb
+    strip = np.all(crop == dim_margins, axis=2) | np.all(crop == LAYER_RGB["margins"], axis=2)
+    assert strip[:, surface.margin_cols].any() and not strip[:, ~surface.margin_cols].any()
 
 
 def test_hold_redecides_the_held_tick_on_every_change(studio: Studio) -> None:

@@ -31,6 +31,7 @@ from ..surface import (
     LAYERS,
     Surface,
     crop_rows,
+    surface_image,
 )
 from .commands import Published
 from .plots_panel import (
@@ -41,7 +42,7 @@ from .plots_panel import (
     clip_neg_inf,
     plot_floor,
 )
-from .views_panel import LEGENDS, ViewsPanel, _assign
+from .views_panel import CROP_RGB, LEGENDS, SurfaceOfTick, _assign
 
 Apply = Callable[[], None]
 
@@ -62,6 +63,7 @@ class OverviewPanel:
             nothing new, and a toggled layer must still show at once).
         changed: how many parameters of a snapshot differ from the loaded preset (shown
             beside its name).
+        surfaces: the decision surface of a tick (`SurfaceOfTick`, shared with the views).
     """
 
     _SERIES = (
@@ -87,11 +89,13 @@ class OverviewPanel:
         height_px: int = 480,
         redraw: Callable[[], None] | None = None,
         changed: Callable[[Params], int] | None = None,
+        surfaces: Callable[[Any, Params], Surface] | None = None,
     ) -> None:
         self._gui = gui
         self._redraw = redraw
         self._changed = changed
-        self._views: ViewsPanel | None = None
+        self._surfaces = surfaces if surfaces is not None else SurfaceOfTick()
+        self._labels = render.LabelColours()
         self._drawn_tick: object = None
         self._drawn_key: tuple[Any, ...] | None = None
         self._layers = frozenset(key for key, _, _ in LAYERS)
@@ -129,10 +133,6 @@ class OverviewPanel:
         self._gui_help.on_click(self._on_help)
         for checkbox in self._gui_layers.values():
             checkbox.on_update(lambda _: self._on_layers())
-
-    def attach(self, views: ViewsPanel) -> None:
-        """Show crops of the images `views` draws (its prepare must run before this one's)."""
-        self._views = views
 
     @property
     def layers(self) -> frozenset[str]:
@@ -208,18 +208,27 @@ class OverviewPanel:
         tick_id = status.tick_id
         where = f"tick {tick_id} · rows {rows.start}–{rows.stop - 1}/{height}"
         updates: list[tuple[Any, str, Any]] = []
-
-        # Crops of the full-size images the views panel drew for this tick (it draws first);
-        # only F has a scale of its own here.
-        shared = self._views.last_images if self._views is not None else None
-        if shared is None or shared[0] is not tick:
-            return None
         self._drawn_tick, self._drawn_key = tick, key
-        images, surface = shared[1], shared[2]
+        surface = self._surfaces(tick, params)
         self.last_surface = surface
-        updates.append((self._gui_camera, "image", images["camera"][rows]))
+
+        # Only the cropped rows are coloured (an eighth of the camera's at 640×480); the lines
+        # and dashes fall where they do in the views' full-size images.
+        overlay = {
+            "band": band,
+            "chosen_column": command.column,
+            "desired_column": command.desired_column,
+            "first_row": rows.start,
+        }
+        camera_rgb = self._labels.image(labels, out.tau_s.shape[0], rows)
+        # Dotted first and last rows: where the full camera view marks the crop.
+        dots = (np.arange(width) // 3) % 2 == 0
+        camera_rgb[0, dots] = CROP_RGB
+        camera_rgb[-1, dots] = CROP_RGB
+        render.draw_overlay(camera_rgb, **overlay)
+        updates.append((self._gui_camera, "image", camera_rgb))
         updates.append((self._gui_camera, "label", f"camera · band · chosen · desired · {where}"))
-        updates.append((self._gui_tau, "image", images["τ"][rows]))
+        updates.append((self._gui_tau, "image", render.gather(render.tau_colors(out.tau_s), crop)))
         updates.append((self._gui_tau, "label", f"τ [s] · {where}"))
         # A fixed scale (not the frame's own range): the same potential has the same colour
         # in every frame and under every parameter, so a held frame shows what α changed.
@@ -238,8 +247,34 @@ class OverviewPanel:
                 f"· {where}",
             )
         )
-        updates.append((self._gui_surface, "image", images["F*"][rows]))
-        updates.append((self._gui_surface, "label", f"F* · {_causes(surface, layers)} · {where}"))
+        field = (
+            out.hard_field.potential[rows]
+            if out.hard_field is not None
+            else render.gather_values(out.hard_potential, crop)
+        )
+        decision = out.decision
+        surface_rgb, surface_range = surface_image(
+            field,
+            surface,
+            decision.guidance_bias + decision.control_set_bias,
+            rows=rows,
+            band=band,
+            layers=layers,
+        )
+        render.draw_overlay(surface_rgb, **overlay)
+        updates.append((self._gui_surface, "image", surface_rgb))
+        scale = (
+            f"symlog [{surface_range[0]:.3g}, {surface_range[1]:.3g}]"
+            if surface_range is not None
+            else "no finite value"
+        )
+        updates.append(
+            (
+                self._gui_surface,
+                "label",
+                f"F* · {scale} · magenta = −∞ · {_causes(surface, layers)} · {where}",
+            )
+        )
 
         floor = plot_floor(surface.raw, surface.yaw, surface.margins, surface.eroded, surface.h)
         # No NaN for uPlot: without a binding cap the line sits at the top of the accel range.

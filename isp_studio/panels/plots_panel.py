@@ -16,6 +16,7 @@ the biases.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import viser
@@ -118,9 +119,18 @@ class ProfilesPanel:
         DESIRED_SERIES,
     )
 
-    def __init__(self, gui: viser.GuiApi, panel: viser.PanelHandle, *, width_px: int = 640) -> None:
+    def __init__(
+        self,
+        gui: viser.GuiApi,
+        panel: viser.PanelHandle,
+        *,
+        width_px: int = 640,
+        gate: Callable[[Published], bool] | None = None,
+    ) -> None:
         self._drawn_tick: object = None
+        self._gate = gate if gate is not None else lambda _: True
         with panel.add_tab("Profiles", viser.Icon.CHART_LINE):
+            self._gui_note = gui.add_markdown("band profiles")
             self._gui_plot = add_profile_plot(
                 gui,
                 self._SERIES,
@@ -131,13 +141,18 @@ class ProfilesPanel:
             gui.add_markdown(
                 "Band profile p (min or mean over the band), eroded M_θ, H = M_θ + F_B^d + "
                 "F_B^u, the bias profiles and a_max (right axis). Green spike: chosen "
-                "column; blue: desired. **−∞ is drawn at the floor given in the title.**"
+                "column; blue: desired. **−∞ is drawn at the floor given above the chart.**"
             )
 
+    @property
+    def note(self) -> str:
+        """The line above the chart as last drawn (tick, the −∞ floor)."""
+        return self._gui_note.content
+
     def draw(self, view: Published) -> None:
-        """Plot the profiles of `view.tick`."""
+        """Plot the profiles of `view.tick` (when the gate lets this frame through)."""
         tick = view.tick
-        if tick is None or tick is self._drawn_tick:
+        if tick is None or tick is self._drawn_tick or not self._gate(view):
             return
         self._drawn_tick = tick
         cset = tick.output.control_set
@@ -158,7 +173,11 @@ class ProfilesPanel:
             _spike(width, command.desired_column, -1.1, 1.0),
         )
         blocked = " · BLOCKED" if command.blocked else ""
-        self._gui_plot.title = f"band profiles · −∞ drawn at {floor:.4g}{blocked}"
+        # In a markdown line, not the chart's title: a title changing every frame rebuilt the
+        # uPlot chart, which under load was left drawing every series over x = 0..1.
+        self._gui_note.content = (
+            f"band profiles · tick {view.status.tick_id} · −∞ drawn at {floor:.4g}{blocked}"
+        )
 
 
 def hard_curve(shape: ShapeSection, samples: int = CURVE_SAMPLES) -> dict[str, np.ndarray | float]:

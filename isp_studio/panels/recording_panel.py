@@ -115,8 +115,7 @@ class RecordingPanel:
         self._drawn_version = -1
         self._shown_error: str | None = None
         self._last_replay_draw_s = -math.inf
-        self._palette = render.label_palette(256)
-        self._backdrop = render.sky_and_ground(height_px, width_px, height_px / 2)
+        self._labels = render.LabelColours()
 
         self._gui_record = gui.add_button(
             "Record",
@@ -318,12 +317,7 @@ class RecordingPanel:
         if view.labels is None:
             return None, None, ""
         labels = view.labels
-        if self._backdrop.shape[:2] != labels.shape:
-            self._backdrop = render.sky_and_ground(*labels.shape, labels.shape[0] / 2)
-        count = int(labels.max()) + 1
-        if count > self._palette.shape[0]:
-            self._palette = render.label_palette(max(count, 2 * self._palette.shape[0]))
-        image = render.label_image(labels, self._palette, self._backdrop)
+        image = self._labels.image(labels, int(labels.max()) + 1)
         width = labels.shape[1]
         recorded = view.recorded.column if view.recorded is not None else -1
         if 0 <= recorded < width:  # wider than the green line, so both show when they agree

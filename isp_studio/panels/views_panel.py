@@ -16,10 +16,18 @@ Colour keys (also shown under the images):
   -inf (a hard constraint), never an end of the colormap.
 - rate: blue–white–red on symlog(rate), symmetric about 0; magenta where F is -inf.
 - biases: viridis over the soft range [C_s.range_min, C_s.range_max], the same every frame.
+
+While the sim plays, these tabs (and Profiles) redraw at most "Detail tabs [Hz]" times a second
+(`DetailGate`); the overview, the default tab, shows every frame. viser does not tell the server
+which tab a page shows, so without a limit every frame colours, encodes and sends every tab's
+full-size images: on the 2-core box that was ~25 ms of the display thread's ~40 ms a frame, and
+the browser, sharing the two cores, showed half the frames it was sent. Paused or held, every
+change redraws every tab at once. Each view's label names the tick it shows.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -27,6 +35,7 @@ import numpy as np
 import viser
 
 from .. import render
+from ..isp.params import Params
 from ..surface import LAYER_RGB, Surface, crop_rows, decision_surface, surface_image
 from .commands import Published
 
@@ -62,9 +71,79 @@ LEGENDS = {
         "The decision profile stage by stage: band F, × yaw weights, + hazard margins, eroded, "
         "+ edge memory, H = + biases (left, arcsinh axis); a_max and the course cap on the "
         "right axis. Green spike: chosen column, blue: desired. −∞ is drawn at the floor "
-        "given in the title."
+        "given in the line above the chart."
     ),
 }
+
+
+#: The detail tabs redraw at most this often by default while the sim plays ("Detail tabs [Hz]").
+DETAIL_MAX_HZ = 10.0
+#: Upper end of the "Detail tabs [Hz]" control (the display draws at most 30 frames a second).
+DETAIL_HZ_LIMIT = 30.0
+
+
+def add_detail_rate(
+    gui: viser.GuiApi, max_hz: float = DETAIL_MAX_HZ
+) -> viser.GuiSliderHandle[float]:
+    """The "Detail tabs [Hz]" control (in the caller's container context)."""
+    return gui.add_slider(
+        "Detail tabs [Hz]",
+        min=0.0,
+        max=DETAIL_HZ_LIMIT,
+        step=1.0,
+        initial_value=float(max_hz),
+        hint="how often every view's own tab and Profiles redraw while the sim runs (0: once "
+        "per run); the Overview shows every frame. Paused or held, every change redraws all. "
+        "Each tab costs the server and the browser CPU even when another tab is shown.",
+    )
+
+
+class DetailGate:
+    """Whether a detail panel draws the frame it is given.
+
+    Always while the sim is paused or held (every change is the user's), and for the first
+    frame of a run; while it plays, at most `rate()` times a second (0: no more in that run).
+    The next frame is due one period after the last one was due (so the rate holds on
+    average when frames come irregularly), or one period from now after a stall.
+    """
+
+    def __init__(self, rate: Callable[[], float]) -> None:
+        self._rate = rate
+        self._next_s = 0.0
+        self._run: int | None = None
+
+    def __call__(self, view: Published, now_s: float | None = None) -> bool:
+        status = view.status
+        now = time.monotonic() if now_s is None else now_s
+        if status.playing and not status.held and status.run_id == self._run:
+            hz = self._rate()
+            if hz <= 0.0 or now < self._next_s:
+                return False
+            period = 1.0 / hz
+            on_schedule = now - self._next_s < period
+            self._next_s = self._next_s + period if on_schedule else now + period
+            return True
+        hz = self._rate()
+        self._run = status.run_id
+        # At 0 Hz nothing is due until the rate is raised, and then at once.
+        self._next_s = now + 1.0 / hz if hz > 0.0 else now
+        return True
+
+
+class SurfaceOfTick:
+    """The decision surface of the newest tick, computed once for every panel that shows it
+    (the display thread's; ~5 ms a frame at 640 columns)."""
+
+    def __init__(self) -> None:
+        self._key: tuple[object, object] | None = None
+        self._surface: Surface | None = None
+
+    def __call__(self, tick: Any, params: Params) -> Surface:
+        key = self._key
+        if self._surface is None or key is None or key[0] is not tick or key[1] is not params:
+            self._surface = decision_surface(tick, params)
+            self._key = (tick, params)
+        return self._surface
 
 
 def _range_text(value_range: tuple[float, float] | None, how: str) -> str:
@@ -81,6 +160,9 @@ class ViewsPanel:
         gui: the GUI API that owns `panel`.
         panel: the tabbed panel to add the tabs to.
         width_px, height_px: the size of the placeholder images.
+        layers: the layers of F* to draw (the overview's checkboxes).
+        gate: whether to draw a frame (`DetailGate`; default: every frame).
+        surfaces: the decision surface of a tick (`SurfaceOfTick`, shared with the overview).
     """
 
     def __init__(
@@ -91,17 +173,17 @@ class ViewsPanel:
         width_px: int = 640,
         height_px: int = 480,
         layers: Callable[[], frozenset[str]] | None = None,
+        gate: Callable[[Published], bool] | None = None,
+        surfaces: Callable[[Any, Params], Surface] | None = None,
     ) -> None:
         blank = render.blank(height_px, width_px)
-        self._palette = render.label_palette(256)
-        self._backdrop = render.sky_and_ground(height_px, width_px, height_px / 2)
+        self._labels = render.LabelColours()
         self._blank_run: int | None = None
         self._drawn_tick: object = None
         self._drawn_layers: frozenset[str] | None = None
         self._layers = layers if layers is not None else lambda: frozenset(LAYER_RGB)
-        #: The last tick drawn and its full-size images by view name ("camera", "τ", "F*")
-        #: and its decision surface: the overview shows crops of the same arrays.
-        self.last_images: tuple[object, dict[str, np.ndarray], Surface] | None = None
+        self._gate = gate if gate is not None else lambda _: True
+        self._surfaces = surfaces if surfaces is not None else SurfaceOfTick()
         self._drawn_biases: tuple[np.ndarray, np.ndarray, tuple[float, float]] | None = None
 
         def image(label: str) -> viser.GuiImageHandle:
@@ -173,6 +255,19 @@ class ViewsPanel:
             self._gui_combined,
         )
 
+    @property
+    def images(self) -> dict[str, viser.GuiImageHandle]:
+        """The image handles by view name, for tests."""
+        return {
+            "camera": self._gui_labels,
+            "τ": self._gui_tau,
+            "F": self._gui_hard,
+            "Ḟ": self._gui_hard_rate,
+            "F_B^d": self._gui_guidance,
+            "F_B^u": self._gui_control_bias,
+            "F*": self._gui_combined,
+        }
+
     def _blank_all(self, run_id: int, height_px: int, width_px: int) -> Apply | None:
         if self._blank_run == run_id:
             return None
@@ -203,25 +298,21 @@ class ViewsPanel:
         layers = self._layers()
         if tick is self._drawn_tick and layers == self._drawn_layers:
             return None  # the same tick republished with a new status: nothing to redraw
+        if not self._gate(view):
+            return None
         self._drawn_tick, self._drawn_layers = tick, layers
         updates: list[tuple[Any, str, Any]] = []
         labels = tick.frame.labels
         out = tick.output
         command = tick.command
         height = labels.shape[0]
-        count = out.tau_s.shape[0]
-        if count > self._palette.shape[0]:
-            self._palette = render.label_palette(max(count, 2 * self._palette.shape[0]))
         overlay = {
             "band": out.band,
             "chosen_column": command.column,
             "desired_column": command.desired_column,
         }
 
-        if self._backdrop.shape[:2] != labels.shape:
-            # The camera is centred (cy = H/2): its horizon is the middle row.
-            self._backdrop = render.sky_and_ground(*labels.shape, labels.shape[0] / 2)
-        labels_rgb = render.label_image(labels, self._palette[:count], self._backdrop)
+        labels_rgb = self._labels.image(labels, out.tau_s.shape[0])
         rows = crop_rows(out.band, height)
         dots = (np.arange(labels.shape[1]) // 3) % 2 == 0
         for row in (rows.start, rows.stop - 1):
@@ -297,7 +388,7 @@ class ViewsPanel:
             if out.hard_field is not None
             else np.take(out.hard_potential.astype(np.float32), labels)
         )
-        surface = decision_surface(tick, view.params)
+        surface = self._surfaces(tick, view.params)
         combined_rgb, combined_range = surface_image(
             field,
             surface,
@@ -308,7 +399,6 @@ class ViewsPanel:
         )
         render.draw_overlay(combined_rgb, **overlay)
         updates.append((self._gui_combined, "image", combined_rgb))
-        self.last_images = (tick, {"camera": labels_rgb, "τ": tau_rgb, "F*": combined_rgb}, surface)
         updates.append(
             (
                 self._gui_combined,

@@ -223,9 +223,18 @@ def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dic
 def _detail_rate(page: Any, studio: Any, window_s: float) -> dict[str, Any]:
     """Frames a second the Camera tab's full-size image shows (the detail tabs redraw at most
     "Detail tabs [Hz]" times a second while the sim plays), then back to the overview."""
+    from isp_studio.panels import Play, Reset
+
     log(f"studio: the Camera tab for {window_s:g} s")
+    status = studio.sim.status
+    if status.done or not status.playing:  # the run ended: start it again
+        studio.post(Reset())
+        studio.post(Play(True))
+        _wait(page, lambda: studio.sim.status.run_id > status.run_id and studio.sim.status.playing)
     page.get_by_role("tab", name="Camera").click()
     page.wait_for_timeout(1000)  # the tab's image mounts with the newest frame
+    # Only the shown image counts: a tab's images stay in the page once it was opened.
+    index = page.evaluate(_SHOWN_IMAGE_INDEX_JS)
     page.evaluate("() => { window.__imageTimes = []; }")
     start = time.time()
     page.wait_for_timeout(window_s * 1e3)
@@ -233,7 +242,17 @@ def _detail_rate(page: Any, studio: Any, window_s: float) -> dict[str, Any]:
     times = page.evaluate("() => window.__imageTimes")
     page.get_by_role("tab", name="Overview").click()
     page.wait_for_timeout(1000)
-    return {"detail_hz": studio.detail_hz, "detail_tab_fps": len(times) / elapsed}
+    shown = sum(1 for _, i in times if i == index)
+    return {"detail_hz": studio.detail_hz, "detail_tab_fps": shown / elapsed}
+
+
+# The index in document.images of the one image shown (hidden tabs' images have no layout).
+_SHOWN_IMAGE_INDEX_JS = """
+() => {
+  const shown = Array.from(document.images).filter((img) => img.offsetParent !== null);
+  return shown.length === 1 ? Array.prototype.indexOf.call(document.images, shown[0]) : -1;
+}
+"""
 
 
 def _latency(

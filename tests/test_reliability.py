@@ -948,7 +948,10 @@ def test_an_exception_in_a_tick_is_logged_shown_and_the_studio_keeps_serving_and
         assert response.status == 200  # still serving
     studio.post(Reset())
     studio.post(Step())
-    wait_until(lambda: studio.sim.session is not session and studio.sim.session.metrics.frames == 1)
+    # The status's tick number, not the metrics' frame count: the count goes up inside the tick,
+    # before the session keeps the tick as its last one.
+    wait_until(lambda: studio.sim.session is not session and studio.sim.status.tick_id == 1)
+    assert studio.sim.session.metrics.frames == 1
     assert studio.sim.status.error is None
     assert studio.sim.session.last is not None
     command = studio.sim.session.last.command

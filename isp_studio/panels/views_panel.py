@@ -19,10 +19,10 @@ Colour keys (also shown under the images):
 
 While the sim plays, these tabs (and Profiles) redraw at most "Detail tabs [Hz]" times a second
 (`DetailGate`); the overview, the default tab, shows every frame. viser does not tell the server
-which tab a page shows, so without a limit every frame colours, encodes and sends every tab's
-full-size images: on the 2-core box that was ~25 ms of the display thread's ~40 ms a frame, and
-the browser, sharing the two cores, showed half the frames it was sent. Paused or held, every
-change redraws every tab at once. Each view's label names the tick it shows.
+which tab a page shows, so without a limit every frame coloured, encoded and sent every tab's
+full-size images: with the limit, a display frame of crowd on the 2-core box went from ~35 to
+~13 ms (no page connected). Paused or held, every change redraws every tab at once. Each view's
+label names the tick it shows.
 """
 
 from __future__ import annotations

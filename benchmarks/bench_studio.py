@@ -220,17 +220,24 @@ def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dic
     }
 
 
+def _keep_playing(page: Any, studio: Any) -> bool:
+    """Start the run again if it ended (the sim pauses itself); whether it had to."""
+    from isp_studio.panels import Play, Reset
+
+    status = studio.sim.status
+    if not (status.done or not status.playing):
+        return False
+    studio.post(Reset())
+    studio.post(Play(True))
+    _wait(page, lambda: studio.sim.status.run_id > status.run_id and studio.sim.status.playing)
+    return True
+
+
 def _detail_rate(page: Any, studio: Any, window_s: float) -> dict[str, Any]:
     """Frames a second the Camera tab's full-size image shows (the detail tabs redraw at most
     "Detail tabs [Hz]" times a second while the sim plays), then back to the overview."""
-    from isp_studio.panels import Play, Reset
-
     log(f"studio: the Camera tab for {window_s:g} s")
-    status = studio.sim.status
-    if status.done or not status.playing:  # the run ended: start it again
-        studio.post(Reset())
-        studio.post(Play(True))
-        _wait(page, lambda: studio.sim.status.run_id > status.run_id and studio.sim.status.playing)
+    _keep_playing(page, studio)
     page.get_by_role("tab", name="Camera").click()
     page.wait_for_timeout(1000)  # the tab's image mounts with the newest frame
     # Only the shown image counts: a tab's images stay in the page once it was opened.
@@ -333,13 +340,7 @@ def _one_step(
     `press` call: that round trip alone took ~54 ms here with nothing else running, and a
     user's key press does not make it.
     """
-    from isp_studio.panels import Play, Reset
-
-    status = studio.sim.status
-    if not hold and (status.done or not status.playing):  # the run ended: start it again
-        studio.post(Reset())
-        studio.post(Play(True))
-        _wait(page, lambda: studio.sim.status.run_id > status.run_id and studio.sim.status.playing)
+    if not hold and _keep_playing(page, studio):
         page.wait_for_timeout(500)
     before = studio.params.get().hard.alpha
     keys_before = page.evaluate("() => window.__keyTimes.length")

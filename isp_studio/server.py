@@ -683,11 +683,11 @@ class Studio:
             width_px=camera.width_px,
             height_px=camera.height_px,
             layers=lambda: self.overview_panel.layers,
-            gate=DetailGate(self._detail_hz),
+            gate=DetailGate(lambda: self.detail_hz),
             surfaces=surfaces,
         )
         self.profiles_panel = ProfilesPanel(
-            gui, views, width_px=camera.width_px, gate=DetailGate(self._detail_hz)
+            gui, views, width_px=camera.width_px, gate=DetailGate(lambda: self.detail_hz)
         )
         self.curves_panel = CurvesPanel(gui, views, preset.params)
         with gui.add_folder("Recording"):
@@ -731,14 +731,11 @@ class Studio:
     @property
     def detail_hz(self) -> float:
         """The "Detail tabs [Hz]" control's value (0: the detail tabs draw once per run)."""
-        return self._detail_hz()
+        return float(self._gui_detail_hz.value)
 
     @detail_hz.setter
     def detail_hz(self, value: float) -> None:
         self._gui_detail_hz.value = float(min(max(value, 0.0), DETAIL_HZ_LIMIT))
-
-    def _detail_hz(self) -> float:
-        return float(self._gui_detail_hz.value)
 
     def _changed_count(self, params: Params) -> int:
         # The display thread, once per drawn frame: a dict comparison of ~70 values.

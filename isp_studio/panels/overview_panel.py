@@ -31,7 +31,6 @@ from ..surface import (
     LAYERS,
     Surface,
     crop_rows,
-    surface_image,
 )
 from .commands import Published
 from .plots_panel import (
@@ -42,7 +41,7 @@ from .plots_panel import (
     clip_neg_inf,
     plot_floor,
 )
-from .views_panel import CROP_RGB, LEGENDS, SurfaceOfTick, _assign
+from .views_panel import LEGENDS, SurfaceOfTick, _assign, camera_image, surface_view
 
 Apply = Callable[[], None]
 
@@ -212,21 +211,9 @@ class OverviewPanel:
         surface = self._surfaces(tick, params)
         self.last_surface = surface
 
-        # Only the cropped rows are coloured (an eighth of the camera's at 640×480); the lines
-        # and dashes fall where they do in the views' full-size images.
-        overlay = {
-            "band": band,
-            "chosen_column": command.column,
-            "desired_column": command.desired_column,
-            "first_row": rows.start,
-        }
-        camera_rgb = self._labels.image(labels, out.tau_s.shape[0], rows)
-        # Dotted first and last rows: where the full camera view marks the crop.
-        dots = (np.arange(width) // 3) % 2 == 0
-        camera_rgb[0, dots] = CROP_RGB
-        camera_rgb[-1, dots] = CROP_RGB
-        render.draw_overlay(camera_rgb, **overlay)
-        updates.append((self._gui_camera, "image", camera_rgb))
+        # Only the cropped rows are coloured (an eighth of the camera's at 640×480), with the
+        # views' own functions: the lines and dashes fall where they do in the full images.
+        updates.append((self._gui_camera, "image", camera_image(self._labels, tick, rows)))
         updates.append((self._gui_camera, "label", f"camera · band · chosen · desired · {where}"))
         updates.append((self._gui_tau, "image", render.gather(render.tau_colors(out.tau_s), crop)))
         updates.append((self._gui_tau, "label", f"τ [s] · {where}"))
@@ -247,21 +234,7 @@ class OverviewPanel:
                 f"· {where}",
             )
         )
-        field = (
-            out.hard_field.potential[rows]
-            if out.hard_field is not None
-            else render.gather_values(out.hard_potential, crop)
-        )
-        decision = out.decision
-        surface_rgb, surface_range = surface_image(
-            field,
-            surface,
-            decision.guidance_bias + decision.control_set_bias,
-            rows=rows,
-            band=band,
-            layers=layers,
-        )
-        render.draw_overlay(surface_rgb, **overlay)
+        surface_rgb, surface_range = surface_view(tick, surface, rows, layers)
         updates.append((self._gui_surface, "image", surface_rgb))
         scale = (
             f"symlog [{surface_range[0]:.3g}, {surface_range[1]:.3g}]"

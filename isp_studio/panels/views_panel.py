@@ -115,15 +115,14 @@ class DetailGate:
     def __call__(self, view: Published, now_s: float | None = None) -> bool:
         status = view.status
         now = time.monotonic() if now_s is None else now_s
+        hz = self._rate()
         if status.playing and not status.held and status.run_id == self._run:
-            hz = self._rate()
             if hz <= 0.0 or now < self._next_s:
                 return False
             period = 1.0 / hz
             on_schedule = now - self._next_s < period
             self._next_s = self._next_s + period if on_schedule else now + period
             return True
-        hz = self._rate()
         self._run = status.run_id
         # At 0 Hz nothing is due until the rate is raised, and then at once.
         self._next_s = now + 1.0 / hz if hz > 0.0 else now
@@ -144,6 +143,56 @@ class SurfaceOfTick:
             self._surface = decision_surface(tick, params)
             self._key = (tick, params)
         return self._surface
+
+
+def camera_image(colours: render.LabelColours, tick: Any, shown: slice) -> np.ndarray:
+    """The camera view of `tick` over the camera rows `shown`: one colour per label, the
+    band's edges, the chosen and desired columns, and the overview's crop as dotted rows."""
+    labels = tick.frame.labels
+    out = tick.output
+    image = colours.image(labels, out.tau_s.shape[0], shown)
+    dots = (np.arange(labels.shape[1]) // 3) % 2 == 0
+    crop = crop_rows(out.band, labels.shape[0])
+    for row in (crop.start, crop.stop - 1):
+        if shown.start <= row < shown.stop:
+            image[row - shown.start, dots] = CROP_RGB
+    _draw_lines(image, tick, shown.start)
+    return image
+
+
+def surface_view(
+    tick: Any, surface: Surface, shown: slice, layers: frozenset[str]
+) -> tuple[np.ndarray, tuple[float, float] | None]:
+    """F* of `tick` over the camera rows `shown` with the band's edges and the chosen and
+    desired columns, and the finite range its colours span (`surface.surface_image`)."""
+    out = tick.output
+    field = (
+        out.hard_field.potential[shown]
+        if out.hard_field is not None
+        else render.gather_values(out.hard_potential, tick.frame.labels[shown])
+    )
+    decision = out.decision
+    rgb, value_range = surface_image(
+        field,
+        surface,
+        decision.guidance_bias + decision.control_set_bias,
+        rows=shown,
+        band=out.band,
+        layers=layers,
+    )
+    _draw_lines(rgb, tick, shown.start)
+    return rgb, value_range
+
+
+def _draw_lines(image: np.ndarray, tick: Any, first_row: int) -> None:
+    command = tick.command
+    render.draw_overlay(
+        image,
+        band=tick.output.band,
+        chosen_column=command.column,
+        desired_column=command.desired_column,
+        first_row=first_row,
+    )
 
 
 def _range_text(value_range: tuple[float, float] | None, how: str) -> str:
@@ -304,20 +353,10 @@ class ViewsPanel:
         updates: list[tuple[Any, str, Any]] = []
         labels = tick.frame.labels
         out = tick.output
-        command = tick.command
         height = labels.shape[0]
-        overlay = {
-            "band": out.band,
-            "chosen_column": command.column,
-            "desired_column": command.desired_column,
-        }
+        everything = slice(0, height)
 
-        labels_rgb = self._labels.image(labels, out.tau_s.shape[0])
-        rows = crop_rows(out.band, height)
-        dots = (np.arange(labels.shape[1]) // 3) % 2 == 0
-        for row in (rows.start, rows.stop - 1):
-            labels_rgb[row, dots] = CROP_RGB
-        render.draw_overlay(labels_rgb, **overlay)
+        labels_rgb = camera_image(self._labels, tick, everything)
         updates.append((self._gui_labels, "image", labels_rgb))
         tick_text = f"tick {view.status.tick_id}"
         updates.append(
@@ -383,21 +422,8 @@ class ViewsPanel:
                 )
                 updates.append((handle, "image", rgb))
 
-        field = (
-            out.hard_field.potential
-            if out.hard_field is not None
-            else np.take(out.hard_potential.astype(np.float32), labels)
-        )
         surface = self._surfaces(tick, view.params)
-        combined_rgb, combined_range = surface_image(
-            field,
-            surface,
-            decision.guidance_bias + decision.control_set_bias,
-            rows=slice(0, height),
-            band=out.band,
-            layers=layers,
-        )
-        render.draw_overlay(combined_rgb, **overlay)
+        combined_rgb, combined_range = surface_view(tick, surface, everything, layers)
         updates.append((self._gui_combined, "image", combined_rgb))
         updates.append(
             (

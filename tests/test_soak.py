@@ -51,11 +51,19 @@ PAGES = 5
 LOAD_S = 60.0
 SOAK_S = 60.0
 WARMUP_S = 10.0
-WINDOW_S = 10.0
+#: The two windows compared (the first after the warm-up, the last): 20 s each, the widest the
+#: 60 s soak holds. With 10 s windows the ratio was 0.78-1.03 between runs of one commit on a
+#: loaded 2-core box (the crowd in view, and so each frame's cost, changes along a run).
+WINDOW_S = 20.0
 #: Pages that vanish at once mid-update in the disconnect test.
 VANISHING_PAGES = 3
 #: Each page presses a key on one of the sliders this often (ms).
 MOVE_PERIOD_MS = 40
+#: After the last press, every page must show the server's values within this time [s]. The
+#: server re-sends every control each 2 s (`viser_fixes.SWEEP_S`); the rest is the pages' lag:
+#: on a loaded 2-core box one read of five pages' sliders took 3-8 s, and a renderer starved
+#: while images stream drains its message queue seconds late (15 s was too short there once).
+CONVERGE_S = 45.0
 #: Each page must have pressed at least this many keys: enough to show that all five acted at
 #: once. Not LOAD_S / MOVE_PERIOD_MS: a CPU-starved renderer throttles its timers (132–177
 #: presses a minute were measured on a loaded 2-core box against the nominal 1500).
@@ -64,15 +72,22 @@ MIN_PRESSES = 30
 #: bound (α, β > 0), so "Home" is refused and reverted: refusals happen under load too.
 SLIDERS = (("alpha", "Hard constraint"), ("beta", "Hard constraint"))
 
-# Presses a random key on a random one of the sliders every `period` ms, until stopped.
+# Presses a random key on a random one of the sliders every `period` ms, until stopped or until
+# the clock reads `stopAt` (epoch ms; null: no end), when it sets `window.__stopped`.
 START_MOVING_JS = """
-([ids, period, seed]) => {
+([ids, period, seed, stopAt]) => {
   let state = seed;
   const next = () => { state = (state * 1103515245 + 12345) % 2147483648; return state; };
   const keys = ["ArrowRight", "ArrowRight", "ArrowLeft", "ArrowLeft", "ArrowUp", "ArrowDown",
                 "End", "Home"];
   window.__moves = 0;
+  window.__stopped = false;
   window.__mover = setInterval(() => {
+    if (stopAt !== null && Date.now() >= stopAt) {
+      clearInterval(window.__mover);
+      window.__stopped = true;
+      return;
+    }
     const thumb = document.querySelector(`[id='${ids[next() % ids.length]}'] [role=slider]`);
     if (!thumb) return;
     thumb.dispatchEvent(new KeyboardEvent("keydown", {key: keys[next() % keys.length],
@@ -82,7 +97,7 @@ START_MOVING_JS = """
 }
 """
 
-STOP_MOVING_JS = "() => { clearInterval(window.__mover); return window.__moves; }"
+STOPPED_JS = "() => window.__stopped ? [window.__moves] : null"
 
 SLIDER_VALUES_JS = """
 (ids) => ids.map((id) => {
@@ -134,14 +149,19 @@ def test_five_pages_moving_sliders_at_once_end_on_the_same_values(
         ids = [slider_ids(page) for page in pages]
         ticks_before = studio.display.frames
         with ErrorRecords() as errors:
+            # Every page stops itself at the same instant: stopping them one by one from here
+            # took 1-3 s per page on a loaded box, while the others kept moving.
+            stop_at_ms = pages[0].evaluate("() => Date.now()") + LOAD_S * 1e3
             for index, page in enumerate(pages):
-                page.evaluate(START_MOVING_JS, [ids[index], MOVE_PERIOD_MS, 7919 * (index + 1)])
-            end = time.monotonic() + LOAD_S
+                page.evaluate(
+                    START_MOVING_JS, [ids[index], MOVE_PERIOD_MS, 7919 * (index + 1), stop_at_ms]
+                )
             seen: set[tuple[float, float]] = set()
-            while time.monotonic() < end:
+            while time.time() * 1e3 < stop_at_ms:
                 pages[0].wait_for_timeout(500)
                 seen.add(tuple(server_values(studio)))  # type: ignore[arg-type]
-            moves = [page.evaluate(STOP_MOVING_JS) for page in pages]
+            moves = [pump(page, lambda page=page: page.evaluate(STOPPED_JS))[0] for page in pages]
+            quiet_from = time.monotonic()
             # Quiet: every page must converge on the server's values (and so on each other's).
             final: list[list[str | None]] = []
 
@@ -151,15 +171,17 @@ def test_five_pages_moving_sliders_at_once_end_on_the_same_values(
                 return all(values == [f"{v:g}" for v in expected] for values in final)
 
             try:
-                pump(pages[0], converged, timeout_s=15.0)
+                pump(pages[0], converged, timeout_s=CONVERGE_S)
                 disagreement = None
             except TimeoutError:
                 disagreement = f"server {server_values(studio)}, pages {final}"
+            converged_s = time.monotonic() - quiet_from
         say(
             capfd,
             f"\n{PAGES} pages pressed {sum(moves)} keys in {LOAD_S:.0f} s "
             f"({sum(moves) / LOAD_S:.0f}/s); the server saw {len(seen)} distinct (α, β); "
-            f"{studio.display.frames - ticks_before} frames drawn; final {final}",
+            f"{studio.display.frames - ticks_before} frames drawn; final {final}, "
+            f"{converged_s:.1f} s after the last press",
         )
         assert min(moves) >= MIN_PRESSES, moves  # they really moved
         assert len(seen) > 10
@@ -237,7 +259,7 @@ def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
                 src = image.get_attribute("src")
                 pump(page, lambda src=src, image=image: image.get_attribute("src") != src)
             # And updates in flight both ways.
-            page.evaluate(START_MOVING_JS, [slider_ids(page), 10, 17 + index])
+            page.evaluate(START_MOVING_JS, [slider_ids(page), 10, 17 + index, None])
         opened[-1][1].wait_for_timeout(300)
         for context, _ in opened:
             context.close()  # gone mid-update: no goodbye

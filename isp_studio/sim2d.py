@@ -802,7 +802,13 @@ class World:
         self._yaw_rate_radps = yaw_rate
 
         scripts.run_events(
-            self._agents, self._events, self._yielding, step_count=self._step_count, rng=self._rng
+            self._agents,
+            self._events,
+            self._yielding,
+            step_count=self._step_count,
+            rng=self._rng,
+            ego_xy=(self._x_m, self._y_m),
+            ego_radius_m=self._ego_radius_m,
         )
         self._yield_to_ego()
 

@@ -20,8 +20,8 @@ from isp_studio import sim2d
 from isp_studio.isp.camera import PinholeCamera
 from isp_studio.isp.frame import Frame
 from isp_studio.isp.params import CameraParams, Params
+from isp_studio.sim import agents, truth
 from isp_studio.sim import camera as sim_camera
-from isp_studio.sim import truth
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PARAMS = Params()
@@ -337,6 +337,89 @@ def test_polite_agent_stops_for_the_ego_and_resumes() -> None:
     _run(world, 30)
     assert x_before - car_x() == pytest.approx(2.5, rel=0.05)
     assert world.collisions == 0
+
+
+class _Turns:
+    """A generator stand-in for `run_events`: the wander turns given, a fixed delay."""
+
+    def __init__(self, *turns_rad: float) -> None:
+        self.turns = list(turns_rad)
+
+    def normal(self, loc: float, scale: float) -> float:
+        return self.turns.pop(0)
+
+    def exponential(self, scale: float) -> float:
+        return 1.0
+
+
+def _walker(y_m: float, *, speed_mps: float = 1.0) -> agents.Agent:
+    """A started wanderer at (0, y_m) heading +x; a person's radius."""
+    body = pymunk.Body(1.0, math.inf)
+    body.position = (0.0, y_m)
+    walker = agents.Agent(
+        index=0,
+        label=1,
+        kind="person",
+        script="wander",
+        body=body,
+        shape=pymunk.Circle(body, sim2d.PERSON_RADIUS_M),
+        speed_mps=speed_mps,
+        heading_rad=0.0,
+        half_length_m=sim2d.PERSON_RADIUS_M,
+        half_width_m=sim2d.PERSON_RADIUS_M,
+    )
+    walker.started = True
+    return walker
+
+
+@pytest.mark.parametrize(
+    ("y_m", "turn_rad", "turns"),
+    [
+        # 1.2 m beside the ego (at the origin, radius 0.5), a right turn of 90° faces it with a
+        # gap of 1.2 - 0.35 - 0.5 = 0.35 m, inside the corridor (stopping 0.25 m + 1 m): refused.
+        (1.2, -math.pi / 2, False),
+        (1.2, math.pi / 2, True),  # away from the ego
+        (1.2, -0.2, True),  # still past it: the ego is 1.2 m to the side of the new line
+        # 3 m beside it: the gap (2.15 m) is beyond the corridor (1.25 m).
+        (3.0, -math.pi / 2, True),
+    ],
+)
+def test_a_wanderer_does_not_turn_into_the_ego_beside_it(
+    y_m: float, turn_rad: float, turns: bool
+) -> None:
+    walker = _walker(y_m)
+    events = [(5, 0)]
+    agents.run_events(
+        [walker],
+        events,
+        {},
+        step_count=5,
+        rng=_Turns(turn_rad),  # type: ignore[arg-type]
+        ego_xy=(0.0, 0.0),
+        ego_radius_m=VEHICLE.radius_m,
+    )
+    assert walker.heading_rad == (turn_rad if turns else 0.0)
+    vx, vy = walker.body.velocity
+    assert (vx, vy) == pytest.approx((math.cos(walker.heading_rad), math.sin(walker.heading_rad)))
+    assert events == [(5 + round(1.0 / sim2d.DT_S), 0)]  # the next turn is scheduled either way
+
+
+def test_the_corridor_is_ahead_within_its_length_and_half_width() -> None:
+    walker = _walker(0.0)
+    half_width_m = sim2d.PERSON_RADIUS_M + VEHICLE.radius_m + agents.POLITE_LATERAL_MARGIN_M
+
+    def inside(x_m: float, y_m: float, length_m: float = 1.0) -> bool:
+        return agents.ego_in_corridor(
+            walker, 0.0, ego_xy=(x_m, y_m), ego_radius_m=VEHICLE.radius_m, length_m=length_m
+        )
+
+    front_m = sim2d.PERSON_RADIUS_M + VEHICLE.radius_m  # the ego's centre when touching
+    assert inside(front_m + 1.0 - 1e-9, 0.0)
+    assert not inside(front_m + 1.0 + 1e-9, 0.0)
+    assert inside(front_m + 0.5, half_width_m - 1e-9)
+    assert not inside(front_m + 0.5, -half_width_m - 1e-9)
+    assert not inside(-front_m, 0.0)  # behind
+    assert inside(front_m + 2.5, 0.0, length_m=3.0)
 
 
 # ----------------------------------------------------------------------------------------------

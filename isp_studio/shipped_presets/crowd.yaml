@@ -6,9 +6,10 @@ description: |-
 
   Tuned by hand on crowd seeds 0-9 (isp-studio sweep --preset crowd --scenarios crowd --seeds
   0-9). The previous crowd settings (margins 0.5, course_margin 1.5, course_cap 'hard') touched
-  people in 3 of 10 seeds once τ became accurate; with these no seed touches anyone and 6 of 10
-  reach the goal within the time limit (the defaults at 4 m/s: 5 of 10). Reaching the goal in a
-  crowd is not yet promised.
+  people in 3 of 10 seeds once τ became accurate; with these no seed touches anyone and 5 of 10
+  reach the goal within the time limit (the defaults at 4 m/s: 5 of 10; re-measured once
+  wandering people stopped turning into the ego). Reaching the goal in a crowd is not yet
+  promised.
 
   The regression block replays seeds the tuning never used (100 and up) and states promises: no
   contact in a crowd of 50; the goal on the open road within twice the route over the cruise

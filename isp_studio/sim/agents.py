@@ -7,8 +7,9 @@ constant velocity costs nothing per step, and a tick does no Python work per age
 changes sit in a heap of (step index, agent index) owned by the world. Agents are "polite"
 (the report's Problem 1 assumes that others avoid causing a collision): a moving agent whose
 forward corridor holds the ego within its stopping distance + `POLITE_MARGIN_M` brakes to a
-stop and resumes once the ego has left the corridor. A "lead" car (the `follow` scenario) is
-the exception: it drives ahead of the ego on its own `LeadProfile` and never yields.
+stop and resumes once the ego has left the corridor, and a wanderer does not turn to face the
+ego that close. A "lead" car (the `follow` scenario) is the exception: it drives ahead of the
+ego on its own `LeadProfile` and never yields.
 
 The functions here change the agents, the event heap and the yielding table they are given;
 `isp_studio.sim2d.World` owns all three (and the generator) on its thread.
@@ -258,8 +259,18 @@ def run_events(
     *,
     step_count: int,
     rng: np.random.Generator,
+    ego_xy: tuple[float, float],
+    ego_radius_m: float,
 ) -> None:
-    """Apply every scripted velocity change due at `step_count` (only those agents)."""
+    """Apply every scripted velocity change due at `step_count` (only those agents).
+
+    A wanderer's heading change that would put the ego in its polite corridor (within its
+    stopping distance + `POLITE_MARGIN_M`) is not taken: it keeps its heading. Turning to face
+    someone that close leaves no room to stop (crowd seed 7, the crowd preset: a person passing
+    1 m beside the stopped ego turned 59° into it and touched it 0.3 s later), which the
+    report's polite agents never do. The turn is drawn either way, so the generator's stream is
+    the same.
+    """
     while events and events[0][0] <= step_count:
         _, index = heapq.heappop(events)
         agent = agents[index]
@@ -271,9 +282,43 @@ def run_events(
             continue
         # Only wanderers and leads have events after their start.
         sync_wander_heading(agent)
-        agent.heading_rad += float(rng.normal(0.0, WANDER_TURN_STD_RAD))
+        heading_rad = agent.heading_rad + float(rng.normal(0.0, WANDER_TURN_STD_RAD))
+        if not ego_in_corridor(
+            agent,
+            heading_rad,
+            ego_xy=ego_xy,
+            ego_radius_m=ego_radius_m,
+            length_m=stopping_distance_m(agent) + POLITE_MARGIN_M,
+        ):
+            agent.heading_rad = heading_rad
         set_velocity(agent, yielding.get(index, agent.speed_mps))
         schedule_wander(agent, events, step_count=step_count, rng=rng)
+
+
+def ego_in_corridor(
+    agent: Agent,
+    heading_rad: float,
+    *,
+    ego_xy: tuple[float, float],
+    ego_radius_m: float,
+    length_m: float,
+) -> bool:
+    """Whether the ego lies in the agent's forward corridor along `heading_rad`.
+
+    The corridor starts at the agent's front and runs `length_m` ahead (a gap measured to the
+    ego's surface), `agent.half_width_m + ego_radius_m + POLITE_LATERAL_MARGIN_M` to each side of
+    the line through the agent's centre.
+    """
+    ex, ey = ego_xy
+    ax, ay = agent.body.position
+    cos_h, sin_h = math.cos(heading_rad), math.sin(heading_rad)
+    along_m = (ex - ax) * cos_h + (ey - ay) * sin_h
+    lateral_m = abs((ey - ay) * cos_h - (ex - ax) * sin_h)
+    return (
+        along_m > 0.0
+        and along_m - agent.half_length_m - ego_radius_m <= length_m
+        and lateral_m <= agent.half_width_m + ego_radius_m + POLITE_LATERAL_MARGIN_M
+    )
 
 
 def yield_to_ego(
@@ -291,27 +336,18 @@ def yield_to_ego(
     ego to its current speed and is updated. "lead" agents are left alone: they drive ahead of
     the ego on their own profile (the ego is the one that must not hit them).
     """
-    ex, ey = ego_xy
-    r_e = ego_radius_m
     for index in sorted(candidates):  # sorted: a fixed order keeps runs deterministic
         agent = agents[index]
         if not agent.started or agent.speed_mps <= 0.0 or agent.script == "lead":
             continue
         if agent.script == "wander" and index not in yielding:
             sync_wander_heading(agent)
-        ax, ay = agent.body.position
-        cos_h, sin_h = math.cos(agent.heading_rad), math.sin(agent.heading_rad)
-        along_m = (ex - ax) * cos_h + (ey - ay) * sin_h
-        lateral_m = abs((ey - ay) * cos_h - (ex - ax) * sin_h)
-        gap_m = along_m - agent.half_length_m - r_e
         corridor_m = stopping_distance_m(agent) + POLITE_MARGIN_M
         current_mps = yielding.get(index)
         if current_mps is not None:
             corridor_m += POLITE_RESUME_MARGIN_M
-        in_corridor = (
-            along_m > 0.0
-            and gap_m <= corridor_m
-            and lateral_m <= agent.half_width_m + r_e + POLITE_LATERAL_MARGIN_M
+        in_corridor = ego_in_corridor(
+            agent, agent.heading_rad, ego_xy=ego_xy, ego_radius_m=ego_radius_m, length_m=corridor_m
         )
         if current_mps is None:
             if not in_corridor:

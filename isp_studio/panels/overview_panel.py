@@ -41,7 +41,14 @@ from .plots_panel import (
     clip_neg_inf,
     plot_floor,
 )
-from .views_panel import LEGENDS, SurfaceOfTick, _assign, camera_image, surface_view
+from .views_panel import (
+    LEGENDS,
+    SurfaceOfTick,
+    _assign,
+    _range_text,
+    camera_image,
+    surface_view,
+)
 
 Apply = Callable[[], None]
 
@@ -236,11 +243,7 @@ class OverviewPanel:
         )
         surface_rgb, surface_range = surface_view(tick, surface, rows, layers)
         updates.append((self._gui_surface, "image", surface_rgb))
-        scale = (
-            f"symlog [{surface_range[0]:.3g}, {surface_range[1]:.3g}]"
-            if surface_range is not None
-            else "no finite value"
-        )
+        scale = _range_text(surface_range, "symlog")
         updates.append(
             (
                 self._gui_surface,

@@ -294,20 +294,7 @@ class ViewsPanel:
                 "orange = margins, yellow = erosion, grey = edge memory; below it, red = "
                 "objects on a collision course (the course cap)."
             )
-        self._images = (
-            self._gui_labels,
-            self._gui_tau,
-            self._gui_hard,
-            self._gui_hard_rate,
-            self._gui_guidance,
-            self._gui_control_bias,
-            self._gui_combined,
-        )
-
-    @property
-    def images(self) -> dict[str, viser.GuiImageHandle]:
-        """The image handles by view name, for tests."""
-        return {
+        self._images = {
             "camera": self._gui_labels,
             "τ": self._gui_tau,
             "F": self._gui_hard,
@@ -317,6 +304,11 @@ class ViewsPanel:
             "F*": self._gui_combined,
         }
 
+    @property
+    def images(self) -> dict[str, viser.GuiImageHandle]:
+        """The image handles by view name, for tests."""
+        return dict(self._images)
+
     def _blank_all(self, run_id: int, height_px: int, width_px: int) -> Apply | None:
         if self._blank_run == run_id:
             return None
@@ -324,7 +316,7 @@ class ViewsPanel:
         self._drawn_tick = None
         self._drawn_biases = None
         blank = render.blank(height_px, width_px)
-        return _assign([(handle, "image", blank) for handle in self._images])
+        return _assign([(handle, "image", blank) for handle in self._images.values()])
 
     def draw(self, view: Published) -> None:
         """Draw every view of `view.tick` now (`prepare` and apply in one go)."""

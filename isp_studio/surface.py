@@ -7,7 +7,7 @@ The pipeline decides on a per-column profile of the horizon band, built in this 
 2. `yaw`: × the yaw-decay weights (Lemma 2's w·F: off-axis hazards count less);
 3. `margins`: every object in the band painted over its columns widened by its hazard margin;
 4. `eroded`: the min-filter w_θ;
-5. `edge`: the half of the image held by the edge memory set to −∞;
+5. `edge`: the part of the image held by the edge memory set to −∞;
 6. `h`: + the guidance and control-set biases: H, the profile the column is chosen on.
 
 After the choice, objects on a collision course may cap the command's acceleration (the course

@@ -37,11 +37,14 @@ from isp_studio.isp.course import (
 from isp_studio.isp.frame import Frame
 from isp_studio.isp.guards import (
     COLUMN_SNAP_PX,
+    EDGE_HOLD_END_S,
+    EDGE_MEMORY_FULL_TAU_S,
     EDGE_MEMORY_TAU_S,
     block_sides,
     collision_course,
     course_accel_cap,
     edge_memory,
+    edge_reach,
     side_memory,
     snapped,
     tau_for_course,
@@ -799,48 +802,101 @@ MEMORY_S = 0.8
 EDGE_PARAMS = Params().replace("control.edge_memory_s", MEMORY_S)
 
 
-def previous_state(side: list[int], tau: list[float], hold=(0.0, 0.0)) -> PipelineState:
+def previous_state(
+    side: list[int], tau: list[float], hold=(0.0, 0.0), reach=(0.0, 0.0)
+) -> PipelineState:
     return PipelineState(
         scale_history=np.full((2, len(side)), np.nan),
         tau_s=np.array(tau, dtype=np.float64),
         edge_side=np.array(side, dtype=np.int8),
         edge_hold_s=hold,
+        edge_reach=reach,
     )
 
 
 EMPTY_NOW = measure_label_scales(np.zeros((4, 8), np.uint16), max_label=1)
+NEAR_TAU_S = EDGE_MEMORY_FULL_TAU_S - 1.0  # holds the whole half
+
+
+class TestEdgeReach:
+    @pytest.mark.parametrize(
+        ("tau", "reach"),
+        [
+            (0.0, 1.0),  # τ = 0 (blocked, e.g. cut by the image) is as near as it gets
+            (EDGE_MEMORY_FULL_TAU_S - 1.0, 1.0),
+            (EDGE_MEMORY_FULL_TAU_S, 1.0),
+            (2.75, 0.75),  # (3.5 − 2.75) / (3.5 − 2.5)
+            (3.0, 0.5),
+            (3.25, 0.25),
+            (EDGE_MEMORY_TAU_S, 0.0),
+            (EDGE_MEMORY_TAU_S + 2.0, 0.0),  # far: it does not count
+            (np.inf, 0.0),
+            (np.nan, 0.0),  # unknown τ: not near
+            (-1.0, 0.0),  # receding (τ < 0): no contact, not near
+            (-np.inf, 0.0),
+        ],
+    )
+    def test_hand_values(self, tau, reach):
+        # Rule (edge_reach): clip((3.5 − τ) / (3.5 − 2.5), 0, 1) for τ ≥ 0, else 0.
+        assert EDGE_MEMORY_FULL_TAU_S == 2.5 and EDGE_MEMORY_TAU_S == 3.5
+        assert float(edge_reach(np.array([tau]))[0]) == pytest.approx(reach, abs=1e-12)
+
+    @settings(max_examples=200, deadline=None)
+    @given(
+        tau=st.floats(0.0, 10.0),
+        delta=st.floats(-1e-6, 1e-6),
+    )
+    def test_a_tiny_change_of_tau_moves_the_reach_by_as_little(self, tau, delta):
+        # No knife edge: the reach is Lipschitz in τ with constant 1 / (3.5 − 2.5) s, and never
+        # rises as τ grows (a nearer object holds at least as much).
+        a, b = edge_reach(np.array([tau, max(0.0, tau + delta)]))
+        span = EDGE_MEMORY_TAU_S - EDGE_MEMORY_FULL_TAU_S
+        assert abs(a - b) <= abs(delta) / span + 1e-15
+        if delta > 0:
+            assert b <= a
 
 
 class TestEdgeMemory:
     @pytest.mark.parametrize(
-        ("side", "tau", "hold"),
+        ("side", "tau", "hold", "reach"),
         [
-            (-1, EDGE_MEMORY_TAU_S - 1.0, (MEMORY_S, 0.0)),  # near, left the left edge
-            (1, EDGE_MEMORY_TAU_S - 1.0, (0.0, MEMORY_S)),  # near, left the right edge
-            (-1, 0.0, (MEMORY_S, 0.0)),  # τ = 0 (blocked, e.g. cut by the image) is near
-            (-1, EDGE_MEMORY_TAU_S + 2.0, (0.0, 0.0)),  # far: it does not count
-            (-1, np.nan, (0.0, 0.0)),  # unknown τ: not near
-            (-1, -1.0, (0.0, 0.0)),  # receding (τ < 0): no contact, not near
-            (0, EDGE_MEMORY_TAU_S - 1.0, (0.0, 0.0)),  # near but not at an edge
+            (-1, NEAR_TAU_S, (MEMORY_S, 0.0), (1.0, 0.0)),  # near, left the left edge
+            (1, NEAR_TAU_S, (0.0, MEMORY_S), (0.0, 1.0)),  # near, left the right edge
+            (-1, 3.0, (MEMORY_S, 0.0), (0.5, 0.0)),  # on the ramp: half of the half
+            (1, 3.25, (0.0, MEMORY_S), (0.0, 0.25)),
+            (-1, 0.0, (MEMORY_S, 0.0), (1.0, 0.0)),  # τ = 0 (blocked) is near
+            (-1, EDGE_MEMORY_TAU_S, (0.0, 0.0), (0.0, 0.0)),  # reach 0: no hold
+            (-1, np.nan, (0.0, 0.0), (0.0, 0.0)),  # unknown τ: not near
+            (-1, -1.0, (0.0, 0.0), (0.0, 0.0)),  # receding (τ < 0): not near
+            (0, NEAR_TAU_S, (0.0, 0.0), (0.0, 0.0)),  # near but not at an edge
         ],
     )
-    def test_a_near_object_leaving_at_a_side_holds_that_side(self, side, tau, hold):
-        # Rule (edge_memory): a label with τ < EDGE_MEMORY_TAU_S in the previous frame that
-        # touched the left (right) edge then and is gone now sets the left (right) hold to
-        # edge_memory_s; anything else leaves both at 0. A receding object (τ < 0) is not
-        # near. Swapping the sides, dropping the τ test or the edge test each breaks a row.
+    def test_a_near_object_leaving_at_a_side_holds_that_side(self, side, tau, hold, reach):
+        # Rule (edge_memory): a label that touched the left (right) edge in the previous frame
+        # and is gone now sets the left (right) hold to edge_memory_s with the reach its τ
+        # asks for (edge_reach), if that is above 0; anything else leaves both at 0. Swapping
+        # the sides, dropping the reach or the edge test each breaks a row.
         state = previous_state([0, side], [np.nan, tau])
-        got, now = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        got, got_reach, now = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
         assert got == hold
+        assert got_reach == pytest.approx(reach, abs=1e-12)
         assert now.tolist() == [0, 0]
+
+    def test_the_nearest_of_several_leaving_sets_the_reach(self):
+        # Rule: the largest reach of the labels that left a side, here τ 3.25 and 2.75 → 0.75.
+        state = previous_state([0, -1, -1, 1], [np.nan, 3.25, 2.75, np.nan])
+        hold, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        assert hold == (MEMORY_S, 0.0)
+        assert reach == pytest.approx((0.75, 0.0), abs=1e-12)
 
     def test_an_object_still_in_view_sets_no_hold(self):
         # Rule: only a label *gone* now counts; one that moved in from the left edge is still
         # visible (columns 3..4) and sets nothing. Its current side is 0 (no edge).
         now = measure_label_scales(label_image(8, 4, range(3, 5), range(1, 3)), max_label=1)
         state = previous_state([0, -1], [np.nan, 1.0])
-        got, side = edge_memory(now, state, EDGE_PARAMS, dt_s=DT_S)
+        got, reach, side = edge_memory(now, state, EDGE_PARAMS, dt_s=DT_S)
         assert got == (0.0, 0.0)
+        assert reach == (0.0, 0.0)
         assert side.tolist() == [0, 0]
 
     def test_the_sides_touched_now_are_remembered(self):
@@ -851,35 +907,59 @@ class TestEdgeMemory:
         labels[1:3, 6:8] = 2
         labels[1:3, 3:5] = 3
         now = measure_label_scales(labels, max_label=3)
-        _, side = edge_memory(now, initial_state(labels=4), EDGE_PARAMS, dt_s=DT_S)
+        _, _, side = edge_memory(now, initial_state(labels=4), EDGE_PARAMS, dt_s=DT_S)
         assert side.tolist() == [0, -1, 1, 0]
 
     def test_a_label_beyond_the_current_images_labels_is_gone(self):
         # Rule: labels beyond this image's largest label count as gone. Label 2 touched the
         # right edge with τ = 1 s; the image now holds only labels up to 1.
         state = previous_state([0, 0, 1], [np.nan, np.nan, 1.0])
-        got, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
         assert got == (0.0, MEMORY_S)
+        assert reach == (0.0, 1.0)
 
     def test_the_hold_counts_down_by_dt_and_stops_at_zero(self):
         # Rule: each frame the holds fall by dt, never below 0, and a new departure resets
-        # the side to edge_memory_s (not adds to it).
-        state = previous_state([0, 0], [np.nan, np.nan], hold=(0.5, 0.25))
-        got, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        # the side to edge_memory_s (not adds to it). The reach stays while the hold lasts.
+        state = previous_state([0, 0], [np.nan, np.nan], hold=(0.5, 0.25), reach=(0.5, 1.0))
+        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
         assert got == pytest.approx((0.4, 0.15), abs=1e-12)
-        got, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=0.3)
+        assert reach == (0.5, 1.0)
+        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=0.3)
         assert got[0] == pytest.approx(0.2, abs=1e-12)
         assert got[1] == 0.0
-        again = previous_state([0, -1], [np.nan, 1.0], hold=(0.3, 0.25))
-        got, _ = edge_memory(EMPTY_NOW, again, EDGE_PARAMS, dt_s=DT_S)
+        assert reach == (0.5, 0.0)  # the right hold ended: so did its reach
+        again = previous_state([0, -1], [np.nan, 1.0], hold=(0.3, 0.25), reach=(0.5, 1.0))
+        got, reach, _ = edge_memory(EMPTY_NOW, again, EDGE_PARAMS, dt_s=DT_S)
         assert got[0] == MEMORY_S
         assert got[1] == pytest.approx(0.15, abs=1e-12)
+        assert reach == (1.0, 1.0)
+
+    def test_a_nearer_departure_widens_a_hold_a_farther_one_does_not_narrow_it(self):
+        # Rule: a new departure's reach joins a running hold by max.
+        for old, tau, new in [(0.25, 3.0, 0.5), (0.75, 3.0, 0.75)]:
+            state = previous_state([0, 1], [np.nan, tau], hold=(0.0, 0.5), reach=(0.0, old))
+            _, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+            assert reach == pytest.approx((0.0, new), abs=1e-12)
+
+    @pytest.mark.parametrize("ulps", [-2, -1, 0, 1, 2])
+    def test_a_hold_ends_on_the_same_frame_whatever_the_last_bits(self, ulps):
+        # Rule: a hold within EDGE_HOLD_END_S of 0 has ended: one of 0.1 s at dt = 0.1 s ends
+        # on the next frame, also a few ulps above 0.1 (a count-down of k·dt lands there).
+        hold = 0.1
+        for _ in range(abs(ulps)):
+            hold = math.nextafter(hold, math.inf if ulps > 0 else -math.inf)
+        state = previous_state([0, 0], [np.nan, np.nan], hold=(hold, 0.0), reach=(1.0, 0.0))
+        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        assert EDGE_HOLD_END_S < 1e-6
+        assert got == (0.0, 0.0)
+        assert reach == (0.0, 0.0)
 
     def test_zero_memory_sets_no_hold(self):
         # Rule: edge_memory_s = 0 is off: a near object leaving sets nothing.
         off = Params().replace("control.edge_memory_s", 0.0)
         state = previous_state([0, -1], [np.nan, 1.0])
-        assert edge_memory(EMPTY_NOW, state, off, dt_s=DT_S)[0] == (0.0, 0.0)
+        assert edge_memory(EMPTY_NOW, state, off, dt_s=DT_S)[:2] == ((0.0, 0.0), (0.0, 0.0))
 
 
 def profile_cset(width: int) -> object:
@@ -921,6 +1001,31 @@ class TestBlockSides:
         assert out.band_potential.tolist() == cset.band_potential.tolist()
         assert out.band_rate.tolist() == cset.band_rate.tolist()
 
+    @pytest.mark.parametrize(
+        ("reach", "left_blocked"),
+        [
+            # CAMERA_8: fx = 4, column centres at bearings atan(3.5/4) = 41.2°, atan(2.5/4) =
+            # 32.0°, atan(1.5/4) = 20.6°, atan(0.5/4) = 7.1°; the left edge at 45°.
+            (1.0, [0, 1, 2, 3]),  # bearing > 0
+            (0.5, [0, 1]),  # bearing > 22.5°
+            (0.25, [0]),  # bearing > 33.75°
+            (0.1, [0]),  # bearing > 40.5°
+            (0.05, []),  # bearing > 42.75°: no column centre
+        ],
+    )
+    def test_a_partial_reach_holds_the_columns_from_the_edge(self, reach, left_blocked):
+        # Rule (block_sides): a left hold with reach r blocks bearing > (1 − r)·45°; a right
+        # hold the mirror image, columns 7, 6, ... .
+        left = block_sides(profile_cset(8), (1.0, 0.0), CAMERA_8, (reach, 0.0))
+        assert np.flatnonzero(np.isneginf(left.eroded_potential)).tolist() == left_blocked
+        right = block_sides(profile_cset(8), (0.0, 1.0), CAMERA_8, (0.0, reach))
+        mirrored = sorted(7 - c for c in left_blocked)
+        assert np.flatnonzero(np.isneginf(right.eroded_potential)).tolist() == mirrored
+
+    def test_a_reach_without_a_hold_blocks_nothing(self):
+        out = block_sides(profile_cset(8), (0.0, 0.0), CAMERA_8, (1.0, 1.0))
+        assert not np.isneginf(out.eroded_potential).any()
+
     def test_on_an_even_image_the_hold_is_the_half_from_edge_to_centre(self):
         # W = 8, cx = 4: columns 0..3 are left (bearing > 0), 4..7 right.
         out = block_sides(profile_cset(8), (1.0, 0.0), CAMERA_8)
@@ -955,15 +1060,19 @@ class TestBlockSides:
         np.float64, st.tuples(st.integers(1, 3), st.integers(1, 12)), elements=_POTENTIALS
     ),
     hold=st.tuples(st.sampled_from([0.0, 0.5]), st.sampled_from([0.0, 0.5])),
+    reach=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)),
 )
-def test_blocking_a_side_never_allows_more_and_touches_only_that_side(band, hold):
-    # Rule: block_sides only lowers: a_max and the eroded profile never rise, and columns
-    # outside the held half keep their values bit for bit.
+def test_blocking_a_side_never_allows_more_and_touches_only_that_side(band, hold, reach):
+    # Rule: block_sides only lowers: a_max and the eroded profile never rise, columns
+    # outside the held part of a held half keep their values bit for bit, and the held part
+    # is the columns from the edge up to (1 − r) of the edge's bearing (45°).
     camera = PinholeCamera.from_hfov(band.shape[1], 4, 90.0)
     cset = control_set(band, np.zeros_like(band), k_p=1.0, k_d=0.0, accel_shape=ACCEL)
-    out = block_sides(cset, hold, camera)
+    out = block_sides(cset, hold, camera, reach)
     bearings = camera.bearings()
-    held = ((bearings > 0) & (hold[0] > 0)) | ((bearings < 0) & (hold[1] > 0))
+    held = ((bearings > (1 - reach[0]) * math.pi / 4) & (hold[0] > 0)) | (
+        (bearings < -(1 - reach[1]) * math.pi / 4) & (hold[1] > 0)
+    )
     assert np.all(out.a_max <= cset.a_max)
     assert np.all(out.a_max[held] == cset.a_min)
     assert np.all(np.isneginf(out.eroded_potential[held]))
@@ -990,12 +1099,14 @@ def test_run_pipeline_holds_the_side_a_near_object_left_by():
             outs.append(out)
         if held:
             assert outs[1].state.edge_hold_s == (1.0, 0.0)
+            assert outs[1].state.edge_reach == (1.0, 0.0)  # τ = 0: the whole half
             assert outs[2].state.edge_hold_s == pytest.approx((1.0 - DT_S, 0.0), abs=1e-12)
             for out in outs[1:]:
                 assert out.control_set.a_max[:4].tolist() == [-1.0] * 4
                 assert out.command.column == 4
         else:
             assert outs[1].state.edge_hold_s == (0.0, 0.0)
+            assert outs[1].state.edge_reach == (0.0, 0.0)
             assert outs[1].command.column == 1
 
 

@@ -256,24 +256,48 @@ def snapped(col: np.ndarray) -> np.ndarray:
     return np.where(np.abs(col - whole) <= COLUMN_SNAP_PX, whole, col)
 
 
-#: Only objects that left the image with τ below this count for the edge memory [s].
-EDGE_MEMORY_TAU_S = 3.0
+#: The edge memory's reach ramps over this window of the departing object's τ [s]: an object
+#: that left the image with τ ≤ EDGE_MEMORY_FULL_TAU_S holds the whole half of the image (edge
+#: to centre), one with τ ≥ EDGE_MEMORY_TAU_S holds nothing, and in between the held part grows
+#: linearly from the edge. A ramp, not a threshold: the held columns move with τ, and τ a few
+#: ulps either way cannot flip a half of the image (the rule was a step at 3 s, its centre).
+EDGE_MEMORY_FULL_TAU_S = 2.5
+EDGE_MEMORY_TAU_S = 3.5
+
+#: A hold counted down to within this of 0 has ended [s]: `memory_s − k·dt` lands a few ulps
+#: above or below 0 at its last frame, which would decide on the last bit whether the side is
+#: held one frame more.
+EDGE_HOLD_END_S = 1e-9
+
+
+def edge_reach(tau: np.ndarray) -> np.ndarray:
+    """The part of its half of the image (0 to 1, from the edge) an object that left the image
+    with τ `tau` holds: 1 at τ ≤ EDGE_MEMORY_FULL_TAU_S, 0 at τ ≥ EDGE_MEMORY_TAU_S, linear
+    between; 0 where τ is NaN or negative (receding: nothing to meet)."""
+    tau = np.asarray(tau, dtype=np.float64)
+    span = EDGE_MEMORY_TAU_S - EDGE_MEMORY_FULL_TAU_S
+    with np.errstate(invalid="ignore"):
+        reach = np.clip((EDGE_MEMORY_TAU_S - tau) / span, 0.0, 1.0)
+        return np.where(np.isfinite(tau) & (tau >= 0.0), reach, 0.0)
 
 
 def edge_memory(
     scales: LabelScales, state: PipelineState, params: Params, *, dt_s: float
-) -> tuple[tuple[float, float], np.ndarray]:
-    """The edge holds after this frame, and the edge each label touches now.
+) -> tuple[tuple[float, float], tuple[float, float], np.ndarray]:
+    """The edge holds and reaches after this frame, and the edge each label touches now.
 
-    A near object (τ < EDGE_MEMORY_TAU_S) that touched the left or right image edge in the
-    previous frame and is gone now has left the field of view beside the vehicle, where the
-    camera cannot see it: the steering stays off that side for `control.edge_memory_s`.
+    An approaching object that touched the left or right image edge in the previous frame and
+    is gone now has left the field of view beside the vehicle, where the camera cannot see it:
+    the steering stays off that side for `control.edge_memory_s`, over the part of the half
+    (from the edge) its τ asks for (`edge_reach`; the largest of the objects that left, and of
+    the side's current hold while it lasts). A side's reach is 0 when its hold is 0.
     """
     side = np.zeros(scales.area_px.shape[0], dtype=np.int8)
     side[scales.touches_left] = -1
     side[scales.touches_right] = 1
     side[0] = 0
-    left, right = (max(0.0, h - dt_s) for h in state.edge_hold_s)
+    holds = [h - dt_s if h - dt_s > EDGE_HOLD_END_S else 0.0 for h in state.edge_hold_s]
+    reaches = [r if h > 0.0 else 0.0 for h, r in zip(holds, state.edge_reach, strict=True)]
     memory_s = params.control.edge_memory_s
     previous = state.edge_side
     if memory_s > 0 and previous is not None:
@@ -283,22 +307,34 @@ def edge_memory(
         tau = np.full(previous.shape[0], np.nan)
         m = min(previous.shape[0], state.tau_s.shape[0])
         tau[:m] = state.tau_s[:m]
-        near = np.isfinite(tau) & (tau >= 0.0) & (tau < EDGE_MEMORY_TAU_S)  # receding: not near
-        left_now = gone & near & (previous == -1)
-        right_now = gone & near & (previous == 1)
-        left = memory_s if left_now.any() else left
-        right = memory_s if right_now.any() else right
-    return (left, right), side
+        reach = np.where(gone, edge_reach(tau), 0.0)
+        for i, edge in enumerate((-1, 1)):
+            new = float(reach[previous == edge].max(initial=0.0))
+            if new > 0.0:
+                holds[i] = memory_s
+                reaches[i] = max(reaches[i], new)
+    return (holds[0], holds[1]), (reaches[0], reaches[1]), side
 
 
-def block_sides(cset: ControlSet, hold: tuple[float, float], camera: PinholeCamera) -> ControlSet:
-    """`cset` with the held half of the image (edge to centre) a hard constraint."""
+def block_sides(
+    cset: ControlSet,
+    hold: tuple[float, float],
+    camera: PinholeCamera,
+    reach: tuple[float, float] = (1.0, 1.0),
+) -> ControlSet:
+    """`cset` with the held part of each held half of the image a hard constraint.
+
+    A side held with reach r blocks the columns from its edge to (1 − r) of the way from the
+    centre: a left hold those with bearing > (1 − r)·(the left edge's bearing), a right hold
+    those with bearing < (1 − r)·(the right edge's); r = 1 is the half from edge to centre,
+    the straight-ahead bearing excluded.
+    """
     blocked = np.zeros(cset.eroded_potential.shape[0], dtype=bool)
     bearings = camera.bearings()
     if hold[0] > 0:
-        blocked |= bearings > 0
+        blocked |= bearings > (1.0 - reach[0]) * float(camera.column_bearing(-0.5))
     if hold[1] > 0:
-        blocked |= bearings < 0
+        blocked |= bearings < (1.0 - reach[1]) * float(camera.column_bearing(camera.width_px - 0.5))
     return replace(
         cset,
         eroded_potential=np.where(blocked, -np.inf, cset.eroded_potential),

@@ -543,10 +543,10 @@ def _control_set_with_edge_memory(
         erosion_edge=control.erosion_edge,
         column_weights=weights,
     )
-    hold, edge_side = guards.edge_memory(scales, state, params, dt_s=dt_s)
-    next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold)
+    hold, reach, edge_side = guards.edge_memory(scales, state, params, dt_s=dt_s)
+    next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold, edge_reach=reach)
     if hold[0] > 0 or hold[1] > 0:
-        cset = guards.block_sides(cset, hold, camera)
+        cset = guards.block_sides(cset, hold, camera, reach)
     return cset, next_state
 
 

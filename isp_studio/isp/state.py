@@ -30,6 +30,8 @@ class PipelineState:
             +1 right, 0 neither).
         edge_hold_s: (left, right) time the steering stays off that side because a near
             object left the image there (`control.edge_memory_s`).
+        edge_reach: (left, right) the part of that half of the image held, from its edge (0 to
+            1, `guards.edge_reach`); 0 where the side is not held.
         odometry: the ego's recent poses and the labels' camera bearings, for the "odometry"
             τ estimator (None until it first runs).
         coasted_tau_s: (L,) each label's latest measured τ, advanced at τ̇ = −1 (constant
@@ -49,6 +51,7 @@ class PipelineState:
     bearing_history: np.ndarray | None = None
     edge_side: np.ndarray | None = None
     edge_hold_s: tuple[float, float] = (0.0, 0.0)
+    edge_reach: tuple[float, float] = (0.0, 0.0)
     odometry: Odometry | None = None
     coasted_tau_s: np.ndarray | None = None
     coast_age_s: np.ndarray | None = None

@@ -324,8 +324,8 @@ def block_sides(
 ) -> ControlSet:
     """`cset` with the held part of each held half of the image a hard constraint.
 
-    A side held with reach r blocks the columns from its edge to (1 − r) of the way from the
-    centre: a left hold those with bearing > (1 − r)·(the left edge's bearing), a right hold
+    A side held with reach r blocks the columns between its edge and (1 − r) times the edge's
+    bearing: a left hold those with bearing > (1 − r)·(the left edge's bearing), a right hold
     those with bearing < (1 − r)·(the right edge's); r = 1 is the half from edge to centre,
     the straight-ahead bearing excluded.
     """

@@ -292,9 +292,18 @@ def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any
     page.keyboard.press("End")  # α: 25 → 500, the slider's end
     wait_until(lambda: studio.params.get().hard.alpha == 500.0)
     print(f"\nslider → params snapshot: {1e3 * (time.monotonic() - started):.0f} ms")
+    # The arrows step from the value the page shows, which can lag the 500 the page sent and
+    # the server has (on a loaded CI box the server never got 498.5 in 15 s).
+    wait_for_value(slider, "500")
     for _ in range(3):
         page.keyboard.press("ArrowLeft")
-    wait_until(lambda: studio.params.get().hard.alpha == 498.5)
+    wait_until(
+        lambda: studio.params.get().hard.alpha == 498.5,
+        describe=lambda: (
+            f"the server has α {studio.params.get().hard.alpha}, the page shows "
+            f"{slider.get_attribute('aria-valuenow')!r}"
+        ),
+    )
     wait_for_value(slider, "498.5")
     after_image, after_command = replay()
     assert after_image != before_image

@@ -736,14 +736,23 @@ class World:
         if not self._agents:
             return
         ex, ey, r_e = self._x_m, self._y_m, self._ego_radius_m
-        reach_m = self._polite_reach_m + r_e
+        v = self._speed_mps
+        velocity = (v * math.cos(self._angle_rad), v * math.sin(self._angle_rad))
+        # Agents look ahead over their stopping time: an ego that far away counts too.
+        look_ahead_s = self._max_agent_speed_mps / scripts.AGENT_DECEL_MPS2
+        reach_m = self._polite_reach_m + r_e + abs(v) * look_ahead_s
         bb = pymunk.BB(ex - reach_m, ey - reach_m, ex + reach_m, ey + reach_m)
         candidates = {
             self._agent_of_shape[s].index for s in self._space.bb_query(bb, self._agent_filter)
         }
         candidates.update(self._yielding)
         scripts.yield_to_ego(
-            self._agents, candidates, self._yielding, ego_xy=(ex, ey), ego_radius_m=r_e
+            self._agents,
+            candidates,
+            self._yielding,
+            ego_xy=(ex, ey),
+            ego_radius_m=r_e,
+            ego_velocity=velocity,
         )
 
     # ------------------------------------------------------------------------------------------

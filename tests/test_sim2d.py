@@ -422,6 +422,66 @@ def test_the_corridor_is_ahead_within_its_length_and_half_width() -> None:
     assert inside(front_m + 2.5, 0.0, length_m=3.0)
 
 
+@pytest.mark.parametrize(
+    ("ego_y_m", "ego_vy_mps", "enters"),
+    [
+        # A walker at 2 m/s stops in 1 s; its corridor is 1.1 m to each side of its line. The
+        # ego, 1 m ahead of the walker's front, 3 m to its right, moving at 2.5 m/s toward its
+        # line, is at y = -3, -2.375, -1.75, -1.125, -0.5 at 0, 1/4, ..., 1 s: inside at 1 s.
+        (-3.0, 2.5, True),
+        (-3.0, 0.0, False),  # standing: never inside
+        (-3.0, -2.5, False),  # moving away
+        (-4.0, 2.5, False),  # at 1 s still 1.5 m to the side
+        (-0.5, 0.0, True),  # inside now
+    ],
+)
+def test_a_walker_looks_ahead_over_its_stopping_time(
+    ego_y_m: float, ego_vy_mps: float, enters: bool
+) -> None:
+    walker = _walker(0.0, speed_mps=2.0)
+    assert agents.stopping_time_s(walker) == 1.0
+    assert sim2d.PERSON_RADIUS_M + VEHICLE.radius_m + agents.POLITE_LATERAL_MARGIN_M == (
+        pytest.approx(1.1)
+    )
+    front_m = sim2d.PERSON_RADIUS_M + VEHICLE.radius_m
+
+    def check(vy: float) -> bool:
+        return agents.ego_enters_corridor(
+            walker,
+            ego_xy=(front_m + 1.0, ego_y_m),
+            ego_velocity=(0.0, vy),
+            ego_radius_m=VEHICLE.radius_m,
+            length_m=2.0,
+        )
+
+    assert check(ego_vy_mps) == enters
+
+
+def test_a_walker_brakes_for_an_ego_about_to_cross_its_path() -> None:
+    # yield_to_ego with the ego's velocity: the case of the first row above brakes the walker
+    # (its speed falls by AGENT_DECEL_MPS2·dt and it is yielding); without the velocity it
+    # walks on.
+    for velocity, yields in [((0.0, 2.5), True), ((0.0, 0.0), False)]:
+        walker = _walker(0.0, speed_mps=2.0)
+        agents.set_velocity(walker, 2.0)
+        yielding: dict[int, float] = {}
+        front_m = sim2d.PERSON_RADIUS_M + VEHICLE.radius_m
+        agents.yield_to_ego(
+            [walker],
+            [0],
+            yielding,
+            ego_xy=(front_m + 1.0, -3.0),
+            ego_radius_m=VEHICLE.radius_m,
+            ego_velocity=velocity,
+        )
+        if yields:
+            assert yielding == {0: pytest.approx(2.0 - agents.AGENT_DECEL_MPS2 * sim2d.DT_S)}
+            assert walker.body.velocity.x == pytest.approx(yielding[0])
+        else:
+            assert yielding == {}
+            assert walker.body.velocity.x == pytest.approx(2.0)
+
+
 # ----------------------------------------------------------------------------------------------
 # Goal and time limit.
 

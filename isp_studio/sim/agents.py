@@ -321,6 +321,46 @@ def ego_in_corridor(
     )
 
 
+#: Times at which `ego_enters_corridor` looks ahead, as fractions of the agent's stopping time.
+LOOK_AHEAD_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def stopping_time_s(agent: Agent) -> float:
+    """v / AGENT_DECEL_MPS2 for the agent's scripted speed v [s]."""
+    return agent.speed_mps / AGENT_DECEL_MPS2
+
+
+def ego_enters_corridor(
+    agent: Agent,
+    *,
+    ego_xy: tuple[float, float],
+    ego_velocity: tuple[float, float],
+    ego_radius_m: float,
+    length_m: float,
+) -> bool:
+    """Whether the ego is in the agent's forward corridor now or will be within the agent's
+    stopping time at its current velocity (sampled at `LOOK_AHEAD_FRACTIONS`).
+
+    The corridor already spans the agent's own stopping distance, so only the ego's motion is
+    looked ahead. A walker whose path the ego is about to cross beside it must brake before
+    the ego is there: by then it is closer than it can stop, and walks into the ego's side.
+    """
+    vx, vy = ego_velocity
+    horizon_s = stopping_time_s(agent)
+    for fraction in LOOK_AHEAD_FRACTIONS:
+        t_s = fraction * horizon_s
+        ahead_xy = (ego_xy[0] + vx * t_s, ego_xy[1] + vy * t_s)
+        if ego_in_corridor(
+            agent,
+            agent.heading_rad,
+            ego_xy=ahead_xy,
+            ego_radius_m=ego_radius_m,
+            length_m=length_m,
+        ):
+            return True
+    return False
+
+
 def yield_to_ego(
     agents: Sequence[Agent],
     candidates: Iterable[int],
@@ -328,8 +368,10 @@ def yield_to_ego(
     *,
     ego_xy: tuple[float, float],
     ego_radius_m: float,
+    ego_velocity: tuple[float, float] = (0.0, 0.0),
 ) -> None:
-    """Polite agents: brake for the ego in their forward corridor, resume once it has left.
+    """Polite agents: brake for the ego in their forward corridor, now or within their stopping
+    time (`ego_enters_corridor`), and resume once it has left.
 
     `candidates` are the indices of the agents near the ego (the world's bounding-box query)
     plus those already yielding; `yielding` maps an agent braking for (or recovering from) the
@@ -346,8 +388,12 @@ def yield_to_ego(
         current_mps = yielding.get(index)
         if current_mps is not None:
             corridor_m += POLITE_RESUME_MARGIN_M
-        in_corridor = ego_in_corridor(
-            agent, agent.heading_rad, ego_xy=ego_xy, ego_radius_m=ego_radius_m, length_m=corridor_m
+        in_corridor = ego_enters_corridor(
+            agent,
+            ego_xy=ego_xy,
+            ego_velocity=ego_velocity,
+            ego_radius_m=ego_radius_m,
+            length_m=corridor_m,
         )
         if current_mps is None:
             if not in_corridor:

@@ -6,9 +6,10 @@ description: |-
 
   Tuned by hand on crowd seeds 0-9 (isp-studio sweep --preset crowd --scenarios crowd --seeds
   0-9). The previous crowd settings (margins 0.5, course_margin 1.5, course_cap 'hard') touched
-  people in 3 of 10 seeds once τ became accurate; with these no seed touches anyone and 5 of 10
-  reach the goal within the time limit (the defaults at 4 m/s: 5 of 10; re-measured once
-  wandering people stopped turning into the ego). Reaching the goal in a crowd is not yet
+  people in 3 of 10 seeds once τ became accurate; with these no seed touches anyone and 7 of 10
+  reach the goal within the time limit (the defaults at 4 m/s: 6 of 10; re-measured once the
+  world's walkers stopped turning into the ego and began to look ahead; on seeds 0-49: 36 of
+  50 goals, no contact, true TTC 0.56 s at worst). Reaching the goal in a crowd is not yet
   promised.
 
   The regression block replays seeds the tuning never used (100 and up) and states promises: no

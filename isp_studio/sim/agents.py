@@ -6,10 +6,11 @@ heading change, a step of a lead car's braking or acceleration ramp, yielding to
 constant velocity costs nothing per step, and a tick does no Python work per agent. Scheduled
 changes sit in a heap of (step index, agent index) owned by the world. Agents are "polite"
 (the report's Problem 1 assumes that others avoid causing a collision): a moving agent whose
-forward corridor holds the ego within its stopping distance + `POLITE_MARGIN_M` brakes to a
-stop and resumes once the ego has left the corridor, and a wanderer does not turn to face the
-ego that close. A "lead" car (the `follow` scenario) is the exception: it drives ahead of the
-ego on its own `LeadProfile` and never yields.
+forward corridor holds the ego within its stopping distance + `POLITE_MARGIN_M`, now or within
+its stopping time as the ego moves on, brakes to a stop and resumes once the ego has left the
+corridor, and a wanderer does not turn to face the ego that close. A "lead" car (the `follow`
+scenario) is the exception: it drives ahead of the ego on its own `LeadProfile` and never
+yields.
 
 The functions here change the agents, the event heap and the yielding table they are given;
 `isp_studio.sim2d.World` owns all three (and the generator) on its thread.
@@ -339,7 +340,8 @@ def ego_enters_corridor(
     length_m: float,
 ) -> bool:
     """Whether the ego is in the agent's forward corridor now or will be within the agent's
-    stopping time at its current velocity (sampled at `LOOK_AHEAD_FRACTIONS`).
+    stopping time, the ego keeping its velocity `ego_velocity` (sampled at
+    `LOOK_AHEAD_FRACTIONS`).
 
     The corridor already spans the agent's own stopping distance, so only the ego's motion is
     looked ahead. A walker whose path the ego is about to cross beside it must brake before

@@ -117,7 +117,7 @@ def decision_surface(tick: Tick, params: Params) -> Surface:
         band_labels = labels[band]
         band_potential = np.take(out.hard_potential.astype(np.float32), band_labels)
         band_rate = np.take(out.hard_rate.astype(np.float32), band_labels)
-    raw, _ = reduce_band(band_potential, band_rate, how=control.band_reduce)  # type: ignore[arg-type]
+    raw, _ = reduce_band(band_potential, band_rate, how=control.band_reduce)
     raw = raw.astype(np.float64)
     weights = _weights(
         width, height, params.camera.hfov_deg, control.yaw_decay_left, control.yaw_decay_right
@@ -129,7 +129,7 @@ def decision_surface(tick: Tick, params: Params) -> Surface:
         margins,
         np.asarray(cset.band_rate, dtype=np.float64),
         width_px=erosion_width_px(width, erosion_width_frac=control.erosion_width_frac),
-        edge=control.erosion_edge,  # type: ignore[arg-type]
+        edge=control.erosion_edge,
     )
     edge = np.asarray(cset.eroded_potential, dtype=np.float64)
     h = np.asarray(out.decision.h_profile, dtype=np.float64)

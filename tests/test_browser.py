@@ -292,11 +292,13 @@ def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any
     page.keyboard.press("End")  # α: 25 → 500, the slider's end
     wait_until(lambda: studio.params.get().hard.alpha == 500.0)
     print(f"\nslider → params snapshot: {1e3 * (time.monotonic() - started):.0f} ms")
-    # The arrows step from the value the page shows, which can lag the 500 the page sent and
-    # the server has (on a loaded CI box the server never got 498.5 in 15 s).
+    # Each arrow steps from the value the page shows, which can lag the one it sent: on a
+    # loaded CI box three presses in a row gave 499.5, not 498.5 (each stepped from 500). A
+    # user sees the slider move between presses; so does the test.
     wait_for_value(slider, "500")
-    for _ in range(3):
+    for shown in ("499.5", "499", "498.5"):
         page.keyboard.press("ArrowLeft")
+        wait_for_value(slider, shown)
     wait_until(
         lambda: studio.params.get().hard.alpha == 498.5,
         describe=lambda: (

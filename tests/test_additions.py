@@ -29,6 +29,7 @@ from isp_studio.isp.control import Hazards, control_set, sd_control
 from isp_studio.isp.course import (
     band_centroids,
     bearing_rate,
+    closest_approach_ratio,
     course_weight,
     miss_ratio,
     on_collision_course,
@@ -397,6 +398,15 @@ CAMERA_8 = PinholeCamera.from_hfov(8, 4, 90.0)
 U, A, TAU, M_PER_RATE = 0.75, 0.25, 2.0, 12.5
 
 
+def closest(m: float) -> float:
+    """The closest approach c = m/√(1 + (A·m − U)²) of the left object whose miss is m."""
+    return m / math.sqrt(1.0 + (A * m - U) ** 2)
+
+
+#: The inward drift of the tests below (φ̇ = -0.12 rad/s): m = -1.5, c = -1.5/√(1 + 1.125²).
+INWARD = closest(-1.5)
+
+
 def left_object_band() -> np.ndarray:
     band = np.zeros((1, 8), dtype=np.uint16)
     band[0, 0:2] = 1
@@ -434,22 +444,26 @@ class TestCollisionCourse:
         ("rate_rad_s", "miss", "weight"),
         [
             (0.0, 0.0, 1.0),  # constant bearing: it reaches the path exactly at contact
-            (-0.12, -1.5, 1.0),  # drifts inwards, hits 1.5 half-widths right of centre
-            (-0.176, -2.2, 0.5),  # |m| = 2.2 = margin: halfway through the band [1.65, 2.75]
-            (0.24, 3.0, 0.0),  # u̇ = u/τ: a static object beside the path, passes at u/a
-            (0.4, 5.0, 0.0),  # drifts outwards fast: passes 5 half-widths to the left
-            (-0.4, -5.0, 0.0),  # drifts inwards fast: crosses ahead, passes on the right
+            (-0.12, -1.5, 1.0),  # drifts inwards, 1.5 half-widths right of centre at contact
+            # |m| = 2.2 = margin, but its path comes within |c| = 1.34 (weight 0.5 from m)
+            (-0.176, -2.2, 1.0),
+            (0.24, 3.0, 0.0),  # u̇ = u/τ: a static object beside the path, c = m = u/a
+            (0.4, 5.0, 0.0),  # drifts outwards fast: c = 5/√(1 + 0.5²) = 4.47
+            # drifts inwards fast: crosses ahead, 5 half-widths right at contact, but within
+            # |c| = 5/√(1 + 2²) = √5 on the way: inside the band
+            (-0.4, -5.0, (2.75 - 5**0.5) / 1.1),
         ],
     )
     def test_miss_at_contact_from_the_bearing_history(self, rate_rad_s, miss, weight):
         # Rules (course): φ̇ is the least-squares slope of the bearing history, the miss ratio
-        # m = τ·(1 + u²)·φ̇/a, and the course weight is 1 for |m| <= 0.75·margin, 0 for |m| >=
-        # 1.25·margin, linear between; on course iff the weight is > 0. Margin 2.2: the band
-        # is [1.65, 2.75], clear of every row's |m|. The object is 3 half-widths off the path
-        # now (u/a = 3 > margin): that no longer matters either way.
-        # A miss ratio without the (1 + u²) factor would give 8·φ̇ (-0.96, not -1.5; -1.408, not
-        # -2.2, weight 1; and 2.56 instead of 5 for the fast drift: on course); a weight of the
-        # signed m would put the fast inward drift (-5) on course.
+        # m = τ·(1 + u²)·φ̇/a, the closest approach c = m/√(1 + (a·m − u)²), and the course
+        # weight is 1 for |c| <= 0.75·margin, 0 for |c| >= 1.25·margin, linear between; on
+        # course iff the weight is > 0. Margin 2.2: the band is [1.65, 2.75], clear of every
+        # row's |c|. The object is 3 half-widths off the path now (u/a = 3 > margin): that no
+        # longer matters either way.
+        # A miss ratio without the (1 + u²) factor would give 8·φ̇ (-0.96, not -1.5, and 3.2,
+        # not 5); a weight of the miss itself would give 0.5 and 0 in the rows of m = -2.2
+        # and -5; a weight of the signed c would put the fast inward drift at weight 1.
         u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
         rate = bearing_rate(history_of(rate_rad_s), DT_S)
         assert rate[1] == pytest.approx(rate_rad_s, abs=1e-12)
@@ -457,6 +471,8 @@ class TestCollisionCourse:
         tau = np.array([np.inf, TAU])
         assert miss_ratio(tau, u, a, rate)[1] == pytest.approx(miss, abs=1e-9)
         assert miss == pytest.approx(M_PER_RATE * rate_rad_s)
+        c = closest_approach_ratio(tau, u, a, rate)
+        assert c[1] == pytest.approx(closest(miss), abs=1e-9)
         got = course_weight(tau, u, a, rate, margin=2.2)
         assert got[0] == 0.0
         assert got[1] == pytest.approx(weight, abs=1e-9)
@@ -465,19 +481,19 @@ class TestCollisionCourse:
     @pytest.mark.parametrize(
         ("margin", "weight"),
         [
-            (2.1, 1.0),  # band [1.575, 2.625]: |m| = 1.5 below it
-            (1.6, 0.625),  # band [1.2, 2.0]: (2.0 − 1.5)/0.8
-            (1.4, 0.25 / 0.7),  # band [1.05, 1.75]: (1.75 − 1.5)/0.7
-            (1.1, 0.0),  # band [0.825, 1.375]: |m| = 1.5 beyond it
+            (1.4, 1.0),  # band [1.05, 1.75]: |c| = 0.997 below it
+            (1.0, (1.25 + INWARD) / 0.5),  # band [0.75, 1.25]: 0.507
+            (0.9, (1.125 + INWARD) / 0.45),  # band [0.675, 1.125]: 0.285
+            (0.7, 0.0),  # band [0.525, 0.875]: |c| beyond it
         ],
     )
     def test_the_weight_across_the_soft_band_of_the_margin(self, margin, weight):
-        # Rule (course_weight): w = clip((1.25·margin − |m|)/(0.5·margin), 0, 1), here for the
-        # inward drift |m| = 1.5 on both sides of and inside the band, none at a boundary. The
-        # old hard |m| < margin test gave 1 at margin 1.6 and 0 at 1.4.
+        # Rule (course_weight): w = clip((1.25·margin − |c|)/(0.5·margin), 0, 1), here for the
+        # inward drift (m = -1.5, c = INWARD = -0.997) on both sides of and inside the band,
+        # none at a boundary. A hard |c| < margin test would give 1 at margin 1.0 and 0.9.
         u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
         tau = np.array([np.inf, TAU])
-        inward = bearing_rate(history_of(-0.12), DT_S)  # m = -1.5
+        inward = bearing_rate(history_of(-0.12), DT_S)  # m = -1.5, c = INWARD
         got = course_weight(tau, u, a, inward, margin=margin)
         assert got[1] == pytest.approx(weight, abs=1e-9)
         assert on_collision_course(tau, u, a, inward, margin=margin)[1] == (weight > 0)
@@ -516,7 +532,7 @@ class TestCollisionCourse:
 
     @pytest.mark.parametrize(
         ("turn_rad_s", "margin", "weight"),
-        [(0.0, 2.0, 1.0), (0.4, 2.0, 0.0), (-0.12, 1.6, 0.625)],
+        [(0.0, 2.0, 1.0), (0.4, 2.0, 0.0), (-0.12, 1.0, (1.25 + INWARD) / 0.5)],
     )
     def test_the_pipeline_takes_the_egos_rotation_out_of_the_bearing(
         self, turn_rad_s, margin, weight
@@ -524,8 +540,9 @@ class TestCollisionCourse:
         # Rule (collision_course): the bearing fitted is atan(u) + heading, heading-
         # stabilised, and the result is the course weight of each label. The object stays on
         # columns 0..1 while the ego turns at ω: in the stabilised frame its bearing moves at
-        # ω, m = 12.5·ω: 0 (w = 1), 5 for ω = 0.4 (passes, w = 0) and -1.5 for ω = -0.12,
-        # inside margin 1.6's band [1.2, 2.0]: w = (2.0 − 1.5)/0.8 = 0.625. A pipeline that
+        # ω, m = 12.5·ω: 0 (w = 1), 5 for ω = 0.4 (c = 4.47: passes, w = 0) and -1.5 for
+        # ω = -0.12 (c = INWARD = -0.997), inside margin 1.0's band [0.75, 1.25]:
+        # w = (1.25 − 0.997)/0.5 = 0.507. A pipeline that
         # fitted the image bearing alone would see a constant bearing and give w = 1 in every
         # row; one that subtracted the heading would store atan(u) - heading. The ego's radius
         # 0.85 m makes it as wide as the object (size_ratio = (0.85/1.7)·(2/4)/0.25 = 1), so
@@ -643,13 +660,13 @@ class TestCourseAccelCap:
 
     def test_the_blended_cap_of_a_weight_from_the_pipeline(self):
         # The weight as collision_course computes it feeds the cap: the inward drift m = -1.5
-        # (the ego turning at -0.12 rad/s past a fixed object, see above) with margin 1.6 has
-        # w = 0.625; the object's p = -3 (k_p = 1, k_d = 0): c = tanh(0.4·3) and the cap
-        # 1 − 0.625·(1 − tanh 1.2). The ego as wide as the object (radius 0.85 m, see above).
+        # (the ego turning at -0.12 rad/s past a fixed object, see above) with margin 1.0 has
+        # w = (1.25 + INWARD)/0.5; the object's p = -3 (k_p = 1, k_d = 0): c = tanh(0.4·3)
+        # and the cap 1 − w·(1 − tanh 1.2). The ego as wide as the object (radius 0.85 m).
         labels = label_image(8, 4, range(0, 2), range(1, 3))
         potential, rate = np.array([0.0, -3.0]), np.array([0.0, 0.0])
         tau = np.array([np.inf, TAU])
-        params = Params().replace("control.course_margin", 1.6)
+        params = Params().replace("control.course_margin", 1.0)
         params = params.replace("vehicle.radius_m", 0.85)
         state = initial_state(labels=2)
         for k in range(5):
@@ -666,7 +683,9 @@ class TestCourseAccelCap:
         on = weight > 0
         assert on.tolist() == [False, True]
         cap = course_accel_cap(potential[on], rate[on], weight[on], params)
-        assert cap == pytest.approx(1.0 - 0.625 * (1.0 - math.tanh(1.2)), abs=1e-9)
+        w = (1.25 + INWARD) / 0.5
+        assert weight[1] == pytest.approx(w, abs=1e-9)
+        assert cap == pytest.approx(1.0 - w * (1.0 - math.tanh(1.2)), abs=1e-9)
 
     def test_all_uses_every_parameter_of_the_accel_shape(self):
         # The same rule on Γ_u = <t -2, [-0.5, 0.8], α 1, β 2> with k_p = 2: p = -1.5 gives
@@ -1201,21 +1220,21 @@ class TestSizeRatio:
     @pytest.mark.parametrize(
         ("size", "weight"),
         [
-            (1.0, 0.625),  # as wide as the ego: threshold = margin 1.6, band [1.2, 2.0]
-            (np.nan, 0.625),  # unknown size: as wide as the ego
-            (3.0, 1.0),  # narrow (a person): threshold 1.6·(1 + 3)/2 = 3.2, band [2.4, 4.0]
-            (0.4, 0.0),  # wide (a car): threshold 1.12, band [0.84, 1.4]: |m| = 1.5 beyond
-            (0.6, 0.15625),  # threshold 1.28, band [0.96, 1.6]: (1.6 − 1.5)/0.64
+            (1.0, (1.25 + INWARD) / 0.5),  # as wide as the ego: M = margin 1, band [0.75, 1.25]
+            (np.nan, (1.25 + INWARD) / 0.5),  # unknown size: as wide as the ego
+            (3.0, 1.0),  # narrow (a person): M = 1·(1 + 3)/2 = 2, band [1.5, 2.5]
+            (0.4, 0.0),  # wide (a car): M = 0.7, band [0.525, 0.875]: |c| = 0.997 beyond
+            (0.7, (1.0625 + INWARD) / 0.425),  # M = 0.85, band [0.6375, 1.0625]: 0.155
         ],
     )
     def test_the_threshold_is_the_margin_times_one_plus_the_ratio_over_two(self, size, weight):
-        # Rule (course_weight): M = margin·(1 + ρ)/2 and w = clip((1.25·M − |m|)/(0.5·M), 0,
-        # 1), here for the inward drift |m| = 1.5 of the tests above. Without the ratio every
-        # row would be 0.625; with (1 + ρ) instead of (1 + ρ)/2 the first row would be 1.
+        # Rule (course_weight): M = margin·(1 + ρ)/2 and w = clip((1.25·M − |c|)/(0.5·M), 0,
+        # 1), here for the inward drift (c = INWARD) of the tests above. Without the ratio
+        # every row would be 0.507; with (1 + ρ) instead of (1 + ρ)/2 the first row would be 1.
         u, a = band_centroids(left_object_band(), labels=2, camera=CAMERA_8)
         tau = np.array([np.inf, TAU])
-        inward = bearing_rate(history_of(-0.12), DT_S)  # m = -1.5
-        got = course_weight(tau, u, a, inward, margin=1.6, size=np.array([np.nan, size]))
+        inward = bearing_rate(history_of(-0.12), DT_S)  # m = -1.5, c = INWARD
+        got = course_weight(tau, u, a, inward, margin=1.0, size=np.array([np.nan, size]))
         assert got[0] == 0.0
         assert got[1] == pytest.approx(weight, abs=1e-9)
 

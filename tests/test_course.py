@@ -1,8 +1,9 @@
 """The collision-course test on objects whose answers follow from the geometry by hand.
 
-`course_weight` is 1 for |m| <= margin·(1 − COURSE_SOFTNESS), 0 for |m| >= margin·(1 +
+`course_weight` is 1 for |c| <= margin·(1 − COURSE_SOFTNESS), 0 for |c| >= margin·(1 +
 COURSE_SOFTNESS), linear between, and 0 for objects that are not approaching or when the
-margin is 0; `on_collision_course` is weight > 0. No value is asserted exactly at a boundary.
+margin is 0, with c the closest approach of the object's relative path in its half-widths;
+`on_collision_course` is weight > 0. No value is asserted exactly at a boundary.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from isp_studio.isp.course import (
     COURSE_SOFTNESS,
     band_centroids,
     bearing_rate,
+    closest_approach_ratio,
     course_weight,
     miss_ratio,
     on_collision_course,
@@ -44,6 +46,16 @@ def test_bearing_rate_is_the_slope_and_crosses_the_seam():
     assert np.isnan(bearing_rate(np.array([[0.0], [np.nan]]), dt)[0])
 
 
+def object_at(lateral_m, lateral_speed_mps, *, depth_m=8.0, closing_mps=4.0, radius_m=0.3):
+    """(τ, u, a, φ̇) of an object `lateral_m` beside the path at `depth_m`, as (1,) arrays."""
+    u = lateral_m / depth_m
+    # d/dt (L/Z) = (L̇·Z − L·Ż)/Z², Ż = −closing; then φ̇ = u̇/(1 + u²).
+    u_dot = (lateral_speed_mps * depth_m + lateral_m * closing_mps) / depth_m**2
+    return tuple(
+        np.array([x]) for x in (depth_m / closing_mps, u, radius_m / depth_m, u_dot / (1 + u * u))
+    )
+
+
 @pytest.mark.parametrize(
     ("lateral_m", "lateral_speed_mps", "expected"),
     [
@@ -54,15 +66,44 @@ def test_bearing_rate_is_the_slope_and_crosses_the_seam():
 )
 def test_miss_ratio_predicts_the_offset_at_contact(lateral_m, lateral_speed_mps, expected):
     # Depth 8 m closing at 4 m/s: τ = 2 s. An object of radius 0.3 m.
-    depth_m, closing_mps, radius_m, tau = 8.0, 4.0, 0.3, 2.0
-    u = lateral_m / depth_m
-    # d/dt (L/Z) = (L̇·Z − L·Ż)/Z², Ż = −closing; then φ̇ = u̇/(1 + u²).
-    u_dot = (lateral_speed_mps * depth_m + lateral_m * closing_mps) / depth_m**2
-    phi_dot = u_dot / (1 + u * u)
-    m = miss_ratio(
-        np.array([tau]), np.array([u]), np.array([radius_m / depth_m]), np.array([phi_dot])
-    )
+    m = miss_ratio(*object_at(lateral_m, lateral_speed_mps))
     assert m[0] == pytest.approx(expected, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("lateral_m", "lateral_speed_mps", "closest_m"),
+    [
+        (1.0, 0.0, 1.0),  # static, 1 m beside the path: passes 1 m off, c = m
+        (2.0, -1.0, 0.0),  # reaches the path exactly at contact: c = m = 0
+        # From (2, 8) m at (−2, −4) m/s: the line's distance to the ego is
+        # |2·(−4) − 8·(−2)|/√(2² + 4²) = 8/√20 m; level with the ego it is 2 m on the other
+        # side (m = −2/0.3), and c has m's sign.
+        (2.0, -2.0, -8.0 / 20**0.5),
+        (-2.0, 2.0, 8.0 / 20**0.5),  # the mirror image: same distance, other side
+        (0.0, 1.0, 8.0 / 17**0.5),  # from the axis outward at (1, −4): 8·1/√17
+    ],
+)
+def test_closest_approach_is_the_distance_of_the_relative_path(
+    lateral_m, lateral_speed_mps, closest_m
+):
+    # Rule (closest_approach_ratio): c = m/√(1 + (a·m − u)²), the distance of the object's
+    # straight relative path from the ego in its half-widths (0.3 m), signed like the miss m.
+    # The crossing rows (2, −2) and (0, 1) have |m| = 2/0.3 (level with the ego
+    # they are 2 m off) but come nearer on the way: a rule of m alone would pass them at 6.7
+    # half-widths instead of 6.0 and 6.5.
+    args = object_at(lateral_m, lateral_speed_mps)
+    c = closest_approach_ratio(*args)
+    assert c[0] == pytest.approx(closest_m / 0.3, abs=1e-12)
+    assert abs(c[0]) <= abs(miss_ratio(*args)[0]) + 1e-12
+
+
+def test_closest_approach_is_nan_where_the_miss_is():
+    # Rule: no closest approach where there is no miss ratio (not approaching, not measured).
+    tau = np.array([-2.0, 2.0, 2.0])
+    u = np.array([0.0, np.nan, 0.1])
+    a = np.array([0.5, 0.5, 0.5])
+    rate = np.array([0.0, 0.0, np.nan])
+    assert np.isnan(closest_approach_ratio(tau, u, a, rate)).all()
 
 
 def test_approaching_objects_that_will_be_in_the_path_at_contact_are_on_course():
@@ -87,16 +128,16 @@ def test_course_softness_is_a_quarter_of_the_margin():
     assert COURSE_SOFTNESS == 0.25
 
 
-# u = 0, a = 0.5, τ = 2: m = τ·(1 + u²)·φ̇/a = 4·φ̇, exact in binary for the rates below.
-_TAU, _U, _A = 2.0, 0.0, 0.5
+# a = 0.5, τ = 2, static objects (u̇ = u/τ) at u = a·m: their closest approach c = m.
+_TAU, _A = 2.0, 0.5
 
 
 def weight_at(miss: list[float], margin: float) -> np.ndarray:
-    """course_weight of objects at u = 0, a = 0.5, τ = 2 whose miss ratio is `miss`."""
+    """course_weight of static objects (a = 0.5, τ = 2) whose closest approach is `miss`."""
     n = len(miss)
-    rate = np.array(miss, dtype=np.float64) / 4.0
-    args = (np.full(n, _TAU), np.full(n, _U), np.full(n, _A), rate)
-    assert miss_ratio(*args).tolist() == list(miss)
+    u = _A * np.array(miss, dtype=np.float64)
+    args = (np.full(n, _TAU), u, np.full(n, _A), u / _TAU / (1.0 + u * u))
+    assert closest_approach_ratio(*args) == pytest.approx(miss, abs=1e-12)
     return course_weight(*args, margin=margin)
 
 
@@ -116,8 +157,9 @@ def test_course_weight_is_linear_between_the_ends():
     assert weight_at([1.5, -1.5], 1.6) == pytest.approx([0.625, 0.625], abs=1e-12)
     # on_collision_course is weight > 0: on course inside the band, off beyond it.
     n = 3
-    rate = np.array([2.25, 2.45, 2.6]) / 4.0
-    on = on_collision_course(np.full(n, _TAU), np.zeros(n), np.full(n, _A), rate, margin=2.0)
+    u = _A * np.array([2.25, 2.45, 2.6])
+    rate = u / _TAU / (1.0 + u * u)
+    on = on_collision_course(np.full(n, _TAU), u, np.full(n, _A), rate, margin=2.0)
     assert on.tolist() == [True, True, False]
 
 
@@ -163,15 +205,15 @@ _MARGIN = st.floats(0.05, 20.0)
 def test_course_weight_is_continuous_and_monotone_in_the_miss(
     tau, u, a, rate, d_rate, other, margin
 ):
-    # Rules: w is (1/(hi − lo))-Lipschitz in |m| with hi − lo = 2·0.25·margin, so a tiny
-    # change of m moves w by at most |Δm|/(0.5·margin); and w never rises with |m|. Three
+    # Rules: w is (1/(hi − lo))-Lipschitz in |c| with hi − lo = 2·0.25·margin, so a tiny
+    # change of c moves w by at most |Δc|/(0.5·margin); and w never rises with |c|. Three
     # objects of one τ, u, a with bearing rates rate, rate + d_rate (a tiny change) and
-    # other (any), so three miss ratios m of the library's own rounding. A hard threshold
-    # breaks the first (a jump of 1 across the margin), a weight rising with |m| (or read
-    # from the signed m) the second.
+    # other (any), so three closest approaches c of the library's own rounding. A hard
+    # threshold breaks the first (a jump of 1 across the margin), a weight rising with |c|
+    # (or read from the signed c) the second.
     n = 3
     args = (np.full(n, tau), np.full(n, u), np.full(n, a), np.array([rate, rate + d_rate, other]))
-    miss = np.abs(miss_ratio(*args))
+    miss = np.abs(closest_approach_ratio(*args))
     w = course_weight(*args, margin=margin)
     assert np.all((w >= 0.0) & (w <= 1.0))
     bound = abs(miss[1] - miss[0]) / (2.0 * COURSE_SOFTNESS * margin)

@@ -13,10 +13,20 @@ r and using Ż/Z = −1/τ:
     m = L_c / r = τ · u̇ / a
 
 where u̇ is the image motion of the object's centre with the ego's own rotation taken out
-(u̇ = (1 + u²)·φ̇, φ the bearing in a heading-stabilised frame). |m| below `1 + r_ego/r_obj`
-means contact: `course_weight` estimates r_ego/r_obj from the object's image height
-(`size_ratio`) and scales `control.course_margin`, the threshold for an object as wide as the
-ego, by (1 + r_ego/r_obj)/2. A static object beside the path has u̇ = u/τ, so m = u/a, its
+(u̇ = (1 + u²)·φ̇, φ the bearing in a heading-stabilised frame).
+
+m is the miss where the object's relative path crosses the ego's lateral axis. An object that
+crosses the path at an angle comes nearer than that before or after: its relative path runs
+from (L, Z) with velocity (L̇, Ż), and its closest approach to the ego is
+|L_c|·|Ż|/√(L̇² + Ż²). In the same units, with L̇·τ/Z = τ·u̇ − u = a·m − u:
+
+    c = m / √(1 + (a·m − u)²)
+
+c = m for a static object (u̇ = u/τ) and for one on the optical axis; it is smaller for one
+whose path crosses the axis ahead of the ego (`closest_approach_ratio`). |c| below
+`1 + r_ego/r_obj` means contact: `course_weight` estimates r_ego/r_obj from the object's image
+height (`size_ratio`) and scales `control.course_margin`, the threshold for an object as wide
+as the ego, by (1 + r_ego/r_obj)/2. A static object beside the path has c = m = u/a, its
 offset in its own half-widths: it passes when that exceeds the threshold. No depth is needed.
 """
 
@@ -148,8 +158,24 @@ def miss_ratio(
     return m
 
 
-#: The course weight falls from 1 to 0 while the predicted miss |m| goes from
-#: margin·(1 − COURSE_SOFTNESS) to margin·(1 + COURSE_SOFTNESS): a miss ratio is a noisy
+def closest_approach_ratio(
+    tau_s: np.ndarray, u: np.ndarray, half_width: np.ndarray, stabilised_rate: np.ndarray
+) -> np.ndarray:
+    """c = m/√(1 + (a·m − u)²) per label: the closest approach of the object's relative path
+    to the ego in the object's half-widths (the module docstring). NaN where `miss_ratio` is.
+
+    Equal to m for static objects and objects on the axis; smaller in size for an object
+    whose path crosses the ego's axis ahead, so a person walking across the ego's path at an
+    angle counts by how near it comes, not by where it is once level with the ego.
+    """
+    m = miss_ratio(tau_s, u, half_width, stabilised_rate)
+    with np.errstate(invalid="ignore"):  # NaN rows stay NaN
+        closest: np.ndarray = m / np.hypot(1.0, half_width * m - u)
+    return closest
+
+
+#: The course weight falls from 1 to 0 while the predicted closest approach |c| goes from
+#: margin·(1 − COURSE_SOFTNESS) to margin·(1 + COURSE_SOFTNESS): it is a noisy
 #: image measurement, and an on/off test of it against the margin flickered from frame to frame
 #: (full brake, full throttle, full brake at 30 Hz) and could flip on the last bit.
 COURSE_SOFTNESS = 0.25
@@ -187,26 +213,33 @@ def course_weight(
 ) -> np.ndarray:
     """(L,) in [0, 1]: how surely each object is on a collision course with the ego's path.
 
-    Contact happens when the miss at contact is below r_obj + r_ego, i.e. |m| < 1 + ρ with
+    Contact happens when the closest approach is below r_obj + r_ego, i.e. |c| < 1 + ρ with
     ρ = r_ego/r_obj (`size_ratio`; 1 when `size` is None or NaN). The threshold per object is
     M = margin·(1 + ρ)/2: `margin` itself for an object as wide as the ego, more for a narrow
-    one (a person, a pole), less for a wide one (a car). The weight is 1 where |m|
-    (`miss_ratio`) is at most M·(1 − COURSE_SOFTNESS), 0 where it is at least
-    M·(1 + COURSE_SOFTNESS), linear between; 0 for objects that are not approaching or not
-    measured, and everywhere when `margin` is 0. Continuous in every input, so a last-bit
-    change moves it by as little.
+    one (a person, a pole), less for a wide one (a car). The weight is 1 where |c|
+    (`closest_approach_ratio`) is at most M·(1 − COURSE_SOFTNESS), 0 where it is at least
+    M·(1 + COURSE_SOFTNESS), linear between (`weight_of_miss`); 0 for objects that are not
+    approaching or not measured, and everywhere when `margin` is 0. Continuous in every input,
+    so a last-bit change moves it by as little.
 
     Objects in the path now count too: the pipeline applies their cap to the chosen command, so
     an obstacle ahead slows the ego while the field steers it around.
     """
-    miss = np.abs(np.nan_to_num(miss_ratio(tau_s, u, half_width, stabilised_rate), nan=np.inf))
+    closest = closest_approach_ratio(tau_s, u, half_width, stabilised_rate)
     if margin <= 0.0:
-        return np.zeros(miss.shape)
-    threshold = np.full(miss.shape, float(margin))
+        return np.zeros(closest.shape)
+    threshold = np.full(closest.shape, float(margin))
     if size is not None:
         threshold *= 0.5 * (1.0 + np.nan_to_num(size, nan=1.0))
+    return weight_of_miss(closest, threshold)
+
+
+def weight_of_miss(miss: np.ndarray, threshold: np.ndarray) -> np.ndarray:
+    """clip((hi − |miss|)/(hi − lo), 0, 1) with lo, hi = threshold·(1 ∓ COURSE_SOFTNESS);
+    0 where `miss` is NaN (not measured). `threshold` must be > 0."""
+    distance = np.abs(np.nan_to_num(miss, nan=np.inf))
     lo, hi = threshold * (1.0 - COURSE_SOFTNESS), threshold * (1.0 + COURSE_SOFTNESS)
-    weight: np.ndarray = np.clip((hi - miss) / (hi - lo), 0.0, 1.0)
+    weight: np.ndarray = np.clip((hi - distance) / (hi - lo), 0.0, 1.0)
     return weight
 
 

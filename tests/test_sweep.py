@@ -117,6 +117,9 @@ def test_summaries_count_and_pick_the_worst() -> None:
     assert head_on.collision_runs == 1
     assert (head_on.reached, head_on.missed_seeds) == (3, (2,))
     assert (head_on.worst_min_ttc_s, head_on.worst_ttc_seed) == (0.8, 1)
+    # Under the 1 s floor: seed 1 (0.8 s) only; seed 3 never had a TTC (None).
+    assert (head_on.ttc_floor_s, head_on.under_floor) == (1.0, 1)
+    assert (cul_de_sac.ttc_floor_s, cul_de_sac.under_floor) == (1.0, 1)
     # τ: run medians 0.1, 0.3, 0.2 (seed 3 had none): median 0.2, p90 the largest.
     assert head_on.tau_error_median == 0.2 and head_on.tau_error_p90 == 0.3
     assert (head_on.time_to_goal_median_s, head_on.time_to_goal_max_s) == (31.0, 34.0)
@@ -125,20 +128,29 @@ def test_summaries_count_and_pick_the_worst() -> None:
     assert open_road.worst_ttc_seed is None and math.isnan(open_road.tau_error_median)
 
 
+def test_the_crowd_is_held_to_half_a_second() -> None:
+    # Rule (ttc_floor_s): 0.5 s in the crowd, 1 s elsewhere: 0.45 s is under it, 0.7 s is not
+    # (it would be under a 1 s floor).
+    (crowd,) = summarise([run("crowd", 0, min_ttc_s=0.45), run("crowd", 1, min_ttc_s=0.7)])
+    assert (crowd.ttc_floor_s, crowd.under_floor) == (0.5, 1)
+
+
 def test_the_table_format() -> None:
     lines = format_table(summarise(hand_made_runs())).splitlines()
     cells = [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[:5]]
     assert cells[0] == list(sweep.TABLE_HEADER)
     assert set(lines[1]) <= set("|-:")
     assert cells[2] == [
-        "head_on", "4", "1/4", "3/4 (not: 2)", "0.80 s (seed 1)", "20.0 %", "30.0 %",
-        "31.00 / 34.00 s",
+        "head_on", "4", "1/4", "3/4 (not: 2)", "0.80 s (seed 1)", "1/4 (< 1 s)", "20.0 %",
+        "30.0 %", "31.00 / 34.00 s",
     ]  # fmt: skip
     assert cells[3] == [
-        "cul_de_sac", "2", "0/2", "— (stopped short 1/2)", "0.90 s (seed 1)", "60.0 %",
-        "70.0 %", "—",
+        "cul_de_sac", "2", "0/2", "— (stopped short 1/2)", "0.90 s (seed 1)", "1/2 (< 1 s)",
+        "60.0 %", "70.0 %", "—",
     ]  # fmt: skip
-    assert cells[4] == ["open_road", "1", "0/1", "1/1", "—", "—", "—", "20.00 / 20.00 s"]
+    assert cells[4] == [
+        "open_road", "1", "0/1", "1/1", "—", "0/1 (< 1 s)", "—", "—", "20.00 / 20.00 s",
+    ]  # fmt: skip
     assert lines[5] == "open_road seed 5: RuntimeError: it fell over"
     assert len({len(line) for line in lines[:5]}) == 1  # aligned
 

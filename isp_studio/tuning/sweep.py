@@ -34,6 +34,8 @@ from ..isp.params import Params
 from .workers import map_unordered
 
 __all__ = [
+    "CROWD_TTC_FLOOR_S",
+    "TTC_FLOOR_S",
     "UNREACHABLE_GOAL",
     "RunResult",
     "ScenarioSummary",
@@ -45,11 +47,23 @@ __all__ = [
     "run_job",
     "run_sweep",
     "summarise",
+    "ttc_floor_s",
 ]
 
 #: Scenarios whose goal is not meant to be reached (it lies behind a wall): the table reports
 #: `stopped_short` for them instead of "goal reached".
 UNREACHABLE_GOAL = frozenset({"cul_de_sac"})
+
+#: The true TTC the closed loop is held to [s]: 1 s (the hard range ends at 1.5 s), 0.5 s in
+#: the crowd, where people walk up beside the ego. The table counts the runs below it.
+TTC_FLOOR_S = 1.0
+CROWD_TTC_FLOOR_S = 0.5
+
+
+def ttc_floor_s(scenario: str) -> float:
+    """The true-TTC floor of `scenario` [s] (`TTC_FLOOR_S`, `CROWD_TTC_FLOOR_S`)."""
+    return CROWD_TTC_FLOOR_S if scenario == "crowd" else TTC_FLOOR_S
+
 
 _SEED_RANGE_RE = re.compile(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?")
 
@@ -226,6 +240,8 @@ class ScenarioSummary:
         stopped_short: runs with `stopped_short`.
         worst_min_ttc_s: the smallest `min_ttc_s` (+inf when nothing ever approached).
         worst_ttc_seed: the seed of that run (None when there is no finite one).
+        ttc_floor_s: the scenario's true-TTC floor (`ttc_floor_s`).
+        under_floor: runs whose `min_ttc_s` is below it.
         tau_error_median: median over runs of `tau_rel_error_median` (NaN: none).
         tau_error_p90: p90 over runs of `tau_rel_error_median` (NaN: none).
         time_to_goal_median_s: over the runs that reached the goal (NaN: none did).
@@ -242,6 +258,8 @@ class ScenarioSummary:
     stopped_short: int
     worst_min_ttc_s: float
     worst_ttc_seed: int | None
+    ttc_floor_s: float
+    under_floor: int
     tau_error_median: float
     tau_error_p90: float
     time_to_goal_median_s: float
@@ -275,6 +293,7 @@ def summarise(results: Iterable[RunResult]) -> list[ScenarioSummary]:
         ttc = [(_number(r.metrics["min_ttc_s"]), r.job.seed) for r in done]
         finite_ttc = [pair for pair in ttc if math.isfinite(pair[0])]
         worst_ttc, worst_seed = min(finite_ttc) if finite_ttc else (math.inf, None)
+        floor = ttc_floor_s(scenario)
         tau = [_number(r.metrics["tau_rel_error_median"]) for r in done]
         times = [_number(r.metrics["time_to_goal_s"]) for r in done if r.metrics["reached_goal"]]
         summaries.append(
@@ -291,6 +310,8 @@ def summarise(results: Iterable[RunResult]) -> list[ScenarioSummary]:
                 stopped_short=sum(bool(r.metrics["stopped_short"]) for r in done),
                 worst_min_ttc_s=worst_ttc,
                 worst_ttc_seed=worst_seed,
+                ttc_floor_s=floor,
+                under_floor=sum(value < floor for value, _ in finite_ttc),
                 tau_error_median=_median(tau),
                 tau_error_p90=_p90(tau),
                 time_to_goal_median_s=_median(times),
@@ -306,6 +327,7 @@ TABLE_HEADER = (
     "with a collision",
     "goal reached",
     "worst min true TTC",
+    "under the TTC floor",
     "τ error median",
     "τ error p90",
     "time to goal median / max",
@@ -343,6 +365,7 @@ def _row(summary: ScenarioSummary) -> list[str]:
         f"{summary.collision_runs}/{n}",
         goal,
         ttc,
+        f"{summary.under_floor}/{n} (< {summary.ttc_floor_s:g} s)",
         _percent(summary.tau_error_median),
         _percent(summary.tau_error_p90),
         time_to_goal,
@@ -357,7 +380,7 @@ def format_table(summaries: Sequence[ScenarioSummary]) -> str:
     """
     rows = [list(TABLE_HEADER), *(_row(summary) for summary in summaries)]
     widths = [max(len(row[i]) for row in rows) for i in range(len(TABLE_HEADER))]
-    right = [False, True, True, False, False, True, True, False]
+    right = [False, True, True, False, False, True, True, True, False]
 
     def line(cells: Sequence[str]) -> str:
         padded = [

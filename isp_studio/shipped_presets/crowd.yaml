@@ -1,20 +1,23 @@
 schema_version: 1
 name: crowd
 description: |-
-  Walking pace among people: cruise 2.5 m/s, otherwise the defaults (odometry τ, guidance_gain
-  0.5, hazard margins 0.7 object heights, the course cap on every collision course).
+  Among people: cruise 3.85 m/s, wider hazard margins (1.01 object heights) and a narrower
+  collision-course margin (1.04), a later-braking acceleration shape (translation -8.8, alpha
+  0.57), guidance_gain 0.35 and an edge memory of 0.59 s; otherwise the defaults (odometry τ).
 
-  Tuned by hand on crowd seeds 0-9 (isp-studio sweep --preset crowd --scenarios crowd --seeds
-  0-9). The previous crowd settings (margins 0.5, course_margin 1.5, course_cap 'hard') touched
-  people in 3 of 10 seeds once τ became accurate; with these no seed touches anyone and 7 of 10
-  reach the goal within the time limit (the defaults at 4 m/s: 6 of 10; re-measured once the
-  world's walkers stopped turning into the ego and began to look ahead; on seeds 0-49: 36 of
-  50 goals, no contact, true TTC 0.56 s at worst). Reaching the goal in a crowd is not yet
-  promised.
+  Found by isp-studio tune from the previous crowd preset, its crowd entries promising a true
+  TTC of at least 0.5 s as well (study crowd-floor-2026-12-23, 38 trials, TPE; scenarios crowd
+  and open_road, seeds 0-29; the promises as constraints: no contact, that floor, the open-road
+  goal). Best trial #29: mean time to
+  goal 22.1 s, a missed goal counting its time plus 30 s. Crowd seeds 0-49 (isp-studio sweep
+  --preset crowd --scenarios crowd --seeds 0-49): 45 of 50 goals (the hand-tuned preset: 29),
+  no contact, one run (seed 23) with a true TTC of 0.30 s under the 0.5 s floor (the hand-tuned
+  preset: one, 0.46 s). A first study with no TTC promise and seeds 0-9 reached 45 goals too
+  but touched people in 4 of the 40 seeds it had not seen: the floor is what generalises.
 
   The regression block replays seeds the tuning never used (100 and up) and states promises: no
-  contact in a crowd of 50; the goal on the open road within twice the route over the cruise
-  speed (48 s).
+  contact and a true TTC of at least 0.5 s in a crowd of 50; the goal on the open road within
+  twice the route over the cruise speed (31 s).
 hard:
   translation: 0.0
   range_min: 0.0
@@ -34,22 +37,24 @@ control:
   band_height_frac: 0.05
   band_reduce: min
   erosion_width_frac: 0.1
-  margin_height_frac: 0.7
-  edge_memory_s: 1.0
+  margin_height_frac: 1.009
+  edge_memory_s: 0.5914
   course_memory_s: 0.0
-  course_margin: 2.0
+  course_margin: 1.04
   course_cap: all
   erosion_edge: open
+  tau_rate_brake: 0.0
+  tau_rate_horizon_s: 4.0
   inertia: 0.25
   yaw_decay_left: 0.995
   yaw_decay_right: 0.995
-  guidance_gain: 0.5
+  guidance_gain: 0.3482
   control_set_gain: 0.0
   accel_shape:
-    translation: -6.0
+    translation: -8.818
     range_min: -1.0
     range_max: 1.0
-    alpha: 0.8
+    alpha: 0.5711
     beta: 1.0
 perception:
   estimator: odometry
@@ -64,7 +69,7 @@ camera:
   mount_height_m: 1.0
   max_range_m: 60.0
 vehicle:
-  cruise_speed_mps: 2.5
+  cruise_speed_mps: 3.854
   max_speed_mps: 6.0
   max_accel_mps2: 2.0
   max_decel_mps2: 6.0
@@ -73,6 +78,6 @@ vehicle:
   speed_gain_per_s: 1.0
   radius_m: 0.5
 regression:
-- {scenario: crowd, seed: 100, expect: {collisions: 0}}
-- {scenario: crowd, seed: 101, expect: {collisions: 0}}
-- {scenario: open_road, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=48}}
+- {scenario: crowd, seed: 100, expect: {collisions: 0, min_ttc_s: '>=0.5'}}
+- {scenario: crowd, seed: 101, expect: {collisions: 0, min_ttc_s: '>=0.5'}}
+- {scenario: open_road, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=31}}

@@ -7,11 +7,11 @@ description: |-
   Tuned by hand on seeds 0-9 of every scenario (isp-studio sweep --preset default --seeds 0-9):
   the odometry τ estimator, the course weight and guidance_gain 0.5. Seeds 0-9 gave: no contact
   in any scenario; the goal in every run of open_road, head_on, crossing, slalom and follow; a
-  stop short of the back wall in cul_de_sac; 6 of 10 goals in the 50-person crowd (see the crowd
-  preset; re-measured after the world's walkers began to look ahead). The minimum true TTC
-  stays above 3 s in head_on, slalom and follow, but falls to 0.76-1.5 s in crossing, where the
-  ego passes just in front of crossers: crossing promises no contact and the goal, not a TTC
-  floor.
+  stop short of the back wall in cul_de_sac; 5 of 10 goals in the 50-person crowd (see the crowd
+  preset; re-measured once the course weight read each object's closest approach). The minimum
+  true TTC stays above 3 s in head_on, slalom and follow, but falls to 0.91-2.6 s in crossing,
+  where the ego passes just in front of crossers: crossing promises no contact and the goal,
+  not a TTC floor.
 
   The regression block replays seeds the tuning never used (100 and up) and states promises, not
   measurements: no contact; the goal within twice the route length over the cruise speed

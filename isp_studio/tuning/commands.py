@@ -154,7 +154,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
         print(
             f"study {config.study_name} ({journal_file(config) or 'PostgreSQL'}): "
             f"{len(config.dims)} parameters, {len(config.plans)} scenarios × "
-            f"{len(config.seeds)} seeds per trial, {config.trials} trials, {workers} workers",
+            f"{len(config.seeds)} seeds per trial, {config.trials} trials, "
+            f"{workers} worker{'' if workers == 1 else 's'}",
             file=sys.stderr,
         )
         study = run_study(config, workers=workers, progress=not args.no_progress)

@@ -14,9 +14,10 @@ makes) with the sampled parameters:
   misses the goal counts its simulated time plus `MISSED_GOAL_PENALTY_S`; in a scenario whose goal
   is unreachable (`sweep.UNREACHABLE_GOAL`: a stop is the right outcome) a stop short costs 0
   and anything else the penalty.
-- **Pruning.** The running mean is reported after every run; a `MedianPruner` stops a trial
-  whose mean is worse than the median of earlier trials at the same run (after the first
-  scenario's runs).
+- **Pruning.** The running mean is reported after every run; a trial whose mean is worse than
+  the median of the earlier trials that kept every promise, at the same run, is stopped (after
+  the first scenario's runs; `pruning.FeasibleMedianPruner`: Optuna's `MedianPruner` counted the
+  trials that broke a promise too, fast and unsafe, and pruned the safe ones).
 - **Sampler.** TPE with `constant_liar` (parallel workers do not sample the same point), seeded
   from the study's name (`sampler_seed`), the worker's index and the trials the study held when
   the worker started (`_sampler`): a new one-worker study is reproducible, a resumed one samples
@@ -386,9 +387,9 @@ def _sampler(
 
 
 def _pruner(config: TuneConfig) -> optuna.pruners.BasePruner:
-    import optuna
+    from .pruning import FeasibleMedianPruner
 
-    return optuna.pruners.MedianPruner(n_startup_trials=4, n_warmup_steps=len(config.seeds) - 1)
+    return FeasibleMedianPruner(n_startup_trials=4, n_warmup_steps=len(config.seeds) - 1)
 
 
 def finished_count(study: optuna.Study) -> int:
@@ -525,8 +526,10 @@ def feasible_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     """Complete trials that kept every promise, best (lowest value) first."""
     from optuna.trial import TrialState
 
+    from .pruning import kept_every_promise
+
     trials = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-    feasible = [t for t in trials if all(v <= 0.0 for v in t.constraints.values())]
+    feasible = [t for t in trials if kept_every_promise(t)]
     return sorted(feasible, key=lambda t: (t.value, t.number))
 
 

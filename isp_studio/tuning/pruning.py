@@ -1,13 +1,13 @@
 """The pruner of `isp-studio tune`: a median rule over the trials that kept every promise.
 
-Optuna's `MedianPruner` compares a trial's running mean with the median of every complete
-trial at the same step. In a study with promises most complete trials can be ones that broke
-a promise: they stop at once (`tune._objective`), fast and unsafe, with low running means. The
-median then sits below every safe trial, and the safe ones were pruned: an `agile` study of
-30 trials ended with no feasible complete trial, every trial that kept its promises so far
-pruned. `FeasibleMedianPruner` takes the median over the complete trials that kept every
-promise only, so a trial is stopped for being slower than the safe trials, never for being
-safer than the unsafe ones.
+Optuna's `MedianPruner` compares the best of a trial's running means so far with the median
+of every complete trial's at the same step. In a study with promises most complete trials can
+be ones that broke a promise: they stop at once (`tune._objective`), fast and unsafe, with low
+running means. The median then sits below every safe trial, and the safe ones were pruned: an
+`agile` study of 30 trials ended with no feasible complete trial, every trial that kept its
+promises so far pruned. `FeasibleMedianPruner` takes the median over the complete trials that
+kept every promise only, so a trial is stopped for being slower than the safe trials, never
+for being safer than the unsafe ones.
 
 Imported only where a study runs (it imports Optuna).
 """

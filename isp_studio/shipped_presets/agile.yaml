@@ -1,19 +1,23 @@
 schema_version: 1
 name: agile
 description: |-
-  Fast: cruise 7 m/s (top speed 8, acceleration 3 m/s²) and control.course_cap 'hard' (an object
+  Fast: cruise 8 m/s (top speed 8, acceleration 3 m/s²) and control.course_cap 'hard' (an object
   on a collision course brakes only once it is a hard constraint, so the vehicle keeps its speed
-  and passes crossing agents before they arrive). Otherwise the defaults (odometry τ,
-  guidance_gain 0.5).
+  and passes crossing agents before they arrive); course_margin 1.43, guidance_gain 0.29, a
+  later-braking acceleration shape (translation -8.5, alpha 0.98); otherwise the defaults.
 
-  Tuned by hand on seeds 0-4 of open_road, slalom, head_on and crossing (isp-studio sweep --preset
-  agile --seeds 0-4): no contact and every goal; goal times of about 10 s (open_road, slalom,
-  crossing) and 13 s (head_on); the minimum true TTC stays at 2.7 s or more in head_on and 3.3 s
-  or more in crossing.
+  Found by isp-studio tune from the hand-tuned agile preset (study agile-feasible-2026-12-23, 30
+  trials, TPE; open_road, slalom, head_on and crossing, seeds 0-9; its promises as constraints).
+  Best trial #12: mean time to goal 9.39 s. The hand-tuned values broke a promise on those
+  seeds (crossing seed 5: true TTC 0.87 s, under 1 s); 13 of the 30 trials ran to the end
+  keeping every one.
+  isp-studio compare on seeds 100-109: every run the same outcome, every promise kept, time to
+  goal 0.1-1.4 s shorter (open_road 9.5 → 8.6 s, slalom 9.8 → 9.2 s, head_on 11.4 → 10.0 s,
+  crossing 9.8 → 9.7 s), worst true TTC 3.0 → 2.9 s in head_on and 3.3 s in crossing.
 
   The regression block replays seeds the tuning never used (100 and up) and states promises: no
-  contact; the goal within twice the route length over the cruise speed (open_road, slalom and
-  crossing 17 s, head_on 20 s); a true TTC of at least 1 s.
+  contact; the goal within twice the route length over the hand-tuned cruise speed (open_road,
+  slalom and crossing 17 s, head_on 20 s); a true TTC of at least 1 s.
 hard:
   translation: 0.0
   range_min: 0.0
@@ -33,22 +37,24 @@ control:
   band_height_frac: 0.05
   band_reduce: min
   erosion_width_frac: 0.1
-  margin_height_frac: 0.7
+  margin_height_frac: 0.7404
   edge_memory_s: 1.0
   course_memory_s: 0.0
-  course_margin: 2.0
+  course_margin: 1.43
   course_cap: hard
   erosion_edge: open
+  tau_rate_brake: 0.0
+  tau_rate_horizon_s: 4.0
   inertia: 0.25
   yaw_decay_left: 0.995
   yaw_decay_right: 0.995
-  guidance_gain: 0.5
+  guidance_gain: 0.2866
   control_set_gain: 0.0
   accel_shape:
-    translation: -6.0
+    translation: -8.473
     range_min: -1.0
     range_max: 1.0
-    alpha: 0.8
+    alpha: 0.9792
     beta: 1.0
 perception:
   estimator: odometry
@@ -63,7 +69,7 @@ camera:
   mount_height_m: 1.0
   max_range_m: 60.0
 vehicle:
-  cruise_speed_mps: 7.0
+  cruise_speed_mps: 7.998
   max_speed_mps: 8.0
   max_accel_mps2: 3.0
   max_decel_mps2: 6.0
@@ -73,6 +79,6 @@ vehicle:
   radius_m: 0.5
 regression:
 - {scenario: open_road, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=17}}
-- {scenario: slalom, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=17, min_ttc_s: '>=1.0'}}
-- {scenario: head_on, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=20, min_ttc_s: '>=1.0'}}
-- {scenario: crossing, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=17, min_ttc_s: '>=1.0'}}
+- {scenario: slalom, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=17, min_ttc_s: '>=1'}}
+- {scenario: head_on, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=20, min_ttc_s: '>=1'}}
+- {scenario: crossing, seed: 100, expect: {collisions: 0, reached_goal: true, time_to_goal_s: <=17, min_ttc_s: '>=1'}}

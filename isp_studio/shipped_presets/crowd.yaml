@@ -8,12 +8,13 @@ description: |-
   Found by isp-studio tune from the previous crowd preset, its crowd entries promising a true
   TTC of at least 0.5 s as well (study crowd-floor-2026-12-23, 38 trials, TPE; scenarios crowd
   and open_road, seeds 0-29; the promises as constraints: no contact, that floor, the open-road
-  goal). Best trial #29: mean time to
-  goal 22.1 s, a missed goal counting its time plus 30 s. Crowd seeds 0-49 (isp-studio sweep
-  --preset crowd --scenarios crowd --seeds 0-49): 45 of 50 goals (the hand-tuned preset: 29),
-  no contact, one run (seed 23) with a true TTC of 0.30 s under the 0.5 s floor (the hand-tuned
-  preset: one, 0.46 s). A first study with no TTC promise and seeds 0-9 reached 45 goals too
-  but touched people in 4 of the 40 seeds it had not seen: the floor is what generalises.
+  goal). Best trial #29: mean time to goal 22.1 s, a missed goal counting its time plus 30 s.
+  Crowd seeds 0-49 (isp-studio sweep --preset crowd --scenarios crowd --seeds 0-49): 45 of 50
+  goals (the hand-tuned preset: 29), no contact, one run (seed 23) with a true TTC of 0.30 s
+  under the 0.5 s floor (the hand-tuned preset: one, 0.46 s). Seeds 100-109 (isp-studio
+  compare against the hand-tuned preset): 10 goals against 9, a contact in one run of each. A
+  first study with no TTC promise and seeds 0-9 reached 45 goals too but touched people in 4 of
+  the 40 seeds it had not seen: the floor is what generalises.
 
   The regression block replays seeds the tuning never used (100 and up) and states promises: no
   contact and a true TTC of at least 0.5 s in a crowd of 50; the goal on the open road within

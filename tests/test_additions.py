@@ -570,8 +570,17 @@ class TestCollisionCourse:
         assert got[1] == pytest.approx(weight, abs=1e-9)
 
 
+#: The acceleration shape the hand values below are computed with (t = -6, α = 0.8; the rest
+#: the defaults), stated here so that re-tuning the defaults leaves them true.
+SHAPE_PARAMS = (
+    Params()
+    .replace("control.accel_shape.translation", -6.0)
+    .replace("control.accel_shape.alpha", 0.8)
+)
+
+
 def cap_params(**leaves) -> Params:
-    params = Params()
+    params = SHAPE_PARAMS
     for path, value in leaves.items():
         params = params.replace(path.replace("__", "."), value)
     return params
@@ -587,7 +596,7 @@ def course_cap(potential, rate, weight, params: Params) -> float:
     )
 
 
-# tanh(0.4(u + 6)) = C_s(u) of the default Γ_u (see below) at u = -5 and u = -9.5.
+# tanh(0.4(u + 6)) = C_s(u) of SHAPE_PARAMS' Γ_u (see below) at u = -5 and u = -9.5.
 T_A, T_B = math.tanh(0.4), math.tanh(-1.4)
 
 
@@ -624,7 +633,7 @@ class TestCourseAccelCap:
 
     def test_all_caps_by_the_soft_transform_of_the_most_urgent_object(self):
         # Rule (course_cap "all"): c = C_s(k_p·p + k_d·ṗ; Γ_u), the cap min over the objects
-        # of a_hi − w·(a_hi − c). Default Γ_u: t = -6, [-1, 1], α = 0.8, β = 1, so
+        # of a_hi − w·(a_hi − c). SHAPE_PARAMS' Γ_u: t = -6, [-1, 1], α = 0.8, β = 1, so
         # z = -0.8(u + 6), g = 1/(1 + e^z) and C_s = -1 + 2g = tanh(0.4(u + 6)). k_p = 1,
         # k_d = 0.5; p = (-4, -10), ṗ = (-2, 1): u = (-5, -9.5), c = (tanh 0.4, tanh -1.4).
         # At w = 1 the min is tanh(-1.4); ignoring ṗ would give tanh(-1.6); a max, tanh(0.4).
@@ -666,7 +675,7 @@ class TestCourseAccelCap:
         labels = label_image(8, 4, range(0, 2), range(1, 3))
         potential, rate = np.array([0.0, -3.0]), np.array([0.0, 0.0])
         tau = np.array([np.inf, TAU])
-        params = Params().replace("control.course_margin", 1.0)
+        params = SHAPE_PARAMS.replace("control.course_margin", 1.0)
         params = params.replace("vehicle.radius_m", 0.85)
         state = initial_state(labels=2)
         for k in range(5):
@@ -1102,10 +1111,10 @@ def test_blocking_a_side_never_allows_more_and_touches_only_that_side(band, hold
 def test_run_pipeline_holds_the_side_a_near_object_left_by():
     # The wiring in run_pipeline: frame 1 has label 1 at the left edge, cut by the top edge
     # (estimate_tau's rule: τ = 0, blocked, so it is near); in frame 2 it is gone. The left
-    # hold becomes edge_memory_s (default 1 s), the left half of the 8-column image (columns
+    # hold becomes edge_memory_s (1 s here), the left half of the 8-column image (columns
     # 0..3) allows only full brake, and a goal at column 1 is steered to through column 4. In
     # frame 3 the hold has counted down by dt. Without the object, the goal column is chosen.
-    params = Params()
+    params = Params().replace("control.edge_memory_s", 1.0)
     theta_d = float(CAMERA_8.column_bearing(1))
     empty = np.zeros((8, 8), dtype=np.uint16)
     for at_edge, held in [(True, True), (False, False)]:

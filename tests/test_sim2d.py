@@ -253,9 +253,10 @@ def test_guidance_wants_less_speed_as_the_goal_comes_behind(goal_xy, factor) -> 
     # Rule (World.guidance): v_wanted = cruise·clip(1 + cos θ_d, AWAY_SPEED_FRAC, 1), a_d =
     # clip(speed_gain·(v_wanted − v), −1, 1). Cruise 4 m/s, gain 1, at 1.5 m/s: a_d = 4·factor −
     # 1.5 = 1 (2.5 clipped), 1, 0.5 and −0.5. Without the factor every row would be 1.
-    world = sim2d.World.empty(PARAMS, 0, goal_xy=goal_xy, ego_speed_mps=1.5)
+    params = PARAMS.replace("vehicle.cruise_speed_mps", 4.0)
+    world = sim2d.World.empty(params, 0, goal_xy=goal_xy, ego_speed_mps=1.5)
     _, accel = world.guidance()
-    wanted = VEHICLE.cruise_speed_mps * factor
+    wanted = params.vehicle.cruise_speed_mps * factor
     assert accel == pytest.approx(min(max(VEHICLE.speed_gain_per_s * (wanted - 1.5), -1), 1))
     assert accel == pytest.approx({1.0: 1.0, 0.5: 0.5, sim2d.AWAY_SPEED_FRAC: -0.5}[factor])
 

@@ -269,7 +269,7 @@ class AccelShapeParams(ShapeSection):
     """Γ_u: C_s from u = k_p·p + k_d·ṗ onto the normalised acceleration range (Algorithm 1)."""
 
     translation: float = param(
-        -6.0,
+        -9.589,
         Spec("x-translation t_x: the u at which a_max is mid-range", lo=-100.0, hi=100.0, step=0.1),
     )
     range_min: float = param(
@@ -279,7 +279,8 @@ class AccelShapeParams(ShapeSection):
         1.0, Spec("full throttle (normalised acceleration)", lo=0.0, hi=1.0, step=0.05)
     )
     alpha: float = param(
-        0.8, Spec("α: steepness of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05, log=True)
+        0.5563,
+        Spec("α: steepness of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05, log=True),
     )
     beta: float = param(
         1.0, Spec("β: asymmetry of a_max(u)", lo=0.0, lo_open=True, hi=100.0, step=0.05, log=True)
@@ -328,7 +329,7 @@ class ControlParams(_Section):
         ),
     )
     margin_height_frac: float = param(
-        0.7,
+        0.6969,
         Spec(
             "each object's hazard is widened on both sides by this fraction of its image "
             "height: about the ego's half-width over a typical object height, so the "
@@ -339,7 +340,7 @@ class ControlParams(_Section):
         ),
     )
     edge_memory_s: float = param(
-        1.0,
+        0.8591,
         Spec(
             "after a near object leaves the image at a side, the steering stays off that "
             "side for this long: the camera cannot see beside the vehicle (0 = off)",
@@ -362,7 +363,7 @@ class ControlParams(_Section):
         ),
     )
     course_margin: float = param(
-        2.0,
+        2.999,
         Spec(
             "an object whose predicted miss distance at contact is below this many of its "
             "half-widths is on a collision course and limits the acceleration in every "
@@ -448,11 +449,11 @@ class ControlParams(_Section):
         ),
     )
     guidance_gain: float = param(
-        # 0.5: at 1.0 the bias 15° off the goal (C_s(-15) = -7.4) outweighed an obstacle ahead
-        # until τ < 4.8 s, while the acceleration shape holds the ego at τ ≈ 5.7 s (a_max = 0
-        # at k_p·p = -6): the ego crept toward it at a constant τ and never steered around
-        # (slalom stopped on every seed). At 0.5 it steers once τ < 8.2 s.
-        0.5,
+        # Tuned with the other control defaults (docs/conventions.md, "The default, tuned").
+        # Not 1.0: with the earlier shape (a_max = 0 at k_p·p = -6, τ ≈ 5.7 s) the bias 15° off
+        # the goal (C_s(-15) = -7.4) outweighed an obstacle ahead until τ < 4.8 s, so the ego
+        # crept toward it at a constant τ and never steered around (slalom stopped every seed).
+        0.5504,
         Spec(
             "bias value per degree away from the desired bearing",
             unit="1/deg",
@@ -556,7 +557,7 @@ class VehicleParams(_Section):
     """The ego vehicle: a unicycle with speed, acceleration and yaw-rate limits."""
 
     cruise_speed_mps: float = param(
-        4.0, Spec("speed the guidance asks for", unit="m/s", lo=0.0, hi=30.0, step=0.1)
+        3.875, Spec("speed the guidance asks for", unit="m/s", lo=0.0, hi=30.0, step=0.1)
     )
     max_speed_mps: float = param(6.0, Spec("top speed", unit="m/s", lo=0.1, hi=40.0, step=0.1))
     max_accel_mps2: float = param(

@@ -4,7 +4,8 @@ description: |-
   Fast: cruise 8 m/s (top speed 8, acceleration 3 m/s²) and control.course_cap 'hard' (an object
   on a collision course brakes only once it is a hard constraint, so the vehicle keeps its speed
   and passes crossing agents before they arrive); course_margin 1.43, guidance_gain 0.29, a
-  later-braking acceleration shape (translation -8.5, alpha 0.98); otherwise the defaults.
+  later-braking acceleration shape (translation -8.5, alpha 0.98); otherwise the hand-tuned
+  defaults of before the default preset was tuned (hazard margins 0.7, edge memory 1 s).
 
   Found by isp-studio tune from the hand-tuned agile preset (study agile-feasible-2026-12-23, 30
   trials, TPE; open_road, slalom, head_on and crossing, seeds 0-9; its promises as constraints).

@@ -3,8 +3,9 @@ name: cautious
 description: |-
   Wider berth around everything that moves: hard.range_max 2.77 (τ below 2.77 s is forbidden, the
   default 1.5), control.margin_height_frac 1.41 (hazards widened by 1.41 object heights, the
-  default 0.7) and course_margin 2.6 (2); cruise 4.3 m/s, guidance_gain 0.36, acceleration
-  shape translation -6.8; otherwise the defaults (odometry τ).
+  hand-tuned default 0.7) and course_margin 2.6 (2); cruise 4.3 m/s, guidance_gain 0.36,
+  acceleration shape translation -6.8; otherwise the hand-tuned defaults of before the default
+  preset was tuned (odometry τ, edge memory 1 s, alpha 0.8).
 
   Found by isp-studio tune from the hand-tuned cautious preset with its crossing promise raised
   to a true TTC of at least 1 s (study cautious-floor-2026-12-23, 30 trials, TPE; crossing and

@@ -3,7 +3,8 @@ name: crowd
 description: |-
   Among people: cruise 3.85 m/s, wider hazard margins (1.01 object heights) and a narrower
   collision-course margin (1.04), a later-braking acceleration shape (translation -8.8, alpha
-  0.57), guidance_gain 0.35 and an edge memory of 0.59 s; otherwise the defaults (odometry τ).
+  0.57), guidance_gain 0.35 and an edge memory of 0.59 s; otherwise the hand-tuned defaults of
+  before the default preset was tuned (odometry τ).
 
   Found by isp-studio tune from the previous crowd preset, its crowd entries promising a true
   TTC of at least 0.5 s as well (study crowd-floor-2026-12-23, 38 trials, TPE; scenarios crowd

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import collections
 import ctypes
+import faulthandler
 import ipaddress
 import logging
 import math
@@ -851,7 +852,8 @@ def serve(
     presets_dir: Where = None,
     replay: Path | None = None,
 ) -> int:
-    """Run the studio until Ctrl-C or SIGTERM; returns the exit code (0).
+    """Run the studio until Ctrl-C or SIGTERM; returns the exit code (0). SIGUSR1 prints
+    every thread's stack on stderr (the studio goes on).
 
     Binds `host` (127.0.0.1 unless asked otherwise; an address other than loopback is
     reachable from the network and gets a warning on stderr). A busy port silently becomes the
@@ -867,9 +869,14 @@ def serve(
     server = viser.ViserServer(host=host, port=port, verbose=False)
     stop = threading.Event()
     restore: dict[int, Any] = {}
+    dump_signal = getattr(signal, "SIGUSR1", None)  # not on Windows
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             restore[sig] = signal.signal(sig, lambda *_: stop.set())
+        if dump_signal is not None:
+            # `kill -USR1 PID` prints every thread's stack on stderr and the studio goes on:
+            # how to see where a studio that does not answer (or does not stop) is waiting.
+            faulthandler.register(dump_signal, all_threads=True)
     studio: Studio | None = None
     try:
         studio = Studio(
@@ -899,4 +906,6 @@ def serve(
         server.stop()
         for sig, handler in restore.items():
             signal.signal(sig, handler)
+        if restore and dump_signal is not None:
+            faulthandler.unregister(dump_signal)
     return 0

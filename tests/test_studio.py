@@ -356,7 +356,8 @@ def test_panels_never_touch_pymunk_or_the_world() -> None:
 # -- the process -----------------------------------------------------------------------------
 
 
-def test_serve_prints_the_url_warns_off_localhost_and_stops_on_sigterm(tmp_path: Path) -> None:
+def _serve(tmp_path: Path) -> subprocess.Popen[str]:
+    """`isp-studio serve` on 0.0.0.0 (a warning) and a free port, once it says it is serving."""
     preset_file = tmp_path / "p.yaml"
     preset_file.write_text("schema_version: 1\n")
     process = subprocess.Popen(
@@ -377,25 +378,62 @@ def test_serve_prints_the_url_warns_off_localhost_and_stops_on_sigterm(tmp_path:
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
+    assert process.stdout is not None
+    line = ""
+    deadline = time.monotonic() + 30.0
+    while "serving on" not in line and time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line and process.poll() is not None:
+            break
+    assert "serving on http://127.0.0.1:" in line
+    return process
+
+
+def _stopped(process: subprocess.Popen[str], timeout_s: float = 15.0) -> tuple[int, str]:
+    """SIGTERM, then the exit code and stderr. A studio still running after `timeout_s` fails
+    the test with every thread's stack (its SIGUSR1 dump), so the hang says where it waits."""
+    process.send_signal(signal.SIGTERM)
     try:
-        assert process.stdout is not None
-        line = ""
-        deadline = time.monotonic() + 30.0
-        while "serving on" not in line and time.monotonic() < deadline:
-            line = process.stdout.readline()
-            if not line and process.poll() is not None:
-                break
-        assert "serving on http://127.0.0.1:" in line
-        process.send_signal(signal.SIGTERM)
-        assert process.wait(timeout=15.0) == 0
-        assert "warning: binding 0.0.0.0" in (process.stderr.read() if process.stderr else "")
+        code = process.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        process.send_signal(signal.SIGUSR1)
+        time.sleep(2.0)
+        process.kill()
+        _, err = process.communicate()
+        raise AssertionError(
+            f"no exit {timeout_s:g} s after SIGTERM; its threads:\n{err}"
+        ) from None
+    _, err = process.communicate()
+    return code, err
+
+
+def test_serve_prints_the_url_warns_off_localhost_and_stops_on_sigterm(tmp_path: Path) -> None:
+    process = _serve(tmp_path)
+    try:
+        code, err = _stopped(process)
+        assert code == 0
+        assert "warning: binding 0.0.0.0" in err
     finally:
         if process.poll() is None:
             process.kill()
-            process.wait()
-        for stream in (process.stdout, process.stderr):
-            if stream is not None:
-                stream.close()
+            process.communicate()
+
+
+def test_sigusr1_prints_every_threads_stack_and_the_studio_goes_on(tmp_path: Path) -> None:
+    process = _serve(tmp_path)
+    try:
+        process.send_signal(signal.SIGUSR1)
+        time.sleep(1.0)
+        assert process.poll() is None  # still serving
+        code, err = _stopped(process)
+        assert code == 0
+        # faulthandler's dump: a header per thread, the main one waiting in serve().
+        assert err.count("most recent call first") >= 3
+        assert "in serve" in err
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
 
 
 # -- the overview: one moment, Hold, the decision surface, the preset in effect (issue 16) ------

@@ -27,10 +27,13 @@ from hypothesis.extra import numpy as hnp
 from isp_studio.isp.camera import PinholeCamera
 from isp_studio.isp.control import Hazards, control_set, sd_control
 from isp_studio.isp.course import (
+    BRAKING_SHARE_RAMP,
     band_centroids,
     bearing_rate,
+    braking_share,
     closest_approach_ratio,
     course_weight,
+    ego_share,
     miss_ratio,
     on_collision_course,
     size_ratio,
@@ -39,11 +42,14 @@ from isp_studio.isp.frame import Frame
 from isp_studio.isp.guards import (
     COLUMN_SNAP_PX,
     EDGE_HOLD_END_S,
+    EDGE_HOLD_FULL_SPEED_MPS,
+    EDGE_HOLD_MIN_RATE,
     EDGE_MEMORY_FULL_TAU_S,
     EDGE_MEMORY_TAU_S,
     block_sides,
     collision_course,
     course_accel_cap,
+    edge_hold_rate,
     edge_memory,
     edge_reach,
     side_memory,
@@ -718,6 +724,83 @@ class TestCourseAccelCap:
         assert half == pytest.approx(0.8 - 0.5 * (0.8 - expected), abs=1e-12)
 
 
+# The ego's share of the closing speed ------------------------------------------------------------
+
+#: 320×240, 90°: fx = 160, the horizon at row 120. With the camera 1 m up, a ground point at
+#: depth Z is at row 120 + 160/Z: 8 m at row 140.
+SHARE_CAMERA = PinholeCamera(320, 240, 160.0, 160.0, 120.0)
+
+
+def shares(tau, bottom, speed) -> list[float]:
+    got = ego_share(
+        np.array(tau, dtype=np.float64),
+        np.array(bottom, dtype=np.float64),
+        speed,
+        camera=SHARE_CAMERA,
+        mount_height_m=1.0,
+    )
+    return got.tolist()
+
+
+class TestEgoShare:
+    def test_the_share_is_the_ego_speed_over_the_closing_speed(self):
+        # Rule (ego_share): σ = v·τ/Z, Z = fx·h/(v_bottom − cy), clipped to [0, 1]. An object
+        # 8 m ahead (bottom row 140) with the ego at 2 m/s:
+        # - static: τ = 4 s, σ = 2·4/8 = 1;
+        # - coming at 2 m/s itself: closing 4 m/s, τ = 2 s, σ = 0.5;
+        # - coming at 6 m/s: closing 8 m/s, τ = 1 s, σ = 0.25;
+        # - a lead pulling away at 1 m/s: closing 1 m/s, τ = 8 s, σ = 2, clipped to 1.
+        assert shares([4.0, 2.0, 1.0, 8.0], [140.0] * 4, 2.0) == pytest.approx(
+            [1.0, 0.5, 0.25, 1.0], abs=1e-12
+        )
+        # The same at 16 m (bottom row 130): τ = 8 s static, 4 s coming at 2 m/s.
+        assert shares([8.0, 4.0], [130.0, 130.0], 2.0) == pytest.approx([1.0, 0.5], abs=1e-12)
+
+    def test_a_standing_ego_has_no_share(self):
+        # Rule: v = 0 gives σ = 0 for anything closing in: it comes by itself.
+        assert shares([2.0, 0.5], [140.0, 180.0], 0.0) == [0.0, 0.0]
+
+    @pytest.mark.parametrize(
+        ("tau", "bottom"),
+        [
+            (2.0, 120.0),  # the bottom on the horizon: infinitely far, no depth
+            (2.0, 110.0),  # above it: not standing on the ground in view
+            (2.0, np.nan),  # absent
+            (np.inf, 140.0),  # no τ
+            (np.nan, 140.0),
+            (-3.0, 140.0),  # receding
+            (0.0, 140.0),  # τ = 0 (blocked): nothing to divide
+        ],
+    )
+    def test_the_share_is_unknown_without_a_depth_or_an_approach(self, tau, bottom):
+        assert np.isnan(shares([tau], [bottom], 2.0)[0])
+
+    def test_braking_ramps_in_over_the_share(self):
+        # Rule (braking_share): clip((σ − 0.25)/(0.75 − 0.25), 0, 1), 1 where σ is unknown.
+        lo, hi = BRAKING_SHARE_RAMP
+        assert (lo, hi) == (0.25, 0.75)
+        got = braking_share(np.array([0.0, 0.25, 0.5, 0.625, 0.75, 1.0, np.nan]))
+        assert got.tolist() == pytest.approx([0.0, 0.0, 0.5, 0.75, 1.0, 1.0, 1.0], abs=1e-12)
+
+    @settings(max_examples=200, deadline=None)
+    @given(
+        tau=st.floats(0.01, 30.0),
+        bottom=st.floats(120.5, 240.0),
+        speed=st.floats(0.0, 10.0),
+        more=st.floats(0.0, 5.0),
+    )
+    def test_more_own_speed_never_brakes_less_and_the_ramp_is_continuous(
+        self, tau, bottom, speed, more
+    ):
+        # Rules: σ and the braking share rise with the ego's speed (same τ and depth); the
+        # share is 2-Lipschitz in σ (a ramp, not a step) and stays in [0, 1].
+        a, b = shares([tau], [bottom], speed)[0], shares([tau], [bottom], speed + more)[0]
+        assert 0.0 <= a <= b <= 1.0
+        wa, wb = braking_share(np.array([a, b])).tolist()
+        assert 0.0 <= wa <= wb <= 1.0
+        assert wb - wa <= 2.0 * (b - a) + 1e-12
+
+
 @settings(max_examples=100, deadline=None)
 @given(
     data=st.data(),
@@ -751,14 +834,47 @@ def test_the_cap_is_monotone_and_all_is_never_looser_than_hard(data, count, drop
 
 
 def render_box(depth_m: float, width: int = 320, height: int = 240) -> np.ndarray:
-    """Label 1: a frontal box 1 m wide, 1.2 m tall, centred straight ahead at `depth_m` (90°
-    field of view, fx = width/2, pixel-centre coverage): its image scale grows as 1/Z."""
+    """Label 1: a frontal box 1 m wide, 1.2 m tall, standing on the ground straight ahead at
+    `depth_m` (90° field of view, fx = width/2, the camera 1 m above the ground as by default,
+    pixel-centre coverage): its image scale grows as 1/Z."""
     fx = width / 2.0
     labels = np.zeros((height, width), dtype=np.uint16)
-    rows = np.abs(np.arange(height) + 0.5 - height / 2.0) <= fx * 0.6 / depth_m
+    row = np.arange(height) + 0.5 - height / 2.0  # below the horizon > 0
+    rows = (row >= -fx * 0.2 / depth_m) & (row <= fx * 1.0 / depth_m)
     cols = np.abs(np.arange(width) + 0.5 - width / 2.0) <= fx * 0.5 / depth_m
     labels[np.ix_(rows, cols)] = 1
     return labels
+
+
+def approach_box(margin: float, *, speed_mps: float) -> list:
+    """`run_pipeline`'s outputs, open loop, for `render_box` from 12 m to 2.25 m in 40 frames
+    (closing at 2.5 m/s) with the ego's odometry at `speed_mps`: course_margin `margin`, eq. 9
+    off, the guidance asking for full acceleration."""
+    params = (
+        Params().replace("control.course_margin", margin).replace("control.tau_rate_brake", 0.0)
+    )
+    state = initial_state()
+    outs = []
+    for k in range(40):
+        labels = render_box(12.0 - 0.25 * k)
+        frame = Frame(
+            labels=labels,
+            depth_m=np.where(labels > 0, 5.0, np.inf).astype(np.float32),
+            t_s=k * DT_S,
+            dt_s=DT_S,
+            desired_accel=1.0,
+            speed_mps=speed_mps,
+        )
+        out = run_pipeline(frame, params, state, full=False)
+        state = out.state
+        outs.append(out)
+    return outs
+
+
+def box_share(out, speed_mps: float) -> float:
+    """`ego_share` of the box (label 1) in a `run_pipeline` output, from its τ and bottom edge."""
+    tau, bottom = out.tau_s[1:2], out.scales.bottom_row_px[1:2]
+    return float(ego_share(tau, bottom, speed_mps, camera=SHARE_CAMERA, mount_height_m=1.0)[0])
 
 
 def test_run_pipeline_caps_the_chosen_command_not_every_column():
@@ -771,35 +887,11 @@ def test_run_pipeline_caps_the_chosen_command_not_every_column():
     # a_hi − 1·(a_hi − C_s(k_p·p + k_d·ṗ))) from the object's own (p, ṗ), full brake once
     # p = -inf. Capping every column's a_max before the choice (the old rule) would change the
     # control set in the columns away from the box; no cap at all would break the accel.
-    runs = {}
-    for margin in (0.0, 2.0):
-        params = (
-            Params().replace("control.course_margin", margin).replace("control.tau_rate_brake", 0.0)
-        )
-        state = initial_state()
-        outs = []
-        for k in range(40):
-            labels = render_box(12.0 - 0.25 * k)
-            out = run_pipeline(
-                Frame(
-                    labels=labels,
-                    depth_m=np.where(labels > 0, 5.0, np.inf).astype(np.float32),
-                    t_s=k * DT_S,
-                    dt_s=DT_S,
-                    desired_accel=1.0,
-                    speed_mps=2.5,
-                ),
-                params,
-                state,
-                full=False,
-            )
-            state = out.state
-            outs.append(out)
-        runs[margin] = outs
+    runs = {margin: approach_box(margin, speed_mps=2.5) for margin in (0.0, 2.0)}
     control = Params().control
     shape = control.accel_shape.shape()
     lowered = 0
-    for off, on in zip(runs[0.0], runs[2.0], strict=True):
+    for k, (off, on) in enumerate(zip(runs[0.0], runs[2.0], strict=True)):
         assert not off.on_course.any()
         assert on.control_set.a_max.tobytes() == off.control_set.a_max.tobytes()
         assert (
@@ -814,7 +906,12 @@ def test_run_pipeline_caps_the_chosen_command_not_every_column():
                 if p == NEG
                 else float(soft_constraint(control.k_p * p + control.k_d * pd, shape)[0])
             )
-            cap = shape.range_max - 1.0 * (shape.range_max - own)
+            # The box stands still: its braking share is 1 once τ has settled (the first
+            # frames' τ is far under the truth, and so is the share computed with it).
+            share = float(braking_share(np.array([box_share(on, 2.5)]))[0])
+            if k >= 10:
+                assert share == 1.0
+            cap = shape.range_max - 1.0 * share * (shape.range_max - own)
         expected = max(shape.range_min, min(off.command.accel, cap))
         assert on.command.accel == pytest.approx(expected, abs=1e-12)
         if on.command.accel < off.command.accel - 1e-3:
@@ -824,10 +921,30 @@ def test_run_pipeline_caps_the_chosen_command_not_every_column():
     assert lowered >= 10
 
 
+def test_run_pipeline_does_not_brake_a_standing_ego_for_what_comes_at_it():
+    # Rule (braking_shares in run_pipeline): each object's course cap is weighted by its
+    # braking share. The box of the test above closes in at 2.5 m/s, now by its own motion
+    # towards a standing ego (odometry 0): on a collision course, and its cap weighted by 0,
+    # so the command is the one without the course cap, bit for bit. Coming at 1.25 m/s
+    # towards the ego at 1.25 m/s, the share is 0.5 once τ has settled (a half cap; the
+    # first 1.5 s of τ are up to 25 % high, and so is the share).
+    commands = {
+        (speed, margin): approach_box(margin, speed_mps=speed)
+        for speed, margin in [(0.0, 0.0), (0.0, 2.0), (1.25, 2.0)]
+    }
+    off, on = commands[0.0, 0.0], commands[0.0, 2.0]
+    assert sum(bool(out.on_course[1]) for out in on) >= 30
+    assert [o.command.accel for o in on] == [o.command.accel for o in off]
+    for out in commands[1.25, 2.0][15:]:
+        assert box_share(out, 1.25) == pytest.approx(0.5, abs=0.05)
+
+
 # 3. Edge memory --------------------------------------------------------------------------------
 
 MEMORY_S = 0.8
 EDGE_PARAMS = Params().replace("control.edge_memory_s", MEMORY_S)
+#: Driving at cruise speed (above walking pace), a hold runs down with time (`edge_hold_rate`).
+CRUISE = EDGE_PARAMS.vehicle.cruise_speed_mps
 
 
 def previous_state(
@@ -905,7 +1022,9 @@ class TestEdgeMemory:
         # asks for (edge_reach), if that is above 0; anything else leaves both at 0. Swapping
         # the sides, dropping the reach or the edge test each breaks a row.
         state = previous_state([0, side], [np.nan, tau])
-        got, got_reach, now = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        got, got_reach, now = edge_memory(
+            EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S, speed_mps=CRUISE
+        )
         assert got == hold
         assert got_reach == pytest.approx(reach, abs=1e-12)
         assert now.tolist() == [0, 0]
@@ -913,7 +1032,7 @@ class TestEdgeMemory:
     def test_the_nearest_of_several_leaving_sets_the_reach(self):
         # Rule: the largest reach of the labels that left a side, here τ 3.25 and 2.75 → 0.75.
         state = previous_state([0, -1, -1, 1], [np.nan, 3.25, 2.75, np.nan])
-        hold, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        hold, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S, speed_mps=CRUISE)
         assert hold == (MEMORY_S, 0.0)
         assert reach == pytest.approx((0.75, 0.0), abs=1e-12)
 
@@ -922,7 +1041,7 @@ class TestEdgeMemory:
         # visible (columns 3..4) and sets nothing. Its current side is 0 (no edge).
         now = measure_label_scales(label_image(8, 4, range(3, 5), range(1, 3)), max_label=1)
         state = previous_state([0, -1], [np.nan, 1.0])
-        got, reach, side = edge_memory(now, state, EDGE_PARAMS, dt_s=DT_S)
+        got, reach, side = edge_memory(now, state, EDGE_PARAMS, dt_s=DT_S, speed_mps=CRUISE)
         assert got == (0.0, 0.0)
         assert reach == (0.0, 0.0)
         assert side.tolist() == [0, 0]
@@ -935,14 +1054,16 @@ class TestEdgeMemory:
         labels[1:3, 6:8] = 2
         labels[1:3, 3:5] = 3
         now = measure_label_scales(labels, max_label=3)
-        _, _, side = edge_memory(now, initial_state(labels=4), EDGE_PARAMS, dt_s=DT_S)
+        _, _, side = edge_memory(
+            now, initial_state(labels=4), EDGE_PARAMS, dt_s=DT_S, speed_mps=CRUISE
+        )
         assert side.tolist() == [0, -1, 1, 0]
 
     def test_a_label_beyond_the_current_images_labels_is_gone(self):
         # Rule: labels beyond this image's largest label count as gone. Label 2 touched the
         # right edge with τ = 1 s; the image now holds only labels up to 1.
         state = previous_state([0, 0, 1], [np.nan, np.nan, 1.0])
-        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S, speed_mps=CRUISE)
         assert got == (0.0, MEMORY_S)
         assert reach == (0.0, 1.0)
 
@@ -950,15 +1071,15 @@ class TestEdgeMemory:
         # Rule: each frame the holds fall by dt, never below 0, and a new departure resets
         # the side to edge_memory_s (not adds to it). The reach stays while the hold lasts.
         state = previous_state([0, 0], [np.nan, np.nan], hold=(0.5, 0.25), reach=(0.5, 1.0))
-        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S, speed_mps=CRUISE)
         assert got == pytest.approx((0.4, 0.15), abs=1e-12)
         assert reach == (0.5, 1.0)
-        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=0.3)
+        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=0.3, speed_mps=CRUISE)
         assert got[0] == pytest.approx(0.2, abs=1e-12)
         assert got[1] == 0.0
         assert reach == (0.5, 0.0)  # the right hold ended: so did its reach
         again = previous_state([0, -1], [np.nan, 1.0], hold=(0.3, 0.25), reach=(0.5, 1.0))
-        got, reach, _ = edge_memory(EMPTY_NOW, again, EDGE_PARAMS, dt_s=DT_S)
+        got, reach, _ = edge_memory(EMPTY_NOW, again, EDGE_PARAMS, dt_s=DT_S, speed_mps=CRUISE)
         assert got[0] == MEMORY_S
         assert got[1] == pytest.approx(0.15, abs=1e-12)
         assert reach == (1.0, 1.0)
@@ -967,8 +1088,35 @@ class TestEdgeMemory:
         # Rule: a new departure's reach joins a running hold by max.
         for old, tau, new in [(0.25, 3.0, 0.5), (0.75, 3.0, 0.75)]:
             state = previous_state([0, 1], [np.nan, tau], hold=(0.0, 0.5), reach=(0.0, old))
-            _, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+            _, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S, speed_mps=CRUISE)
             assert reach == pytest.approx((0.0, new), abs=1e-12)
+
+    @pytest.mark.parametrize(
+        ("speed", "rate"),
+        [
+            (1.0, 1.0),  # walking pace
+            (CRUISE, 1.0),  # faster: still time (a hold is never shorter)
+            (0.5, 0.5),
+            (0.1, EDGE_HOLD_MIN_RATE),
+            (0.0, EDGE_HOLD_MIN_RATE),  # standing: four times slower, not never
+        ],
+    )
+    def test_the_hold_runs_down_slower_while_the_ego_stands_or_creeps(self, speed, rate):
+        # Rule (edge_hold_rate): a hold falls by dt·clip(v/1 m/s, EDGE_HOLD_MIN_RATE, 1) per
+        # frame, v the odometry speed: an object beside a standing ego stays beside it.
+        assert (EDGE_HOLD_MIN_RATE, EDGE_HOLD_FULL_SPEED_MPS) == (0.25, 1.0)
+        assert edge_hold_rate(speed) == pytest.approx(rate, abs=1e-12)
+        state = previous_state([0, 0], [np.nan, np.nan], hold=(0.5, 0.25), reach=(0.5, 1.0))
+        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S, speed_mps=speed)
+        assert got == pytest.approx((0.5 - DT_S * rate, 0.25 - DT_S * rate), abs=1e-12)
+        assert reach == (0.5, 1.0)
+
+    @settings(max_examples=100, deadline=None)
+    @given(st.floats(0.0, 30.0), st.floats(0.0, 5.0))
+    def test_the_rate_never_falls_with_speed_and_has_no_step(self, speed, more):
+        a, b = edge_hold_rate(speed), edge_hold_rate(speed + more)
+        assert EDGE_HOLD_MIN_RATE <= a <= b <= 1.0
+        assert b - a <= more / EDGE_HOLD_FULL_SPEED_MPS + 1e-12
 
     @pytest.mark.parametrize("ulps", [-2, -1, 0, 1, 2])
     def test_a_hold_ends_on_the_same_frame_whatever_the_last_bits(self, ulps):
@@ -978,7 +1126,7 @@ class TestEdgeMemory:
         for _ in range(abs(ulps)):
             hold = math.nextafter(hold, math.inf if ulps > 0 else -math.inf)
         state = previous_state([0, 0], [np.nan, np.nan], hold=(hold, 0.0), reach=(1.0, 0.0))
-        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S)
+        got, reach, _ = edge_memory(EMPTY_NOW, state, EDGE_PARAMS, dt_s=DT_S, speed_mps=CRUISE)
         assert EDGE_HOLD_END_S < 1e-6
         assert got == (0.0, 0.0)
         assert reach == (0.0, 0.0)
@@ -987,7 +1135,10 @@ class TestEdgeMemory:
         # Rule: edge_memory_s = 0 is off: a near object leaving sets nothing.
         off = Params().replace("control.edge_memory_s", 0.0)
         state = previous_state([0, -1], [np.nan, 1.0])
-        assert edge_memory(EMPTY_NOW, state, off, dt_s=DT_S)[:2] == ((0.0, 0.0), (0.0, 0.0))
+        assert edge_memory(EMPTY_NOW, state, off, dt_s=DT_S, speed_mps=CRUISE)[:2] == (
+            (0.0, 0.0),
+            (0.0, 0.0),
+        )
 
 
 def profile_cset(width: int) -> object:
@@ -1113,22 +1264,29 @@ def test_run_pipeline_holds_the_side_a_near_object_left_by():
     # (estimate_tau's rule: τ = 0, blocked, so it is near); in frame 2 it is gone. The left
     # hold becomes edge_memory_s (1 s here), the left half of the 8-column image (columns
     # 0..3) allows only full brake, and a goal at column 1 is steered to through column 4. In
-    # frame 3 the hold has counted down by dt. Without the object, the goal column is chosen.
+    # frame 3 the hold has counted down by dt driving at cruise speed, by dt/4 standing (the
+    # frames' odometry speed, `edge_hold_rate`). Without the object, the goal column is chosen.
     params = Params().replace("control.edge_memory_s", 1.0)
+    cruise = params.vehicle.cruise_speed_mps
     theta_d = float(CAMERA_8.column_bearing(1))
     empty = np.zeros((8, 8), dtype=np.uint16)
-    for at_edge, held in [(True, True), (False, False)]:
+    for at_edge, held, speed, rate in [
+        (True, True, cruise, 1.0),
+        (True, True, 0.0, 0.25),
+        (False, False, cruise, 1.0),
+    ]:
         first = label_image(8, 8, range(0, 2) if at_edge else range(3, 5), range(0, 4))
         state = initial_state()
         outs = []
         for labels in (first, empty, empty):
-            out = run_pipeline(frame_of(labels, desired_bearing_rad=theta_d), params, state)
+            frame = frame_of(labels, desired_bearing_rad=theta_d, speed_mps=speed)
+            out = run_pipeline(frame, params, state)
             state = out.state
             outs.append(out)
         if held:
             assert outs[1].state.edge_hold_s == (1.0, 0.0)
             assert outs[1].state.edge_reach == (1.0, 0.0)  # τ = 0: the whole half
-            assert outs[2].state.edge_hold_s == pytest.approx((1.0 - DT_S, 0.0), abs=1e-12)
+            assert outs[2].state.edge_hold_s == pytest.approx((1.0 - rate * DT_S, 0.0), abs=1e-12)
             for out in outs[1:]:
                 assert out.control_set.a_max[:4].tolist() == [-1.0] * 4
                 assert out.command.column == 4

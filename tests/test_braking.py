@@ -202,14 +202,15 @@ DT_S = 0.1
 def render_box(
     width: int, height: int, depth_m: float, *, centre_m: float = 0.0, half_width_m: float = 0.5
 ) -> np.ndarray:
-    """Label 1: a frontal box 1.2 m tall (±0.6 m about the horizon) at `depth_m`, pinhole
-    camera with a 90° field of view (fx = width/2), pixel-centre coverage. Its image height
-    is fx·1.2/Z: the scale grows as 1/Z."""
+    """Label 1: a frontal box 1.2 m tall standing on the ground at `depth_m` (the camera 1 m
+    above it, as by default), pinhole camera with a 90° field of view (fx = width/2),
+    pixel-centre coverage. Its image height is fx·1.2/Z: the scale grows as 1/Z, and its
+    bottom edge gives the depth where it stands (the braking share: 1 for a static box)."""
     fx = width / 2.0
     labels = np.zeros((height, width), dtype=np.uint16)
-    rows_c = np.arange(height) + 0.5
+    rows_c = np.arange(height) + 0.5 - height / 2.0  # below the horizon > 0
     cols_c = np.arange(width) + 0.5
-    rows = np.abs(rows_c - height / 2.0) <= fx * 0.6 / depth_m
+    rows = (rows_c >= -fx * 0.2 / depth_m) & (rows_c <= fx * 1.0 / depth_m)
     left = width / 2.0 - fx * (centre_m + half_width_m) / depth_m
     right = width / 2.0 - fx * (centre_m - half_width_m) / depth_m
     cols = (cols_c >= left) & (cols_c <= right)

@@ -186,12 +186,12 @@ def reference_label_scales(labels: np.ndarray) -> dict[str, np.ndarray]:
         flags[0] = False
         return flags
 
-    def center() -> np.ndarray:
-        # Mean of the pixel centres c + 0.5, summed from the image's centre column.
-        total = np.bincount(flat, weights=cols, minlength=n_labels)
+    def center(coords: np.ndarray, origin: int) -> np.ndarray:
+        # Mean of the pixel centres c + 0.5, summed from the image's centre column (row).
+        total = np.bincount(flat, weights=coords, minlength=n_labels)
         out = np.full(n_labels, np.nan)
         present = area > 0
-        out[present] = total[present] / area[present] + (width // 2 + 0.5)
+        out[present] = total[present] / area[present] + (origin + 0.5)
         return out
 
     return {
@@ -202,7 +202,8 @@ def reference_label_scales(labels: np.ndarray) -> dict[str, np.ndarray]:
         "touches_right": touches(labels[:, -1]),
         "touches_top": touches(labels[0, :]),
         "touches_bottom": touches(labels[-1, :]),
-        "center_col_px": center(),
+        "center_col_px": center(cols, width // 2),
+        "center_row_px": center(rows, height // 2),
     }
 
 

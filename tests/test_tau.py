@@ -652,6 +652,26 @@ class TestSpanHeights:
             assert np.array_equal(getattr(got, name), getattr(scales, name), equal_nan=True)
         assert not got.height_px.flags.writeable
 
+    def test_the_bottom_edge_is_the_row_centre_plus_half_the_height(self):
+        # Rule (LabelScales.bottom_row_px): centre_row + height/2. Whole pixels: rows 3..8 of
+        # a 12-row image have centres 3.5..8.5, mean 6, height 6, so the bottom is row
+        # coordinate 9 (row 8 spans [8, 9)). With spans [2.3, 7.8]: centre 5.05, height 5.5,
+        # bottom 7.8, where the whole pixels say 8 (rows 2..7 are painted). A label of one
+        # row: rows 4, bottom 5. Absent labels: NaN.
+        labels = np.zeros((12, 4), dtype=np.uint16)
+        labels[3:9, 0:2] = 1
+        labels[4, 3] = 2
+        scales = measure_label_scales(labels, max_label=3)
+        assert scales.center_row_px[1] == 6.0
+        assert scales.bottom_row_px.tolist()[1:3] == [9.0, 5.0]
+        assert np.isnan(scales.bottom_row_px[[0, 3]]).all()
+        painted_labels, span = painted([(2.3, 7.8)] * 3)
+        got = with_span_heights(measure_label_scales(painted_labels), painted_labels, span)
+        assert measure_label_scales(painted_labels).bottom_row_px[1] == 8.0
+        assert got.center_row_px[1] == pytest.approx(5.05, abs=1e-12)
+        assert got.bottom_row_px[1] == pytest.approx(7.8, abs=1e-12)
+        assert not got.center_row_px.flags.writeable
+
     @settings(max_examples=200, deadline=None)
     @given(
         st.floats(1.0, 20.0),

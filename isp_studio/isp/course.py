@@ -202,6 +202,46 @@ def size_ratio(
     return np.where(np.isfinite(ratio) & (half_width > 0), ratio, np.nan)
 
 
+#: The ego's share of an object's closing speed (`ego_share`) over which braking for it
+#: ramps in (`braking_share`): none at or below the first, all of it at or above the second.
+#: A static object, or one the ego follows, has a share of 1 up to the noise of τ and of the
+#: ground-contact depth (a few per cent); an oncoming one at the ego's own speed, 0.5.
+BRAKING_SHARE_RAMP = (0.25, 0.75)
+
+
+def ego_share(
+    tau_s: np.ndarray,
+    bottom_row: np.ndarray,
+    speed_mps: float,
+    *,
+    camera: PinholeCamera,
+    mount_height_m: float,
+) -> np.ndarray:
+    """(L,) the ego's own part of each object's closing speed, σ = v·τ/Z, clipped to [0, 1].
+
+    Z is the object's depth where it stands on the ground, from the row of its bottom edge:
+    Z = fx·h/(v_bottom − cy) for a camera `mount_height_m` = h above flat ground. Its closing
+    speed is Z/τ, and the ego contributes its odometry speed v. σ is 1 for a static object and
+    for one the ego catches up with (the lead vehicle of `follow`, clipped), and falls towards 0
+    as the object's own approach takes over: a car coming at a standing ego has σ = 0, and
+    braking cannot keep it away. NaN where unknown (no τ, no bottom edge below the horizon).
+    """
+    tau = np.asarray(tau_s, dtype=np.float64)
+    below = np.asarray(bottom_row, dtype=np.float64) - camera.cy_px
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = float(speed_mps) * tau * below / (camera.fx_px * mount_height_m)
+        known = np.isfinite(share) & (tau > 0) & (below > 0)
+    return np.where(known, np.clip(share, 0.0, 1.0), np.nan)
+
+
+def braking_share(share: np.ndarray) -> np.ndarray:
+    """(L,) in [0, 1]: how much of the collision-course cap an object with ego share `share`
+    gets, linear over `BRAKING_SHARE_RAMP`; 1 where the share is unknown (NaN)."""
+    lo, hi = BRAKING_SHARE_RAMP
+    ramp: np.ndarray = np.clip((np.nan_to_num(share, nan=1.0) - lo) / (hi - lo), 0.0, 1.0)
+    return ramp
+
+
 def course_weight(
     tau_s: np.ndarray,
     u: np.ndarray,

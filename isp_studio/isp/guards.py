@@ -22,7 +22,15 @@ import numpy as np
 
 from .camera import PinholeCamera
 from .control import Command, ControlSet, Hazards
-from .course import band_centroids, band_centroids_of_runs, bearing_rate, course_weight, size_ratio
+from .course import (
+    band_centroids,
+    band_centroids_of_runs,
+    bearing_rate,
+    braking_share,
+    course_weight,
+    ego_share,
+    size_ratio,
+)
 from .frame import Frame
 from .params import Params, section_shape
 from .state import PipelineState, grown, padded
@@ -30,9 +38,40 @@ from .tau import BRAKING_TAU_RATE_THRESHOLD, LabelRuns, LabelScales
 from .transforms import hard_constraint, soft_potential
 
 
+def braking_shares(
+    course_tau: np.ndarray,
+    scales: LabelScales,
+    speed_mps: float,
+    *,
+    camera: PinholeCamera,
+    params: Params,
+) -> np.ndarray:
+    """(L,) in [0, 1] per label: how much of its collision-course cap applies
+    (`course.braking_share` of `course.ego_share`).
+
+    Braking keeps away only the part of an object's approach that is the ego's own: a car
+    coming at a standing ego closes in whatever it does, and the cap held the ego standing in
+    its way (head_on seed 7, true TTC 0.98 s). The depth comes from the bottom edge, so a label
+    cut by the image's bottom edge (its true bottom is lower, the depth nearer) counts in full.
+    """
+    size = course_tau.shape[0]
+    bottom = np.full(size, np.nan)
+    count = min(size, scales.area_px.shape[0])
+    bottom[:count] = np.where(scales.touches_bottom[:count], np.nan, scales.bottom_row_px[:count])
+    share = ego_share(
+        course_tau,
+        bottom,
+        speed_mps,
+        camera=camera,
+        mount_height_m=params.camera.mount_height_m,
+    )
+    return braking_share(share)
+
+
 def capped_by_course(
     command: Command,
     course: np.ndarray,
+    share: np.ndarray,
     course_tau: np.ndarray,
     tau: np.ndarray,
     rate: np.ndarray,
@@ -53,6 +92,8 @@ def capped_by_course(
     bias F_B^u reads, and a static obstacle dead ahead then held the ego creeping toward it at
     a constant τ instead of steering around it (docs/conventions.md).
 
+    Each object's cap is weighted by its course weight times `share` (`braking_shares`).
+
     Returns:
         (on_course, command, next_state): the (L,) mask of the labels that cap it (those out
         of sight that `side_memory` remembers included), the command, and the state.
@@ -70,13 +111,14 @@ def capped_by_course(
     in_view = np.isfinite(tau[on_course])
     course_potential = np.where(in_view, hard_potential[on_course], course_potential)
     course_rate = np.where(in_view, hard_rate[on_course], course_rate)
-    cap = course_accel_cap(course_potential, course_rate, weight[on_course], params)
+    braking = weight[on_course] * share[on_course]
+    cap = course_accel_cap(course_potential, course_rate, braking, params)
     cap = min(
         cap,
         tau_rate_brake_cap(
             course_tau[on_course],
             np.where(in_view, rate[on_course], -1.0),
-            weight[on_course],
+            braking,
             brake=control.tau_rate_brake,
             horizon_s=control.tau_rate_horizon_s,
             hard_max_s=params.hard.range_max,
@@ -281,22 +323,48 @@ def edge_reach(tau: np.ndarray) -> np.ndarray:
         return np.where(np.isfinite(tau) & (tau >= 0.0), reach, 0.0)
 
 
+#: The slowest an edge hold runs down, as a fraction of time (`edge_hold_rate`): an object
+#: beside a standing ego may walk off, so a hold still ends, four times later.
+EDGE_HOLD_MIN_RATE = 0.25
+#: From this odometry speed up a hold runs down with time [m/s]: walking pace, the speed at
+#: which the ego gets past a person beside it within a hold of about a second.
+EDGE_HOLD_FULL_SPEED_MPS = 1.0
+
+
+def edge_hold_rate(speed_mps: float) -> float:
+    """How fast an edge hold runs down, in seconds per second: the ego's speed over
+    EDGE_HOLD_FULL_SPEED_MPS, within [EDGE_HOLD_MIN_RATE, 1].
+
+    An object that left the view beside the ego stays beside it until the ego has driven past
+    it. Counted in time alone, a hold ran out while the ego stood beside a person it could no
+    longer see, and it then turned into them (crowd seed 29). Continuous in the speed.
+    """
+    return min(max(speed_mps / EDGE_HOLD_FULL_SPEED_MPS, EDGE_HOLD_MIN_RATE), 1.0)
+
+
 def edge_memory(
-    scales: LabelScales, state: PipelineState, params: Params, *, dt_s: float
+    scales: LabelScales,
+    state: PipelineState,
+    params: Params,
+    *,
+    dt_s: float,
+    speed_mps: float,
 ) -> tuple[tuple[float, float], tuple[float, float], np.ndarray]:
     """The edge holds and reaches after this frame, and the edge each label touches now.
 
     An approaching object that touched the left or right image edge in the previous frame and
     is gone now has left the field of view beside the vehicle, where the camera cannot see it:
-    the steering stays off that side for `control.edge_memory_s`, over the part of the half
-    (from the edge) its τ asks for (`edge_reach`; the largest of the objects that left, and of
-    the side's current hold while it lasts). A side's reach is 0 when its hold is 0.
+    the steering stays off that side for `control.edge_memory_s` (run down by `edge_hold_rate`
+    of the ego's odometry speed `speed_mps`), over the part of the half (from the edge) its τ
+    asks for (`edge_reach`; the largest of the objects that left, and of the side's current
+    hold while it lasts). A side's reach is 0 when its hold is 0.
     """
     side = np.zeros(scales.area_px.shape[0], dtype=np.int8)
     side[scales.touches_left] = -1
     side[scales.touches_right] = 1
     side[0] = 0
-    holds = [h - dt_s if h - dt_s > EDGE_HOLD_END_S else 0.0 for h in state.edge_hold_s]
+    step = dt_s * edge_hold_rate(speed_mps)
+    holds = [h - step if h - step > EDGE_HOLD_END_S else 0.0 for h in state.edge_hold_s]
     reaches = [r if h > 0.0 else 0.0 for h, r in zip(holds, state.edge_reach, strict=True)]
     memory_s = params.control.edge_memory_s
     previous = state.edge_side

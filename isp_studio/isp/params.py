@@ -343,7 +343,8 @@ class ControlParams(_Section):
         0.8591,
         Spec(
             "after a near object leaves the image at a side, the steering stays off that "
-            "side for this long: the camera cannot see beside the vehicle (0 = off)",
+            "side for this long: the camera cannot see beside the vehicle; below walking "
+            "pace it runs down slower, a quarter as fast standing (0 = off)",
             unit="s",
             lo=0.0,
             hi=10.0,
@@ -368,7 +369,8 @@ class ControlParams(_Section):
             "an object whose predicted miss distance at contact is below this many of its "
             "half-widths is on a collision course and limits the acceleration in every "
             "column; for an object as wide as the ego, scaled by (1 + r_ego/r_obj)/2 with "
-            "r_ego/r_obj estimated from the object's image height (0 = off)",
+            "r_ego/r_obj estimated from the object's image height; the limit weighs by the "
+            "ego's share of the object's closing speed (0 = off)",
             lo=0.0,
             hi=20.0,
             step=0.1,

@@ -365,6 +365,7 @@ def run_pipeline(
         camera=camera,
         weights=weights,
         dt_s=frame.dt_s,
+        speed_mps=frame.speed_mps,
     )
     decision = sd_control(
         cset,
@@ -378,9 +379,11 @@ def run_pipeline(
     )
     adequate = _braking_adequate_in_band(fields.band_labels, tau, rate)
     command = replace(decision.command, braking_adequate=adequate)
+    share = guards.braking_shares(course_tau, scales, frame.speed_mps, camera=camera, params=params)
     on_course, command, next_state = guards.capped_by_course(
         command,
         course,
+        share,
         course_tau,
         tau,
         rate,
@@ -525,6 +528,7 @@ def _control_set_with_edge_memory(
     camera: PinholeCamera,
     weights: np.ndarray,
     dt_s: float,
+    speed_mps: float,
 ) -> tuple[ControlSet, PipelineState]:
     """Algorithm 1 on the band with the hazards' margins, then the edge memory's blocked side
     (`edge_memory`, `block_sides`); the state with this frame's edge sides and holds."""
@@ -543,7 +547,9 @@ def _control_set_with_edge_memory(
         erosion_edge=control.erosion_edge,
         column_weights=weights,
     )
-    hold, reach, edge_side = guards.edge_memory(scales, state, params, dt_s=dt_s)
+    hold, reach, edge_side = guards.edge_memory(
+        scales, state, params, dt_s=dt_s, speed_mps=speed_mps
+    )
     next_state = replace(next_state, edge_side=edge_side, edge_hold_s=hold, edge_reach=reach)
     if hold[0] > 0 or hold[1] > 0:
         cset = guards.block_sides(cset, hold, camera, reach)

@@ -29,7 +29,8 @@ class PipelineState:
         edge_side: (L,) int8, the image edge each label touched in the previous frame (-1 left,
             +1 right, 0 neither).
         edge_hold_s: (left, right) time the steering stays off that side because a near
-            object left the image there (`control.edge_memory_s`).
+            object left the image there (`control.edge_memory_s`, run down at
+            `guards.edge_hold_rate` of the ego's speed).
         edge_reach: (left, right) the part of that half of the image held, from its edge (0 to
             1, `guards.edge_reach`); 0 where the side is not held.
         odometry: the ego's recent poses and the labels' camera bearings, for the "odometry"

@@ -557,6 +557,9 @@ class LabelScales:
         center_col_px: float64 mean column of the label's pixel centres (column c has its
             centre at c + 0.5, the camera's convention); NaN if the label is absent. The
             pipeline turns it into the label's bearing.
+        center_row_px: float64 mean row coordinate of the label's pixel centres (row r has
+            its centre at r + 0.5); NaN if the label is absent. With `height_px` it gives the
+            bottom edge, where an object stands on the ground (`bottom_row_px`).
     """
 
     area_px: np.ndarray
@@ -567,6 +570,7 @@ class LabelScales:
     touches_top: np.ndarray
     touches_bottom: np.ndarray
     center_col_px: np.ndarray
+    center_row_px: np.ndarray
 
     def __post_init__(self) -> None:
         n_labels = np.shape(self.area_px)
@@ -593,6 +597,16 @@ class LabelScales:
         or is cut by the top/bottom image edge, which `touches_top`/`touches_bottom` report.
         """
         return self.height_px
+
+    @property
+    def bottom_row_px(self) -> np.ndarray:
+        """The row coordinate of each label's bottom edge: `center_row_px + height_px / 2`.
+
+        Exact for a label that covers the same columns in every row it spans (an upright object
+        seen from a level camera); NaN where the label is absent.
+        """
+        bottom: np.ndarray = self.center_row_px + 0.5 * self.height_px
+        return bottom
 
 
 def _extent_px(area: np.ndarray, total: np.ndarray, total_sq: np.ndarray) -> np.ndarray:
@@ -719,8 +733,9 @@ def run_column_sums(first: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.nd
 
 def _run_extents(
     runs: LabelRuns, n_labels: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Area, height, width and mean column centre per label (see `LabelScales`) from the runs.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Area, height, width and mean column and row centres per label (see `LabelScales`) from
+    the runs.
 
     The per-run counts, sums and sums of squares of the pixel coordinates are integers (closed
     forms of arithmetic series), taken from the integer image centre like the per-pixel
@@ -743,10 +758,17 @@ def _run_extents(
         return np.bincount(labels, weights=weights, minlength=n_labels)
 
     area = per_label(n).astype(np.int64)
-    height = _extent_px(area, per_label(row_sum), per_label(row_sq_sum))
+    row_total = per_label(row_sum)
+    height = _extent_px(area, row_total, per_label(row_sq_sum))
     col_total = per_label(col_sum)
     width = _extent_px(area, col_total, per_label(col_sq_sum))
-    return area, height, width, _center_px(area, col_total, width_px // 2)
+    return (
+        area,
+        height,
+        width,
+        _center_px(area, col_total, width_px // 2),
+        _center_px(area, row_total, height_px // 2),
+    )
 
 
 def _center_px(area: np.ndarray, total: np.ndarray, origin: int) -> np.ndarray:
@@ -809,7 +831,7 @@ def measure_label_runs(
             # bincount and indexing take intp (uint64 does not cast safely); the values were
             # checked to be small and non-negative above.
             runs = replace(runs, labels=runs.labels.astype(np.intp))
-        area, height, width, center = _run_extents(runs, n_labels)
+        area, height, width, center, center_row = _run_extents(runs, n_labels)
         touches = [
             _edge_flags(image[:, 0], n_labels),
             _edge_flags(image[:, -1], n_labels),
@@ -822,15 +844,16 @@ def measure_label_runs(
         width = np.full(n_labels, np.nan)
         touches = [np.zeros(n_labels, dtype=bool) for _ in range(4)]
         center = np.full(n_labels, np.nan)
+        center_row = np.full(n_labels, np.nan)
 
-    arrays = [area, height, width, *touches, center]
+    arrays = [area, height, width, *touches, center, center_row]
     for array in arrays:
         array.flags.writeable = False
     return LabelScales(*arrays), runs
 
 
 def with_span_heights(scales: LabelScales, labels: np.ndarray, span: np.ndarray) -> LabelScales:
-    """`scales` with each label's height measured from sub-pixel column spans.
+    """`scales` with each label's height and row centre measured from sub-pixel column spans.
 
     `span` (W, 2) holds, per column, the top and bottom row coordinate of the one object seen
     in that column (`Frame.column_span_px`): what the column moments of a soft segmentation
@@ -841,7 +864,7 @@ def with_span_heights(scales: LabelScales, labels: np.ndarray, span: np.ndarray)
     where the whole-pixel extent moves in steps of one row; that step noise was most of the τ
     error (head_on seeds 0-7: median 6.7 % → 3.0 %). A column belongs to the label painted at
     its span's middle row (the renderer paints one object per column). Labels without a span
-    keep their whole-pixel height; the other fields are unchanged.
+    keep their whole-pixel height and row centre; the other fields are unchanged.
     """
     top, bottom = span[:, 0], span[:, 1]
     with np.errstate(invalid="ignore"):
@@ -864,5 +887,7 @@ def with_span_heights(scales: LabelScales, labels: np.ndarray, span: np.ndarray)
     mean = np.divide(s1, s0, out=np.zeros(count), where=has)
     var = np.divide(s2, s0, out=np.zeros(count), where=has) - mean * mean
     height = np.where(has, np.sqrt(np.maximum(12.0 * var, 0.0)), scales.height_px)
+    center_row = np.where(has, mean, scales.center_row_px)
     height.flags.writeable = False
-    return replace(scales, height_px=height)
+    center_row.flags.writeable = False
+    return replace(scales, height_px=height, center_row_px=center_row)

@@ -95,17 +95,25 @@ def wait_until(
     return waiting.wait_until(predicate, timeout_s, pause=_pause, describe=describe)
 
 
-def wait_for_value(thumb: Any, value: str, timeout_s: float = 15.0) -> None:
+def wait_for_value(
+    thumb: Any,
+    value: str,
+    timeout_s: float = 15.0,
+    *,
+    server_side: Callable[[], str] | None = None,
+) -> None:
     """Wait until the page itself shows `value` on the slider `thumb` (its aria-valuenow).
 
     The server has a value the page sent before the page has rendered it: read right after
     the server has it, the thumb showed the previous value (issue 12, '500' != '498.5').
+    `server_side()`, if given, says in a failure what the server holds.
     """
     wait_until(
         lambda: thumb.get_attribute("aria-valuenow") == value,
         timeout_s,
         describe=lambda: (
             f"the slider shows {thumb.get_attribute('aria-valuenow')!r}, not {value!r}"
+            + (f"; {server_side()}" if server_side is not None else "")
         ),
     )
 
@@ -295,10 +303,40 @@ def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any
     # Each arrow steps from the value the page shows, which can lag the one it sent: on a
     # loaded CI box three presses in a row gave 499.5, not 498.5 (each stepped from 500). A
     # user sees the slider move between presses; so does the test.
-    wait_for_value(slider, "500")
-    for shown in ("499.5", "499", "498.5"):
-        page.keyboard.press("ArrowLeft")
-        wait_for_value(slider, shown)
+    # What the server received from the page, for a failure to say (a press shown on the page
+    # and never received, or received and then overwritten).
+    alpha = studio.params_panel.controls["hard.alpha"]
+    received: list[tuple[float, Any, Any]] = []
+
+    def record(event: viser.GuiEvent) -> None:
+        received.append((round(time.monotonic() - started, 3), event.client_id, alpha.value))
+
+    # The page's console: viser's client logs a message it could not send while disconnected.
+    console: list[str] = []
+
+    def log(message: Any) -> None:
+        console.append(f"{round(time.monotonic() - started, 3)} {message.text}"[:200])
+
+    def server_side() -> str:
+        echoes = studio.echoes
+        focus = page.evaluate("document.activeElement?.getAttribute('role')")
+        return (
+            f"the server: control {alpha.value!r}, α {studio.params.get().hard.alpha!r}, "
+            f"updates (s, client, value) {received}; echoes sent {echoes.sent}, sweeps "
+            f"{echoes.sweeps}, pending {echoes.pending}; the page's focus on "
+            f"{focus!r}, its console {console[-8:]}, clients {list(studio.server.get_clients())}"
+        )
+
+    alpha.on_update(record)
+    page.on("console", log)
+    try:
+        wait_for_value(slider, "500", server_side=server_side)
+        for shown in ("499.5", "499", "498.5"):
+            page.keyboard.press("ArrowLeft")
+            wait_for_value(slider, shown, server_side=server_side)
+    finally:
+        alpha.remove_update_callback(record)
+        page.remove_listener("console", log)
     wait_until(
         lambda: studio.params.get().hard.alpha == 498.5,
         describe=lambda: (

@@ -15,15 +15,19 @@
    apart: the server keeps the update it processed last, and the client that sent it receives
    the other client's (earlier) value and shows that. `broadcast_value()` sends a control's
    current value to every client, the sender included; `EchoReconciler` calls it for a control
-   once the clients have left it alone for `QUIET_S`, so every page ends on the server's value
-   without fighting a drag in progress.
+   that more than one client moved, once the clients have left it alone for `QUIET_S`, so
+   every page ends on the server's value without fighting a drag in progress. A control only
+   one client moved is not re-sent: that client's newer value may still be on its way (a
+   loaded page sent a key press 0.37 s after showing it), and the server's older value sent
+   back then replaced it on the page, so the next press stepped from the old value.
 
 3. **Lost updates.** The browser sends GUI updates through one 50 ms throttle shared by *all*
    controls, keeping only the latest message: a page that moves β and then α within 50 ms
    never sends β, and goes on showing a β the server never received (the 5-page load test
    ended with one page on a stale β in 2 of 4 runs). The server cannot know, so
-   `EchoReconciler` also re-sends every control nobody is moving every `SWEEP_S`: such a page
-   falls back to the value in effect within two seconds.
+   `EchoReconciler` also re-sends every control every `SWEEP_S` once no client has moved any
+   control for `IDLE_S` (an update then in flight is as unlikely as it gets): such a page falls
+   back to the value in effect a few seconds after its user stops.
 
 4. **Unbounded uploads.** viser buffers every part of an upload in memory and hands the studio
    the assembled file; it has no size limit, so a client could make the server hold any amount
@@ -249,12 +253,15 @@ def broadcast_value(handle: viser.GuiInputHandle[Any]) -> None:
     )
 
 
-#: A control the clients stopped moving is re-sent to every client this long after their last
+#: A control several clients moved is re-sent to every client this long after their last
 #: update [s]: longer than the client's 50 ms send throttle, so a drag in progress is left alone.
 QUIET_S = 0.3
-#: Every control that no client moved in the last `QUIET_S` is re-sent this often [s] (see 3.
-#: in the module docstring). ~60 small GUI-only messages; a page ignores an unchanged value.
+#: Every control is re-sent this often [s] (see 3. in the module docstring) while the clients
+#: are idle. ~60 small GUI-only messages; a page ignores an unchanged value.
 SWEEP_S = 2.0
+#: A sweep waits until no client has moved any control for this long [s]: a loaded page sent a
+#: key press 0.37 s after showing it, and a sweep in between put the old value back on it.
+IDLE_S = 1.0
 
 
 class EchoReconciler:
@@ -262,8 +269,10 @@ class EchoReconciler:
 
     Args:
         server: whose input controls (all of them existing now, buttons excluded) to watch.
-        quiet_s: a control moved by a client is re-sent this long after the last move.
-        sweep_s: every control left alone for `quiet_s` is re-sent this often.
+        quiet_s: a control moved by more than one client is re-sent this long after the last
+            move.
+        sweep_s: every control is re-sent this often, while no client moves anything.
+        idle_s: how long no client may have moved any control before a sweep.
 
     `run_due()` does the sending; the studio's display thread calls it every iteration.
     """
@@ -274,9 +283,11 @@ class EchoReconciler:
         *,
         quiet_s: float = QUIET_S,
         sweep_s: float = SWEEP_S,
+        idle_s: float = IDLE_S,
     ) -> None:
         self._quiet_s = quiet_s
         self._sweep_s = sweep_s
+        self._idle_s = idle_s
         self._lock = threading.Lock()
         self._handles: dict[str, viser.GuiInputHandle[Any]] = {}
         handles = getattr(server.gui, "_gui_input_handle_from_uuid", None)
@@ -289,7 +300,8 @@ class EchoReconciler:
                 uuid: handle for uuid, handle in list(handles.items()) if not handle._impl.is_button
             }
         self._last_move_s: dict[str, float] = {}  # uuid → the clients' last update
-        self._due: set[str] = set()  # moved and not re-sent since
+        self._movers: dict[str, set[int]] = {}  # uuid → clients that moved it since it was quiet
+        self._last_any_move_s = -math.inf  # the clients' last update of any control
         self._next_sweep_s = time.monotonic() + sweep_s
         self.sent = 0
         self.sweeps = 0
@@ -300,32 +312,35 @@ class EchoReconciler:
         if event.client_id is None:  # set by the server: viser already sent it to everyone
             return
         uuid = event.target._impl.uuid
+        now = time.monotonic()
         with self._lock:
-            self._last_move_s[uuid] = time.monotonic()
-            self._due.add(uuid)
+            self._last_move_s[uuid] = now
+            self._last_any_move_s = now
+            self._movers.setdefault(uuid, set()).add(event.client_id)
 
     @property
     def pending(self) -> int:
-        """Controls moved by a client and not re-sent since."""
+        """Controls moved by a client that have not been quiet for `quiet_s` since."""
         with self._lock:
-            return len(self._due)
+            return len(self._movers)
 
     def run_due(self) -> None:
-        """Re-send the controls that are due: quiet after a move, or all quiet ones per sweep."""
+        """Re-send the controls that are due: quiet after moves by several clients, or every
+        control per sweep while the clients are idle."""
         now = time.monotonic()
-        sweep = now >= self._next_sweep_s
+        with self._lock:
+            sweep = now >= self._next_sweep_s and now - self._last_any_move_s >= self._idle_s
+            # Between sweeps only the moved controls are looked at (this runs ~30 times a second).
+            quiet = [
+                uuid for uuid in self._movers if now - self._last_move_s[uuid] >= self._quiet_s
+            ]
+            crossed = [uuid for uuid in quiet if len(self._movers[uuid]) > 1]
+            for uuid in quiet:
+                del self._movers[uuid]
         if sweep:
             self._next_sweep_s = now + self._sweep_s
             self.sweeps += 1
-        with self._lock:
-            # Between sweeps only the moved controls are looked at (this runs ~30 times a second).
-            candidates = list(self._handles) if sweep else list(self._due)
-            resend = [
-                uuid
-                for uuid in candidates
-                if now - self._last_move_s.get(uuid, -math.inf) >= self._quiet_s
-            ]
-            self._due.difference_update(resend)
+        resend = list(self._handles) if sweep else crossed
         for uuid in resend:
             handle = self._handles[uuid]
             if not handle._impl.removed:

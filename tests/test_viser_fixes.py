@@ -164,6 +164,74 @@ def test_bug_2_and_its_fix_the_echo_excludes_the_sender_until_it_is_broadcast_to
     assert (echo.updates["value"], echo.excluded_self_client) == (3.0, None)
 
 
+def _moved(reconciler: viser_fixes.EchoReconciler, handle: Any, client_id: int) -> None:
+    """What viser's callback tells the reconciler when client `client_id` moved `handle`."""
+    reconciler._mark(viser.GuiEvent(None, client_id, handle))
+
+
+def _value_echoes(server: viser.ViserServer, handle: Any) -> list[Any]:
+    buffer = server._websock_server._broadcast_buffer
+    with buffer.buffer_lock:
+        messages = list(buffer.message_from_id.values())
+    return [
+        (m.updates["value"], m.excluded_self_client)
+        for m in messages
+        if isinstance(m, _messages.GuiUpdateMessage)
+        and m.uuid == handle._impl.uuid
+        and "value" in m.updates
+    ]
+
+
+def test_fix_2_a_control_one_client_moved_is_not_sent_back_to_it(
+    plain: viser.ViserServer,
+) -> None:
+    # One client's update cannot cross another's: its own newer value may still be on its way,
+    # and the server's value sent back would replace it on the page (a loaded page sent a key
+    # press 0.37 s after showing it). Once quiet, nothing is re-sent, and the control is done.
+    slider = plain.gui.add_slider("beta", min=0.0, max=10.0, step=0.5, initial_value=1.0)
+    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.0, sweep_s=1e9)
+    slider.value = 3.0  # what viser does with client 7's update before calling back
+    _moved(reconciler, slider, 7)
+    _moved(reconciler, slider, 7)
+    assert reconciler.pending == 1
+    reconciler.run_due()
+    assert (reconciler.sent, reconciler.pending) == (0, 0)
+    assert _value_echoes(plain, slider) == [(3.0, None)]  # the server's own set, nothing more
+
+
+def test_fix_2_a_control_two_clients_moved_is_re_sent_to_every_client_once_quiet(
+    plain: viser.ViserServer,
+) -> None:
+    slider = plain.gui.add_slider("beta", min=0.0, max=10.0, step=0.5, initial_value=1.0)
+    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.2, sweep_s=1e9)
+    update = _messages.GuiUpdateMessage(slider._impl.uuid, {"value": 3.0})
+    on_loop(plain, plain.gui._handle_gui_updates(7, update))  # echoed to all but client 7
+    _moved(reconciler, slider, 8)
+    _moved(reconciler, slider, 7)
+    reconciler.run_due()  # not quiet yet: a drag may be in progress
+    assert (reconciler.sent, reconciler.pending) == (0, 1)
+    time.sleep(0.25)
+    reconciler.run_due()
+    assert (reconciler.sent, reconciler.pending) == (1, 0)
+    assert _value_echoes(plain, slider) == [(3.0, None)]  # now to client 7 as well
+
+
+def test_fix_3_the_sweep_waits_until_no_client_moves_anything(plain: viser.ViserServer) -> None:
+    # A sweep re-sends every control; while any client moves any control it waits, for the
+    # same reason as above. Once the clients have been idle for idle_s, it runs.
+    sliders = [
+        plain.gui.add_slider(name, min=0.0, max=10.0, step=0.5, initial_value=1.0)
+        for name in ("alpha", "beta")
+    ]
+    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.0, sweep_s=0.0, idle_s=0.3)
+    _moved(reconciler, sliders[0], 7)
+    reconciler.run_due()
+    assert (reconciler.sweeps, reconciler.sent) == (0, 0)
+    time.sleep(0.35)
+    reconciler.run_due()
+    assert (reconciler.sweeps, reconciler.sent) == (1, 2)
+
+
 # ----------------------------------------------------------------------------------------------
 # 4. Uploads of any size are buffered
 

@@ -922,7 +922,7 @@ def test_run_pipeline_caps_the_chosen_command_not_every_column():
 
 
 def test_run_pipeline_does_not_brake_a_standing_ego_for_what_comes_at_it():
-    # Rule (braking_shares in run_pipeline): each object's course cap is weighted by its
+    # Rule (braking_shares in capped_by_course): each object's course cap is weighted by its
     # braking share. The box of the test above closes in at 2.5 m/s, now by its own motion
     # towards a standing ego (odometry 0): on a collision course, and its cap weighted by 0,
     # so the command is the one without the course cap, bit for bit. Coming at 1.25 m/s

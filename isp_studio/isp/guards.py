@@ -39,6 +39,7 @@ from .transforms import hard_constraint, soft_potential
 
 
 def braking_shares(
+    labels: np.ndarray,
     course_tau: np.ndarray,
     scales: LabelScales,
     speed_mps: float,
@@ -46,20 +47,21 @@ def braking_shares(
     camera: PinholeCamera,
     params: Params,
 ) -> np.ndarray:
-    """(L,) in [0, 1] per label: how much of its collision-course cap applies
-    (`course.braking_share` of `course.ego_share`).
+    """Per label of `labels` (indices), in [0, 1]: how much of its collision-course cap
+    applies (`course.braking_share` of `course.ego_share`).
 
     Braking keeps away only the part of an object's approach that is the ego's own: a car
     coming at a standing ego closes in whatever it does, and the cap held the ego standing in
     its way (head_on seed 7, true TTC 0.98 s). The depth comes from the bottom edge, so a label
-    cut by the image's bottom edge (its true bottom is lower, the depth nearer) counts in full.
+    cut by the image's bottom edge (its true bottom is lower, the depth nearer) or out of sight
+    counts in full.
     """
-    size = course_tau.shape[0]
-    bottom = np.full(size, np.nan)
-    count = min(size, scales.area_px.shape[0])
-    bottom[:count] = np.where(scales.touches_bottom[:count], np.nan, scales.bottom_row_px[:count])
+    bottom = np.full(labels.shape, np.nan)
+    seen = labels < scales.area_px.shape[0]
+    index = labels[seen]
+    bottom[seen] = np.where(scales.touches_bottom[index], np.nan, scales.bottom_row_px[index])
     share = ego_share(
-        course_tau,
+        course_tau[labels],
         bottom,
         speed_mps,
         camera=camera,
@@ -71,7 +73,6 @@ def braking_shares(
 def capped_by_course(
     command: Command,
     course: np.ndarray,
-    share: np.ndarray,
     course_tau: np.ndarray,
     tau: np.ndarray,
     rate: np.ndarray,
@@ -83,6 +84,8 @@ def capped_by_course(
     params: Params,
     *,
     dt_s: float,
+    speed_mps: float,
+    camera: PinholeCamera,
 ) -> tuple[np.ndarray, Command, PipelineState]:
     """The command with its acceleration capped by the objects on a collision course.
 
@@ -92,7 +95,8 @@ def capped_by_course(
     bias F_B^u reads, and a static obstacle dead ahead then held the ego creeping toward it at
     a constant τ instead of steering around it (docs/conventions.md).
 
-    Each object's cap is weighted by its course weight times `share` (`braking_shares`).
+    Each object's cap is weighted by its course weight times its braking share
+    (`braking_shares`, from the ego's odometry speed `speed_mps`).
 
     Returns:
         (on_course, command, next_state): the (L,) mask of the labels that cap it (those out
@@ -111,7 +115,10 @@ def capped_by_course(
     in_view = np.isfinite(tau[on_course])
     course_potential = np.where(in_view, hard_potential[on_course], course_potential)
     course_rate = np.where(in_view, hard_rate[on_course], course_rate)
-    braking = weight[on_course] * share[on_course]
+    share = braking_shares(
+        np.flatnonzero(on_course), course_tau, scales, speed_mps, camera=camera, params=params
+    )
+    braking = weight[on_course] * share
     cap = course_accel_cap(course_potential, course_rate, braking, params)
     cap = min(
         cap,

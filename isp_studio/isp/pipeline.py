@@ -379,11 +379,9 @@ def run_pipeline(
     )
     adequate = _braking_adequate_in_band(fields.band_labels, tau, rate)
     command = replace(decision.command, braking_adequate=adequate)
-    share = guards.braking_shares(course_tau, scales, frame.speed_mps, camera=camera, params=params)
     on_course, command, next_state = guards.capped_by_course(
         command,
         course,
-        share,
         course_tau,
         tau,
         rate,
@@ -394,6 +392,8 @@ def run_pipeline(
         next_state,
         params,
         dt_s=frame.dt_s,
+        speed_mps=frame.speed_mps,
+        camera=camera,
     )
     decision = replace(decision, command=command)
     timings["control"] = (time.perf_counter() - lap2) * 1e3

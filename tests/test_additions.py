@@ -419,6 +419,32 @@ def left_object_band() -> np.ndarray:
     return band
 
 
+def current_rate_by_hand(stabilised: list[float], tau_s: float) -> float:
+    """`current_bearing_rate` of one label by hand, from its bearings relative to the current
+    heading (oldest first, one per DT_S): q_j = tan θ_j·(1 + age_j/τ), the textbook
+    least-squares slope q̇ of q over time, u̇ = q̇ + u/τ with u = tan θ_now, φ̇ = u̇/(1 + u²)."""
+    n = len(stabilised)
+    ages = [(n - 1 - j) * DT_S for j in range(n)]
+    q = [math.tan(theta) * (1.0 + age / tau_s) for theta, age in zip(stabilised, ages, strict=True)]
+    t = [-age for age in ages]
+    t_mean, q_mean = sum(t) / n, sum(q) / n
+    q_dot = sum((ti - t_mean) * (qi - q_mean) for ti, qi in zip(t, q, strict=True)) / sum(
+        (ti - t_mean) ** 2 for ti in t
+    )
+    u = math.tan(stabilised[-1])
+    return (q_dot + u / tau_s) / (1.0 + u * u)
+
+
+#: The ego turning at -0.12 rad/s past the left object, whose image stays put for 5 frames
+#: (the pipeline cases below): relative to the current heading its bearing was
+#: atan(U) + 0.12·age. A fixed image under a steady turn is not a constant relative velocity,
+#: and the lag-free rate reads it as an object turning inward faster and faster: φ̇ = -0.149
+#: (the plain slope -0.12), m = 12.5·φ̇ = -1.868, c = -1.186, and with margin 1.0 (band
+#: [0.75, 1.25]) the weight (1.25 + c)/0.5 = 0.128.
+TURN_RATE = current_rate_by_hand([math.atan(U) + 0.12 * (4 - j) * DT_S for j in range(5)], TAU)
+TURN_WEIGHT = (1.25 + closest(M_PER_RATE * TURN_RATE)) / 0.5
+
+
 def history_of(rate_rad_s: float, frames: int = 5) -> np.ndarray:
     """(frames, 2) bearing history of label 1 moving at `rate_rad_s` (label 0 absent)."""
     t = (np.arange(frames) - (frames - 1)) * DT_S
@@ -538,7 +564,7 @@ class TestCollisionCourse:
 
     @pytest.mark.parametrize(
         ("turn_rad_s", "margin", "weight"),
-        [(0.0, 2.0, 1.0), (0.4, 2.0, 0.0), (-0.12, 1.0, (1.25 + INWARD) / 0.5)],
+        [(0.0, 2.0, 1.0), (0.4, 2.0, 0.0), (-0.12, 1.0, TURN_WEIGHT)],
     )
     def test_the_pipeline_takes_the_egos_rotation_out_of_the_bearing(
         self, turn_rad_s, margin, weight
@@ -546,11 +572,11 @@ class TestCollisionCourse:
         # Rule (collision_course): the bearing fitted is atan(u) + heading, heading-
         # stabilised, and the result is the course weight of each label. The object stays on
         # columns 0..1 while the ego turns at ω: in the stabilised frame its bearing moves at
-        # ω, m = 12.5·ω: 0 (w = 1), 5 for ω = 0.4 (c = 4.47: passes, w = 0) and -1.5 for
-        # ω = -0.12 (c = INWARD = -0.997), inside margin 1.0's band [0.75, 1.25]:
-        # w = (1.25 − 0.997)/0.5 = 0.507. A pipeline that
-        # fitted the image bearing alone would see a constant bearing and give w = 1 in every
-        # row; one that subtracted the heading would store atan(u) - heading. The ego's radius
+        # ω. ω = 0: constant bearing, m = 0 (w = 1); ω = 0.4: m > 5 (passes, w = 0); ω = -0.12:
+        # TURN_WEIGHT = 0.128, inside margin 1.0's band (`current_rate_by_hand`). A pipeline
+        # that fitted the image bearing alone would see a constant bearing and give w = 1 in
+        # every row; one that subtracted the heading would store atan(u) - heading; one with
+        # the plain slope of the bearings (lagging) would give 0.507. The ego's radius
         # 0.85 m makes it as wide as the object (size_ratio = (0.85/1.7)·(2/4)/0.25 = 1), so
         # the threshold is the margin itself.
         labels = label_image(8, 4, range(0, 2), range(1, 3))
@@ -674,9 +700,9 @@ class TestCourseAccelCap:
         assert course_cap(p, pd, [0.0, 0.0], params) == 1.0
 
     def test_the_blended_cap_of_a_weight_from_the_pipeline(self):
-        # The weight as collision_course computes it feeds the cap: the inward drift m = -1.5
-        # (the ego turning at -0.12 rad/s past a fixed object, see above) with margin 1.0 has
-        # w = (1.25 + INWARD)/0.5; the object's p = -3 (k_p = 1, k_d = 0): c = tanh(0.4·3)
+        # The weight as collision_course computes it feeds the cap: the ego turning at
+        # -0.12 rad/s past a fixed object (see above) with margin 1.0 has w = TURN_WEIGHT;
+        # the object's p = -3 (k_p = 1, k_d = 0): c = tanh(0.4·3)
         # and the cap 1 − w·(1 − tanh 1.2). The ego as wide as the object (radius 0.85 m).
         labels = label_image(8, 4, range(0, 2), range(1, 3))
         potential, rate = np.array([0.0, -3.0]), np.array([0.0, 0.0])
@@ -698,7 +724,7 @@ class TestCourseAccelCap:
         on = weight > 0
         assert on.tolist() == [False, True]
         cap = course_accel_cap(potential[on], rate[on], weight[on], params)
-        w = (1.25 + INWARD) / 0.5
+        w = TURN_WEIGHT
         assert weight[1] == pytest.approx(w, abs=1e-9)
         assert cap == pytest.approx(1.0 - w * (1.0 - math.tanh(1.2)), abs=1e-9)
 

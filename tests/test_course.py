@@ -20,6 +20,7 @@ from isp_studio.isp.course import (
     bearing_rate,
     closest_approach_ratio,
     course_weight,
+    current_bearing_rate,
     miss_ratio,
     on_collision_course,
 )
@@ -44,6 +45,95 @@ def test_bearing_rate_is_the_slope_and_crosses_the_seam():
     gap = np.array([[0.0], [np.nan], [0.04]])
     assert bearing_rate(gap, dt)[0] == pytest.approx(0.2)
     assert np.isnan(bearing_rate(np.array([[0.0], [np.nan]]), dt)[0])
+
+
+def straight_line_history(lateral_m, lateral_mps, depth_m, closing_mps, *, heading, frames, dt):
+    """(frames, 1) world bearings of an object moving at a constant velocity relative to the
+    ego, (lateral, depth) now in the axes of the current heading, and its true φ̇ now."""
+    ages = (frames - 1 - np.arange(frames)) * dt
+    lateral = lateral_m - lateral_mps * ages
+    depth = depth_m + closing_mps * ages
+    history = (np.arctan2(lateral, depth) + heading)[:, None]
+    u = lateral_m / depth_m
+    u_dot = (lateral_mps * depth_m + lateral_m * closing_mps) / depth_m**2
+    return history, u_dot / (1 + u * u)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    lateral_m=st.floats(-6.0, 6.0),
+    lateral_mps=st.floats(-3.0, 3.0),
+    depth_m=st.floats(2.0, 30.0),
+    closing_mps=st.floats(0.2, 8.0),
+    heading=st.floats(-10.0, 10.0),
+    frames=st.integers(2, 15),
+)
+def test_the_current_bearing_rate_is_exact_for_a_constant_relative_velocity(
+    lateral_m, lateral_mps, depth_m, closing_mps, heading, frames
+):
+    # Rule (current_bearing_rate): q_j = u_j·(1 + age_j/τ) is linear in time when the object
+    # moves at a constant velocity relative to the ego, so its slope plus u/τ is u̇ now, for
+    # any window length and heading (τ = depth/closing, along the current axis).
+    dt = 1 / 30
+    history, true_rate = straight_line_history(
+        lateral_m, lateral_mps, depth_m, closing_mps, heading=heading, frames=frames, dt=dt
+    )
+    tau = np.array([depth_m / closing_mps])
+    got = current_bearing_rate(history, heading, tau, dt)[0]
+    assert got == pytest.approx(true_rate, rel=1e-7, abs=1e-9)
+
+
+def test_the_plain_slope_lags_an_object_closing_in_and_the_current_rate_does_not():
+    # A person 3 m beside the path at 8 m, standing, the ego at 2 m/s (τ = 4 s), 15 frames at
+    # 30 Hz: φ̇ = u/τ·1/(1 + u²) now, growing as the ego nears. The slope of the bearings is
+    # the rate 7 frames ago, when the depth was 8.47 m: by hand, L·v/(L² + Z²) there
+    # = 6/80.7 = 0.0743 rad/s against 0.0822 now (10 % short; a quadratic in time, so the
+    # middle's value is not exact either, within 0.5 %).
+    dt = 1 / 30
+    history, true_rate = straight_line_history(3.0, 0.0, 8.0, 2.0, heading=0.0, frames=15, dt=dt)
+    assert true_rate == pytest.approx(3.0 * 2.0 / (3.0**2 + 8.0**2))
+    lagging = bearing_rate(history, dt)[0]
+    assert lagging == pytest.approx(6.0 / (9.0 + (8.0 + 2.0 * 7 * dt) ** 2), rel=5e-3)
+    assert lagging < 0.92 * true_rate
+    assert current_bearing_rate(history, 0.0, np.array([4.0]), dt)[0] == pytest.approx(
+        true_rate, rel=1e-9
+    )
+
+
+def test_the_current_bearing_rate_takes_the_heading_and_the_seam():
+    # Bearings near ±π: the same motion as straight ahead, turned by π - 0.07 (crossing the
+    # seam), gives the same rate; a heading off by a quarter turn puts every sample on the
+    # image's side (cos < MIN_AXIS_COS): no rate.
+    dt = 0.1
+    ahead, true_rate = straight_line_history(0.5, 0.3, 6.0, 2.0, heading=0.0, frames=6, dt=dt)
+    turned = np.angle(np.exp(1j * (ahead + np.pi - 0.07)))
+    assert (turned > 3.0).any() and (turned < -3.0).any()  # across the seam
+    tau = np.array([3.0])
+    assert current_bearing_rate(turned, np.pi - 0.07, tau, dt)[0] == pytest.approx(true_rate)
+    assert np.isnan(current_bearing_rate(ahead, np.pi / 2, tau, dt)[0])
+
+
+@pytest.mark.parametrize("tau_s", [0.0, -2.0, np.inf, np.nan])
+def test_the_current_bearing_rate_needs_an_approaching_object(tau_s):
+    # Rule: only 0 < τ < inf has a depth ratio 1 + age/τ; the rest is not on course anyway.
+    history, _ = straight_line_history(1.0, 0.0, 8.0, 2.0, heading=0.0, frames=5, dt=0.1)
+    assert np.isnan(current_bearing_rate(history, 0.0, np.array([tau_s]), 0.1)[0])
+
+
+def test_the_current_bearing_rate_needs_the_newest_sample_and_two_in_all():
+    # Rule: NaN where the newest sample is missing or only one is usable; gaps are skipped
+    # (a gap leaves the constant-velocity fit exact).
+    history, true_rate = straight_line_history(1.0, -0.5, 8.0, 2.0, heading=0.0, frames=5, dt=0.1)
+    tau = np.array([4.0])
+    gap = history.copy()
+    gap[1:3] = np.nan
+    assert current_bearing_rate(gap, 0.0, tau, 0.1)[0] == pytest.approx(true_rate)
+    newest = history.copy()
+    newest[-1] = np.nan
+    assert np.isnan(current_bearing_rate(newest, 0.0, tau, 0.1)[0])
+    single = np.full_like(history, np.nan)
+    single[-1] = history[-1]
+    assert np.isnan(current_bearing_rate(single, 0.0, tau, 0.1)[0])
 
 
 def object_at(lateral_m, lateral_speed_mps, *, depth_m=8.0, closing_mps=4.0, radius_m=0.3):

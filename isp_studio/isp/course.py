@@ -13,7 +13,8 @@ r and using Ż/Z = −1/τ:
     m = L_c / r = τ · u̇ / a
 
 where u̇ is the image motion of the object's centre with the ego's own rotation taken out
-(u̇ = (1 + u²)·φ̇, φ the bearing in a heading-stabilised frame).
+(u̇ = (1 + u²)·φ̇, φ the bearing in a heading-stabilised frame), now rather than over the
+last half second (`current_bearing_rate`).
 
 m is the miss where the object's relative path crosses the ego's lateral axis. An object that
 crosses the path at an angle comes nearer than that before or after: its relative path runs
@@ -118,23 +119,79 @@ def bearing_rate(history: np.ndarray, dt_s: float) -> np.ndarray:
 
     Bearings are taken relative to the newest sample and wrapped into (−π, π], so a history
     across the ±π seam is continuous. NaN where the newest sample or two samples are missing.
+
+    The slope is the rate at the middle of the window, which lags an object closing in: see
+    `current_bearing_rate`, which the collision-course test uses.
     """
-    n_frames, n_labels = history.shape
     valid = ~np.isnan(history)
+    rel = np.angle(np.exp(1j * (np.where(valid, history, 0.0) - history[-1])))
+    return _slope(rel, valid, dt_s)
+
+
+#: A bearing sample this close to 90° off the current optical axis (cos below this) is not
+#: used by `current_bearing_rate`: its lateral offset u = tan θ explodes there.
+MIN_AXIS_COS = 0.1
+
+
+def current_bearing_rate(
+    history: np.ndarray, heading_rad: float, tau_s: np.ndarray, dt_s: float
+) -> np.ndarray:
+    """(L,) the heading-stabilised bearing rate φ̇ [rad/s] of each label *now*, from a (K, L)
+    history of its bearings (`atan(u) + heading`, NaN gaps) and its τ.
+
+    The slope of the bearings (`bearing_rate`) is the rate at the middle of the window, K/2
+    frames ago. An object closing in turns faster and faster (one passing the path at φ̇ =
+    φ/τ grows by about 2/τ per second), so that slope fell short of the rate now: by 12 % for
+    τ = 4 s with the 0.5 s window, and by 7-16 % over whole crossing runs. The predicted miss
+    came out too small, and objects that pass at 1.6 m were braked for as if on course.
+
+    This rate has no lag under a constant relative velocity. In the current orientation
+    (heading ψ), the object's lateral offset L_j and depth Z_j at frame j move linearly in
+    time, and Z_j/Z_now = 1 + age_j/τ. So q_j = u_j·(1 + age_j/τ) = L_j/Z_now, with
+    u_j = tan(φ_j − ψ), is linear in time: its least-squares slope q̇ = L̇/Z_now is unbiased
+    wherever the window sits. Then u̇ = L̇/Z − L·Ż/Z² = q̇ + u/τ, and φ̇ = u̇/(1 + u²).
+
+    NaN where the newest sample or two usable samples are missing (a sample within
+    `MIN_AXIS_COS` of perpendicular to the axis is not usable), or where τ is not in
+    (0, inf): such an object is not approaching, and no miss is predicted for it.
+    """
+    count = history.shape[1]
+    tau = np.asarray(tau_s, dtype=np.float64)[:count]
+    valid = ~np.isnan(history)
+    # Wrapped, so that a history across the ±π seam is continuous.
+    rel = np.angle(np.exp(1j * (np.where(valid, history, 0.0) - float(heading_rad))))
+    valid &= np.cos(rel) >= MIN_AXIS_COS
+    approaching = np.isfinite(tau) & (tau > 0.0)
+    valid &= approaching
+    u = np.tan(rel)
+    # A τ near 0 (a subnormal) or a frame interval near the float range overflows the depth
+    # ratio and the rate to ±inf or NaN: no finite rate, so no miss is predicted (`miss_ratio`
+    # needs a finite one).
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        age = (history.shape[0] - 1 - np.arange(history.shape[0], dtype=np.float64)) * dt_s
+        depth = 1.0 + age[:, np.newaxis] / np.where(approaching, tau, np.inf)
+        q_dot = _slope(np.where(valid, u * depth, 0.0), valid, dt_s)
+        u_now = u[-1]
+        rate: np.ndarray = (q_dot + u_now / tau) / (1.0 + u_now * u_now)
+    return rate
+
+
+def _slope(values: np.ndarray, valid: np.ndarray, dt_s: float) -> np.ndarray:
+    """Least-squares slope per unit time of each column of (K, L) `values` over its `valid`
+    samples, one frame `dt_s` apart; NaN where the newest sample or two samples are missing."""
+    n_frames, n_labels = values.shape
     n = valid.sum(axis=0)
     fit = valid[-1] & (n >= 2)
-    rate = np.full(n_labels, np.nan)
+    slope = np.full(n_labels, np.nan)
     if not fit.any():
-        return rate
-    h = history[:, fit]
+        return slope
     v = valid[:, fit]
-    rel = np.where(v, np.angle(np.exp(1j * (h - h[-1]))), 0.0)
     t = (np.arange(n_frames, dtype=np.float64) - (n_frames - 1))[:, np.newaxis]
-    nf = n[fit].astype(np.float64)
-    t_mean = np.where(v, t, 0.0).sum(axis=0) / nf
+    t_mean = np.where(v, t, 0.0).sum(axis=0) / n[fit].astype(np.float64)
     t_dev = np.where(v, t - t_mean, 0.0)
-    rate[fit] = (t_dev * rel).sum(axis=0) / (t_dev * t_dev).sum(axis=0) / dt_s
-    return rate
+    slope[fit] = (t_dev * np.where(v, values[:, fit], 0.0)).sum(axis=0)
+    slope[fit] /= (t_dev * t_dev).sum(axis=0) * dt_s
+    return slope
 
 
 def miss_ratio(

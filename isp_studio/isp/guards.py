@@ -25,9 +25,9 @@ from .control import Command, ControlSet, Hazards
 from .course import (
     band_centroids,
     band_centroids_of_runs,
-    bearing_rate,
     braking_share,
     course_weight,
+    current_bearing_rate,
     ego_share,
     size_ratio,
 )
@@ -283,7 +283,7 @@ def collision_course(
         if state.bearing_history is not None:
             previous[:, : state.bearing_history.shape[1]] = state.bearing_history
     history = np.concatenate([previous[1:], bearing[None, :]], axis=0)
-    rate = bearing_rate(history, frame.dt_s)
+    rate = current_bearing_rate(history, float(frame.heading_rad), tau, frame.dt_s)
     ratio = size_ratio(height, half_width, fx_px=camera.fx_px, ego_radius_m=params.vehicle.radius_m)
     weight = course_weight(
         tau, u, half_width, rate, margin=params.control.course_margin, size=ratio

@@ -20,6 +20,12 @@ description: |-
   10: seed 104 gained, 106 lost), no promise broken (the hand-tuned values fell to 0.995 s in
   one head_on run), crossing's worst true TTC 0.88 -> 2.40 s; head_on and slalom 2-4 s slower.
 
+  Since, with these values unchanged, the pipeline improved (seeds 0-49): the course cap weighs
+  each object by the ego's share of its closing speed (head_on's worst true TTC 0.98 -> 3.82 s,
+  crowd goals 38 -> 42), and the course test reads the bearing rate now, not half a second ago
+  (crowd goals 42 -> 46; one crowd run under 0.5 s, seed 45, 0.39 s). The README's table has
+  the current figures.
+
   The regression block replays seeds the tuning never used (100 and up) and states promises, not
   measurements: no contact; the goal within about twice the route length over the cruise speed
   (open_road and slalom 30 s, crossing 30 s, head_on 35 s, follow 48 s); a true TTC of at least

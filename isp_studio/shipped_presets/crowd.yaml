@@ -2,7 +2,7 @@ schema_version: 1
 name: crowd
 description: |-
   Among people: cruise 3.85 m/s, wider hazard margins (1.01 object heights) and a narrower
-  collision-course margin (1.04), a later-braking acceleration shape (translation -8.8, alpha
+  collision-course margin (2.0), a later-braking acceleration shape (translation -8.8, alpha
   0.57), guidance_gain 0.35 and an edge memory of 0.59 s; otherwise the hand-tuned defaults of
   before the default preset was tuned (odometry τ).
 
@@ -16,6 +16,14 @@ description: |-
   compare against the hand-tuned preset): 10 goals against 9, a contact in one run of each. A
   first study with no TTC promise and seeds 0-9 reached 45 goals too but touched people in 4 of
   the 40 seeds it had not seen: the floor is what generalises.
+
+  The collision-course margin was 1.04 from that study. Once the course test read the bearing
+  rate now, not half a second ago, its predicted misses were no longer too small, and that
+  margin cost goals: crowd seeds 0-49, 45 -> 40 goals. Among 1.04, 1.5 and 2.0 on seeds 0-49
+  (sweep --preset crowd --scenarios crowd): 40, 48 and 47 goals, the worst true TTC 0.64, 0.16
+  and 0.66 s; 2.0 is kept, the one without a run under the 0.5 s floor. With 2.0: crowd seeds
+  50-99, 48 of 50 goals, no contact, worst 0.69 s; seeds 100-109, 10 of 10 goals (as with
+  1.04), no contact, worst 0.81 s (1.04: 0.82 s).
 
   The regression block replays seeds the tuning never used (100 and up) and states promises: no
   contact and a true TTC of at least 0.5 s in a crowd of 50; the goal on the open road within
@@ -42,7 +50,7 @@ control:
   margin_height_frac: 1.009
   edge_memory_s: 0.5914
   course_memory_s: 0.0
-  course_margin: 1.04
+  course_margin: 2.0
   course_cap: all
   erosion_edge: open
   tau_rate_brake: 0.0

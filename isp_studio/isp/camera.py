@@ -30,7 +30,13 @@ from typing import cast
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["PinholeCamera"]
+__all__ = ["MIN_AXIS_COS", "PinholeCamera"]
+
+#: A direction this close to 90° off the optical axis (cos below this) is not used where a
+#: bearing is turned into the current camera orientation: its depth along the axis is near 0,
+#: and its scale correction (`pipeline.stabilised_scales`) or lateral offset tan θ
+#: (`course.current_bearing_rate`) explodes there.
+MIN_AXIS_COS = 0.1
 
 
 def _as_float64(value: ArrayLike) -> np.ndarray:

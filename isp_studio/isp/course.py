@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .camera import PinholeCamera
+from .camera import MIN_AXIS_COS, PinholeCamera
 from .tau import run_column_sums
 
 if TYPE_CHECKING:
@@ -126,11 +126,6 @@ def bearing_rate(history: np.ndarray, dt_s: float) -> np.ndarray:
     valid = ~np.isnan(history)
     rel = np.angle(np.exp(1j * (np.where(valid, history, 0.0) - history[-1])))
     return _slope(rel, valid, dt_s)
-
-
-#: A bearing sample this close to 90° off the current optical axis (cos below this) is not
-#: used by `current_bearing_rate`: its lateral offset u = tan θ explodes there.
-MIN_AXIS_COS = 0.1
 
 
 def current_bearing_rate(

@@ -30,7 +30,7 @@ from typing import Literal, cast
 import numpy as np
 
 from . import guards
-from .camera import PinholeCamera
+from .camera import MIN_AXIS_COS, PinholeCamera
 from .control import (
     Command,
     ControlSet,
@@ -219,11 +219,6 @@ def estimate_tau(
     )
 
 
-#: A past sample whose direction is this close to 90° off the current optical axis (cos below
-#: this) is dropped: its depth along the axis is near 0 and the rotation correction explodes.
-_MIN_AXIS_COS = 0.1
-
-
 def _next_odometry(
     previous: Odometry | None,
     scales: LabelScales,
@@ -286,7 +281,7 @@ def stabilised_scales(scales: np.ndarray, odometry: Odometry, labels: np.ndarray
     with np.errstate(invalid="ignore"):
         now = np.cos(bearing + turned)
         ratio = np.cos(bearing) / now
-        return np.where(now >= _MIN_AXIS_COS, scales * ratio, np.nan)
+        return np.where(now >= MIN_AXIS_COS, scales * ratio, np.nan)
 
 
 def _travel_m(odometry: Odometry) -> np.ndarray:

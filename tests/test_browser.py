@@ -523,12 +523,19 @@ def test_hold_redecides_the_same_tick_when_alpha_moves(live: dict[str, Any]) -> 
     slider.focus()
     page.keyboard.press("End")  # α: 25 → 500
     wait_until(lambda: studio.params.get().hard.alpha == 500.0)
-    wait_until(lambda: hashlib.sha1(overview.images["F"]._data).hexdigest() != hard_before)
+    # One frame's assignments come one after another (the images before the chart): wait for
+    # both, not for the first alone (read between the two, the profile was still α = 25's).
+    wait_until(
+        lambda: (
+            hashlib.sha1(overview.images["F"]._data).hexdigest() != hard_before
+            and not np.array_equal(np.asarray(overview.plot.data[6]), h_before)
+        ),
+        describe=lambda: f"tick {studio.sim.status.tick_id}, {overview.command_text!r}",
+    )
     # The same moment: still tick 75, held, with the new α's field and profile.
     assert studio.sim.status.tick_id == 75
     assert studio.sim.status.held
     assert studio.sim.session.metrics.frames == 75
-    assert not np.array_equal(np.asarray(overview.plot.data[6]), h_before)
     wait_until(
         lambda: (
             page.evaluate(_VISIBLE_IMAGE_HASH_JS, "F = C_h")

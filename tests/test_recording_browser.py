@@ -10,6 +10,7 @@ import re
 from pathlib import Path
 
 import pytest
+import waiting
 from recorded_studio import SMALL, make_studio
 
 from isp_studio.browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT, control_id, pump, wait_for_studio
@@ -24,6 +25,12 @@ pytestmark = pytest.mark.browser
 
 def _page_text(page) -> str:
     return page.evaluate("() => document.body.innerText")
+
+
+def _recording_text(page) -> str:
+    """The page's lines near the Record button (what a failure shows)."""
+    lines = _page_text(page).splitlines()
+    return " | ".join(line for line in lines if "record" in line.lower() or "saved" in line)
 
 
 def test_record_stop_open_scrub_and_compare_in_chromium(tmp_path: Path) -> None:
@@ -54,8 +61,28 @@ def _drive(page, studio: Studio, tmp_path: Path) -> None:
     pump(page, lambda: status.status.recording_frames >= 60)
     page.get_by_role("button", name="Stop recording", exact=True).click()
     path = Path(pump(page, lambda: status.status.recorded))
-    # The page names the saved file, and offers it for opening.
-    pump(page, lambda: f"saved {path.name}" in _page_text(page))
+    # The page names the saved file, and offers it for opening. The server's text first, then
+    # the page's: a failure then says which of the two never had it.
+    record_status = studio.recording_panel.controls["record_status"]
+    waiting.wait_until(
+        lambda: f"saved `{path.name}`" in record_status.content,
+        20.0,
+        pause=lambda: page.wait_for_timeout(50),
+        describe=lambda: (
+            f"the server's text {record_status.content!r}, display alive "
+            f"{studio.display.alive}, frames drawn {studio.display.frames}, "
+            f"errors {studio.display.errors}"
+        ),
+    )
+    waiting.wait_until(
+        lambda: f"saved {path.name}" in _page_text(page),
+        20.0,
+        pause=lambda: page.wait_for_timeout(50),
+        describe=lambda: (
+            f"the page's Recording text {_recording_text(page)!r}, the server's "
+            f"{record_status.content!r}, clients {len(studio.server.get_clients())}"
+        ),
+    )
     frames = len(read_recording(path).frames)
 
     page.get_by_role("button", name="Open recording", exact=True).click()

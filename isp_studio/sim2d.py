@@ -285,6 +285,9 @@ class World:
             self._space.on_collision(
                 CT_EGO, other_type, begin=self._on_ego_contact, separate=self._on_ego_separate
             )
+        # Agents touching each other during a step: after it, none is left faster than its pace.
+        self._bumped: set[int] = set()
+        self._space.on_collision(CT_AGENT, CT_AGENT, post_solve=self._on_agents_touch)
         self._camera_filter = pymunk.ShapeFilter(mask=STATIC_CATEGORY | AGENT_CATEGORY)
         self._static_filter = pymunk.ShapeFilter(mask=STATIC_CATEGORY)
         self._agent_filter = pymunk.ShapeFilter(mask=AGENT_CATEGORY)
@@ -767,6 +770,10 @@ class World:
         if label is not None:
             self._collided_labels.add(label)
 
+    def _on_agents_touch(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        for shape in arbiter.shapes:
+            self._bumped.add(self._agent_of_shape[shape].index)
+
     def _on_ego_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
         self._ego_contacts -= 1
 
@@ -831,6 +838,9 @@ class World:
         dt_sub = DT_S / SUBSTEPS
         for _ in range(SUBSTEPS):
             self._space.step(dt_sub)
+        if self._bumped:
+            scripts.keep_pace((self._agents[i] for i in self._bumped), self._yielding)
+            self._bumped.clear()
 
         x, y = body.position
         self._path_length_m += math.hypot(x - self._x_m, y - self._y_m)

@@ -483,6 +483,42 @@ def test_a_walker_brakes_for_an_ego_about_to_cross_its_path() -> None:
             assert walker.body.velocity.x == pytest.approx(2.0)
 
 
+def test_keep_pace_slows_an_agent_to_its_pace_and_keeps_its_direction() -> None:
+    walker = _walker(0.0, speed_mps=1.0)
+    walker.body.velocity = (3.0, 4.0)  # 5 m/s, as a bounce could leave it
+    agents.keep_pace([walker], {})
+    assert tuple(walker.body.velocity) == pytest.approx((0.6, 0.8))  # 1 m/s along (3, 4)/5
+    walker.body.velocity = (-3.0, 4.0)
+    agents.keep_pace([walker], {0: 0.5})  # yielding: its pace is its braking speed
+    assert tuple(walker.body.velocity) == pytest.approx((-0.3, 0.4))
+    walker.body.velocity = (0.0, -0.4)  # slowed by a contact: left as it is
+    agents.keep_pace([walker], {})
+    assert tuple(walker.body.velocity) == (0.0, -0.4)
+    walker.body.velocity = (0.3, 0.4)
+    agents.keep_pace([walker], {0: 0.0})  # standing for the ego: a push does not move it on
+    assert tuple(walker.body.velocity) == (0.0, 0.0)
+    walker.script = "lead"  # a lead's speed is its profile's
+    walker.body.velocity = (3.0, 4.0)
+    agents.keep_pace([walker], {})
+    assert tuple(walker.body.velocity) == (3.0, 4.0)
+
+
+def test_a_walker_run_into_turns_but_keeps_its_own_pace() -> None:
+    # Head on, 20 m beside the standing ego (no one yields): a bounce between equal masses would
+    # swap the speeds and send the slow walker back at the fast one's 1.4 m/s.
+    world = sim2d.World.empty(PARAMS, 0)
+    world.add_agent((10.0, 20.0), kind="person", script="constant", speed_mps=1.4, heading_rad=0.0)
+    world.add_agent(
+        (12.0, 20.0), kind="person", script="constant", speed_mps=0.6, heading_rad=math.pi
+    )
+    fast, slow = world._agents
+    _run(world, 30)  # they meet after (2 - 2·0.35 m) / 2 m/s = 0.65 s
+    assert fast.body.velocity.x < 0.0 and slow.body.velocity.x > 0.0  # both turned back
+    assert abs(slow.body.velocity) == pytest.approx(0.6)
+    assert abs(fast.body.velocity) <= 1.4 + 1e-9
+    assert world.collisions == 0
+
+
 # ----------------------------------------------------------------------------------------------
 # Goal and time limit.
 

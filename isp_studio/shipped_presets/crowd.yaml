@@ -25,6 +25,11 @@ description: |-
   50-99, 48 of 50 goals, no contact, worst 0.69 s; seeds 100-109, 10 of 10 goals (as with
   1.04), no contact, worst 0.81 s (1.04: 0.82 s).
 
+  Since, walkers keep their own pace when they run into each other (the world; no parameter
+  changed): crowd seeds 0-49, 47 -> 46 goals, worst true TTC 0.66 -> 0.74 s; seeds 50-99, 48 ->
+  46 goals, one run under the 0.5 s floor (seed 88, 0.48 s); seeds 100-109, 10 of 10 goals,
+  worst 0.81 -> 0.84 s; no contact in any.
+
   The regression block replays seeds the tuning never used (100 and up) and states promises: no
   contact and a true TTC of at least 0.5 s in a crowd of 50; the goal on the open road within
   twice the route over the cruise speed (31 s).

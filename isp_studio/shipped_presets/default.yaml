@@ -23,8 +23,9 @@ description: |-
   Since, with these values unchanged, the pipeline improved (seeds 0-49): the course cap weighs
   each object by the ego's share of its closing speed (head_on's worst true TTC 0.98 -> 3.82 s,
   crowd goals 38 -> 42), and the course test reads the bearing rate now, not half a second ago
-  (crowd goals 42 -> 46; one crowd run under 0.5 s, seed 45, 0.39 s). The README's table has
-  the current figures.
+  (crowd goals 42 -> 46); and in the world, walkers keep their own pace when they run into
+  each other (crowd: no run under 0.5 s, worst 0.39 -> 0.61 s). The README's table has the
+  current figures.
 
   The regression block replays seeds the tuning never used (100 and up) and states promises, not
   measurements: no contact; the goal within about twice the route length over the cruise speed

@@ -8,9 +8,10 @@ changes sit in a heap of (step index, agent index) owned by the world. Agents ar
 (the report's Problem 1 assumes that others avoid causing a collision): a moving agent whose
 forward corridor holds the ego within its stopping distance + `POLITE_MARGIN_M`, now or within
 its stopping time as the ego moves on, brakes to a stop and resumes once the ego has left the
-corridor, and a wanderer does not turn to face the ego that close. A "lead" car (the `follow`
-scenario) is the exception: it drives ahead of the ego on its own `LeadProfile` and never
-yields.
+corridor, and a wanderer does not turn to face the ego that close. Contacts between agents
+turn them but never leave one faster than its own pace (`keep_pace`). A "lead" car (the
+`follow` scenario) is the exception: it drives ahead of the ego on its own `LeadProfile` and
+never yields.
 
 The functions here change the agents, the event heap and the yielding table they are given;
 `isp_studio.sim2d.World` owns all three (and the generator) on its thread.
@@ -39,8 +40,9 @@ POLITE_LATERAL_MARGIN_M = 0.25
 #: A yielding agent resumes only once the ego is this much farther than the corridor [m], so it
 #: does not stutter at the corridor's edge.
 POLITE_RESUME_MARGIN_M = 1.0
-#: Elastic contacts can speed a light agent up; `true_ttc_s` allows for agents this many times
-#: faster than their script says when it bounds the region it searches.
+#: Contacts with the ego can push an agent faster than its script says (`keep_pace` only undoes
+#: what contacts between agents do); `true_ttc_s` allows for agents this many times faster
+#: when it bounds the region it searches.
 AGENT_SPEED_BOUND_FACTOR = 2.0
 #: Wandering: mean time between heading changes [s] (exponential) and their spread [rad].
 WANDER_MEAN_INTERVAL_S = 3.0
@@ -204,6 +206,28 @@ def set_velocity(agent: Agent, speed_mps: float) -> None:
     if agent.kind == "car":
         # A car points where it drives (its moment is infinite, so nothing else turns it).
         agent.body.angle = agent.heading_rad
+
+
+def keep_pace(agents: Iterable[Agent], yielding: dict[int, float]) -> None:
+    """Slow each of `agents` that a contact sent faster than its own pace back to that pace,
+    keeping the direction the contact gave it ("lead" agents are left to their profile).
+
+    Its pace is its speed while yielding to the ego (in `yielding`), else its scripted speed.
+    Agents bounce elastically (e = 1), and a bounce between equal masses hands one the
+    other's speed: a walker crossing 0.5 m in front of the standing ego, run into by another,
+    left at 1.34 m/s toward the ego, faster than it walks (true time to contact 0.39 s, crowd
+    seed 45, the default preset). A person pushed by a passer-by turns, and may be slowed, but
+    walks on at its own pace.
+    """
+    for agent in agents:
+        if agent.script == "lead":
+            continue
+        vx, vy = agent.body.velocity
+        speed_mps = math.hypot(vx, vy)
+        pace_mps = yielding.get(agent.index, agent.speed_mps)
+        if speed_mps > pace_mps:
+            scale = pace_mps / speed_mps
+            agent.body.velocity = (vx * scale, vy * scale)
 
 
 def sync_wander_heading(agent: Agent) -> None:

@@ -35,7 +35,8 @@ POLE_RADIUS_M = 0.3
 POLE_HEIGHT_M = 2.0
 BOX_HEIGHT_M = 1.5
 #: Agents and static shapes bounce elastically off each other (e = 1·1) so wandering people
-#: keep their speed at walls and in the crowd; the ego has e = 0, so its contacts are plastic.
+#: keep their speed at walls and in the crowd (and no faster: `agents.keep_pace`); the ego has
+#: e = 0, so its contacts are plastic.
 AGENT_ELASTICITY = 1.0
 STATIC_ELASTICITY = 1.0
 EGO_ELASTICITY = 0.0

@@ -64,10 +64,14 @@ def _drive(page, studio: Studio, tmp_path: Path) -> None:
     # The page names the saved file, and offers it for opening. The server's text first, then
     # the page's: a failure then says which of the two never had it.
     record_status = studio.recording_panel.controls["record_status"]
+
+    def pumped() -> None:
+        page.wait_for_timeout(50)
+
     waiting.wait_until(
         lambda: f"saved `{path.name}`" in record_status.content,
         20.0,
-        pause=lambda: page.wait_for_timeout(50),
+        pause=pumped,
         describe=lambda: (
             f"the server's text {record_status.content!r}, display alive "
             f"{studio.display.alive}, frames drawn {studio.display.frames}, "
@@ -77,7 +81,7 @@ def _drive(page, studio: Studio, tmp_path: Path) -> None:
     waiting.wait_until(
         lambda: f"saved {path.name}" in _page_text(page),
         20.0,
-        pause=lambda: page.wait_for_timeout(50),
+        pause=pumped,
         describe=lambda: (
             f"the page's Recording text {_recording_text(page)!r}, the server's "
             f"{record_status.content!r}, clients {len(studio.server.get_clients())}"

@@ -164,7 +164,7 @@ def current_bearing_rate(
     # needs a finite one).
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         age = (history.shape[0] - 1 - np.arange(history.shape[0], dtype=np.float64)) * dt_s
-        depth = 1.0 + age[:, np.newaxis] / np.where(approaching, tau, np.inf)
+        depth = 1.0 + age[:, np.newaxis] / tau  # only read where approaching (`valid`)
         q_dot = _slope(np.where(valid, u * depth, 0.0), valid, dt_s)
         u_now = u[-1]
         rate: np.ndarray = (q_dot + u_now / tau) / (1.0 + u_now * u_now)

@@ -121,9 +121,12 @@ def _descendants_cpu_s(root_pid: int) -> float:
     return total
 
 
-def _wait(page: Any, predicate: Any, timeout_s: float = 30.0) -> Any:
-    """`pump` at 5 ms: fine enough for the latencies measured here."""
-    return pump(page, predicate, timeout_s, poll_ms=5.0)
+def _wait(page: Any, predicate: Any, what: str, timeout_s: float = 30.0) -> Any:
+    """`pump` at 5 ms (fine enough for the latencies measured here); a timeout says `what`."""
+    try:
+        return pump(page, predicate, timeout_s, poll_ms=5.0)
+    except TimeoutError as err:
+        raise TimeoutError(f"{what}: {err}") from err
 
 
 #: The cases measured: the studio as it starts, and with the 3-D view frozen (what the browser's
@@ -167,18 +170,29 @@ def _measure(scene_hz: float | None, window_s: float, steps: int) -> dict[str, A
                 page.goto(f"http://127.0.0.1:{server.get_port()}")
                 wait_for_studio(page)
                 page.evaluate(_RECORD_IMAGES_JS)
-                try:
+
+                def first_images() -> dict[str, Any]:
                     _wait(
                         page,
                         lambda: len(page.evaluate("() => window.__imageTimes")) > 20,
+                        "20 image updates",
                         timeout_s=60.0,
                     )
-                    result |= _frame_rate(page, studio, draws, window_s)
-                    result |= _detail_rate(page, studio, window_s / 3)
-                    result |= _latency(page, studio, draws, steps)
-                    result |= _latency(page, studio, draws, steps, hold=True)
-                except TimeoutError as err:  # a loaded machine: report what was measured
-                    result["error"] = str(err)
+                    return {}
+
+                stages = (
+                    ("first images", first_images),
+                    ("frame rate", lambda: _frame_rate(page, studio, draws, window_s)),
+                    ("Camera tab", lambda: _detail_rate(page, studio, window_s / 3)),
+                    ("slider steps", lambda: _latency(page, studio, draws, steps)),
+                    ("held", lambda: _latency(page, studio, draws, steps, hold=True)),
+                )
+                for stage, measure in stages:
+                    try:
+                        result |= measure()
+                    except TimeoutError as err:  # a loaded machine: report what was measured
+                        result["error"] = f"{stage}: {err}"
+                        break
             finally:
                 browser.close()
     finally:
@@ -190,6 +204,10 @@ def _measure(scene_hz: float | None, window_s: float, steps: int) -> dict[str, A
 
 def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dict[str, Any]:
     log(f"studio: counting image updates for {window_s:g} s")
+    # A fresh run: crowd reaches its goal in ~27 s, and a run that ends in the window would
+    # count the frames that stopped coming.
+    _keep_playing(page, studio, always=True)
+    page.wait_for_timeout(1000)
     page.evaluate("() => { window.__imageTimes = []; }")
     drawn_before = len(draws.frames)
     ticks_before = studio.sim.session.metrics.frames
@@ -220,16 +238,20 @@ def _frame_rate(page: Any, studio: Any, draws: _DrawLog, window_s: float) -> dic
     }
 
 
-def _keep_playing(page: Any, studio: Any) -> bool:
-    """Start the run again if it ended (the sim pauses itself); whether it had to."""
+def _keep_playing(page: Any, studio: Any, *, always: bool = False) -> bool:
+    """Start the run again if it ended (the sim pauses itself), or `always`; whether it did."""
     from isp_studio.panels import Play, Reset
 
     status = studio.sim.status
-    if not (status.done or not status.playing):
+    if not (always or status.done or not status.playing):
         return False
     studio.post(Reset())
     studio.post(Play(True))
-    _wait(page, lambda: studio.sim.status.run_id > status.run_id and studio.sim.status.playing)
+    _wait(
+        page,
+        lambda: studio.sim.status.run_id > status.run_id and studio.sim.status.playing,
+        "the run restarted",
+    )
     return True
 
 
@@ -271,8 +293,9 @@ def _latency(
 
     log(f"studio: {steps} slider steps{' with the frame held' if hold else ''}")
     if hold:
+        _keep_playing(page, studio)  # hold a frame of a live run, not the end of a finished one
         studio.post(Hold(True))
-        _wait(page, lambda: studio.sim.status.held)
+        _wait(page, lambda: studio.sim.status.held, "the frame held")
     control_id = page.evaluate(CONTROL_ID_JS, ["alpha", "Hard constraint"])
     if not control_id:
         raise RuntimeError("no 'alpha' slider in the 'Hard constraint' folder")
@@ -284,9 +307,13 @@ def _latency(
     rng = random.Random(0)
     for i in range(steps):
         page.wait_for_timeout(rng.uniform(100, 300))  # sample every phase of the 30 Hz loops
-        params_s, image_s = _one_step(
-            page, studio, draws, updates, "ArrowRight" if i % 2 == 0 else "ArrowLeft", hold=hold
-        )
+        key = "ArrowRight" if i % 2 == 0 else "ArrowLeft"
+        while True:
+            try:
+                params_s, image_s = _one_step(page, studio, draws, updates, key, hold=hold)
+                break
+            except _RunEnded:  # press again: `_one_step` first restarts the run
+                continue
         to_params.append(params_s)
         latencies.append(image_s)
     if hold:
@@ -331,6 +358,10 @@ class _UpdateLog:
         slot.update = logged  # instance attribute: the panels look it up per call
 
 
+class _RunEnded(Exception):
+    """The run ended between a key press and a tick decided with its value."""
+
+
 def _one_step(
     page: Any, studio: Any, draws: _DrawLog, updates: _UpdateLog, key: str, *, hold: bool = False
 ) -> tuple[float, float]:
@@ -346,18 +377,24 @@ def _one_step(
     keys_before = page.evaluate("() => window.__keyTimes.length")
     updates_before = len(updates.times)
     page.keyboard.press(key)
-    _wait(page, lambda: studio.params.get().hard.alpha != before)
+    _wait(page, lambda: studio.params.get().hard.alpha != before, f"α moved by {key}")
     t0 = page.evaluate(f"() => window.__keyTimes[{keys_before}]") / 1e3
-    to_params = _wait(page, lambda: updates.times[updates_before:])[0] - t0
+    to_params = _wait(page, lambda: updates.times[updates_before:], "the update logged")[0] - t0
     alpha = studio.params.get().hard.alpha
-    drawn = _wait(
-        page, lambda: next((t for t, a in list(draws.frames) if t >= t0 and a == alpha), None)
-    )
+
+    def drawn_with_alpha() -> float | None:
+        drawn = next((t for t, a in list(draws.frames) if t >= t0 and a == alpha), None)
+        if drawn is None and not hold and studio.sim.status.done:
+            raise _RunEnded  # no tick will come with this α
+        return drawn
+
+    drawn = _wait(page, drawn_with_alpha, f"a frame drawn with α = {alpha:g}")
     shown = _wait(
         page,
         lambda: next(
             (t for t, _ in page.evaluate("() => window.__imageTimes") if t / 1e3 >= drawn), None
         ),
+        "the page's next image",
     )
     return to_params, shown / 1e3 - t0
 
@@ -383,9 +420,11 @@ def report(result: dict[str, Any]) -> str:
         "Camera tab frames/s (limit)",
     ]
     rows, notes = [], []
+    nan = float("nan")
     for case in result["cases"]:
-        if "slider_to_image_ms_p50" not in case:
-            notes.append(f"{case['case']}: incomplete ({case.get('error', 'no result')})")
+        if "error" in case:
+            notes.append(f"{case['case']}: incomplete at {case['error']}")
+        if "image_fps_median" not in case:
             continue
         rows.append(
             [
@@ -398,13 +437,12 @@ def report(result: dict[str, Any]) -> str:
                 case["sim_ticks_per_s"],
                 case["server_cpu_cores"],
                 case["browser_cpu_cores"],
-                case["slider_to_image_ms_p50"],
-                case["slider_to_image_ms_p95"],
-                case.get("hold_slider_to_image_ms_p50", float("nan")),
-                case.get("hold_slider_to_image_ms_p95", float("nan")),
-                case["slider_to_params_ms_p50"],
-                f"{case.get('detail_tab_fps', float('nan')):.1f} "
-                f"({case.get('detail_hz', float('nan')):g} Hz)",
+                case.get("slider_to_image_ms_p50", nan),
+                case.get("slider_to_image_ms_p95", nan),
+                case.get("hold_slider_to_image_ms_p50", nan),
+                case.get("hold_slider_to_image_ms_p95", nan),
+                case.get("slider_to_params_ms_p50", nan),
+                f"{case.get('detail_tab_fps', nan):.1f} ({case.get('detail_hz', nan):g} Hz)",
             ]
         )
     text = (

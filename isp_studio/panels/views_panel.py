@@ -21,8 +21,10 @@ While the sim plays, these tabs (and Profiles) redraw at most "Detail tabs [Hz]"
 (`DetailGate`); the overview, the default tab, shows every frame. viser does not tell the server
 which tab a page shows, so without a limit every frame coloured, encoded and sent every tab's
 full-size images: with the limit, a display frame of crowd on the 2-core box went from ~35 to
-~13 ms (no page connected). Paused or held, every change redraws every tab at once. Each view's
-label names the tick it shows.
+~13 ms (no page connected). The default is 5 Hz: on 2 cores the server's CPU is the browser's
+CPU, and at 10 Hz the overview reached the page ~4 frames a second less (crowd, the 3-D view
+frozen). Paused or held, every change redraws every tab at once. Each view's label names the
+tick it shows.
 """
 
 from __future__ import annotations
@@ -77,7 +79,7 @@ LEGENDS = {
 
 
 #: The detail tabs redraw at most this often by default while the sim plays ("Detail tabs [Hz]").
-DETAIL_MAX_HZ = 10.0
+DETAIL_MAX_HZ = 5.0
 #: Upper end of the "Detail tabs [Hz]" control (the display draws at most 30 frames a second).
 DETAIL_HZ_LIMIT = 30.0
 

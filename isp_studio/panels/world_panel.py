@@ -25,10 +25,16 @@ view frozen and 9–17 times with it moving. Hence:
   images ~9 → ~17 frames/s when it was turned off);
 - no environment map (image-based lighting): without it a 3-D frame costs ~30 % less (the page's
   animation frames went 8.4 → 12.8 a second, idle box); a hemisphere light replaces it;
-- the default rate is 2 Hz. Each update keeps the canvas rendering for 250 ms, so at 10 Hz the
-  page rendered the scene continuously at ~9 frames/s (~110 ms a frame in software WebGL) and
-  the camera images reached it 17 times a second; at 2 Hz they reach it ~25 times (idle box,
-  `python -m benchmarks --only studio`). With a GPU, raise it to 10.
+- the default rate is 1 Hz. Each update keeps the canvas rendering for 250 ms, and the page's
+  main thread waits for those frames: the compositor reads the canvas back at the commit after
+  a new 3-D frame (in Chromium's trace at 2 Hz, 25 waits in 11.5 s, 4.5 s in all, up to 340 ms
+  each), and no image can change meanwhile. The scene is 12 draw calls and 6 k triangles, and
+  a canvas a hundredth the size (`?fixedDpr=0.1`) still cost the GPU process about half as
+  much: the number of 3-D frames is the lever, not their content.
+  Measured on the 2-core box (crowd, the overview shown, 8–12 s windows, the cases
+  interleaved): the overview's images reached the page 16.5–18.7 times a second at 2 Hz with
+  the detail tabs at 10 Hz (3 runs), 19.7–27.0 at 1 Hz with them at 5 Hz (4 runs), and
+  26.5–29.9 with the view frozen and them at 5 Hz (4 runs). With a GPU, raise it to 10.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ from ..isp.params import Params
 from .commands import Published
 
 #: The 3-D scene is redrawn at most this often by default (positions, trail).
-SCENE_MAX_HZ = 2.0
+SCENE_MAX_HZ = 1.0
 #: Upper end of the "3D view [Hz]" control.
 SCENE_HZ_LIMIT = 10.0
 #: The trail is subsampled to at most this many segments.
@@ -170,7 +176,8 @@ class WorldPanel:
             step=1.0,
             initial_value=float(max_hz),
             hint="how often the 3-D world is redrawn while the sim runs (0: frozen). Without "
-            "a GPU the browser's 3-D rendering competes with the image views for CPU.",
+            "a GPU each 3-D frame can hold the page's images up for a third of a second; with "
+            "one, 10 is smooth.",
         )
         self._scene = server.scene
         self._scene.set_up_direction("+z")

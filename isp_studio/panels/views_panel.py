@@ -22,7 +22,7 @@ While the sim plays, these tabs (and Profiles) redraw at most "Detail tabs [Hz]"
 which tab a page shows, so without a limit every frame coloured, encoded and sent every tab's
 full-size images: with the limit, a display frame of crowd on the 2-core box went from ~35 to
 ~13 ms (no page connected). The default is 5 Hz: on 2 cores the server's CPU is the browser's
-CPU, and at 10 Hz the overview reached the page ~4 frames a second less (crowd, the 3-D view
+CPU, and at 10 Hz the overview reached the page 2–5 frames a second less (crowd, the 3-D view
 frozen). Paused or held, every change redraws every tab at once. Each view's label names the
 tick it shows.
 """

@@ -30,11 +30,10 @@ view frozen and 9–17 times with it moving. Hence:
   a new 3-D frame (in Chromium's trace at 2 Hz, 25 waits in 11.5 s, 4.5 s in all, up to 340 ms
   each), and no image can change meanwhile. The scene is 12 draw calls and 6 k triangles, and
   a canvas a hundredth the size (`?fixedDpr=0.1`) still cost the GPU process about half as
-  much: the number of 3-D frames is the lever, not their content.
-  Measured on the 2-core box (crowd, the overview shown, 8–12 s windows, the cases
-  interleaved): the overview's images reached the page 16.5–18.7 times a second at 2 Hz with
-  the detail tabs at 10 Hz (3 runs), 19.7–27.0 at 1 Hz with them at 5 Hz (4 runs), and
-  26.5–29.9 with the view frozen and them at 5 Hz (4 runs). With a GPU, raise it to 10.
+  much: the number of 3-D frames is the lever, not their content. `python -m benchmarks
+  --only studio` on the 2-core box (crowd, the overview shown): the overview's images reached
+  the page 18.1 times a second at 2 Hz with the detail tabs at 10 Hz, 25.2–27.1 at 1 Hz with
+  them at 5 Hz (three runs, the same session). With a GPU, raise it to 10.
 """
 
 from __future__ import annotations

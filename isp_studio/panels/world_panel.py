@@ -32,8 +32,8 @@ view frozen and 9–17 times with it moving. Hence:
   a canvas a hundredth the size (`?fixedDpr=0.1`) still cost the GPU process about half as
   much: the number of 3-D frames is the lever, not their content. `python -m benchmarks
   --only studio` on the 2-core box (crowd, the overview shown): the overview's images reached
-  the page 18.1 times a second at 2 Hz with the detail tabs at 10 Hz, 25.2–27.1 at 1 Hz with
-  them at 5 Hz (three runs, the same session). With a GPU, raise it to 10.
+  the page 18.1 times a second at 2 Hz with the detail tabs at 10 Hz, 24.9–27.1 at 1 Hz with
+  them at 5 Hz (four runs, the same session). With a GPU, raise it to 10.
 """
 
 from __future__ import annotations

@@ -289,9 +289,10 @@ class SimLoop:
             self._new_session(command.scenario, command.seed, command.agents)
             return True
         if isinstance(command, Record):
-            if command.on:
+            # Record while recording (a second press that crossed the first) keeps the file.
+            if command.on and self._recorder is None:
                 self._start_recording()
-            else:
+            elif not command.on:
                 self._stop_recording()
             return True
         logger.warning("unknown sim command %r", command)

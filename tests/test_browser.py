@@ -33,6 +33,7 @@ from isp_studio.preset import Preset, load_preset, save_preset
 from isp_studio.server import Studio, quiet_websockets
 
 playwright_api = pytest.importorskip("playwright.sync_api")
+PlaywrightTimeout = playwright_api.TimeoutError
 
 pytestmark = pytest.mark.browser
 
@@ -168,12 +169,22 @@ def _tab(page: Any, name: str) -> None:
 
 
 def _set_playing(page: Any, studio: Studio, playing: bool) -> None:
-    """Press Play or Pause (the button shows the other one) unless already there."""
+    """Press Play or Pause (one of the two is shown) unless already there."""
     if studio.sim.status.playing != playing:
-        page.get_by_role("button", name="Pause" if not playing else "Play", exact=True).click()
+        button = page.get_by_role("button", name="Play" if playing else "Pause", exact=True)
+        try:
+            button.click(timeout=10_000)
+        except PlaywrightTimeout:
+            # Pause may go away before it is pressed: a run that ends pauses by itself.
+            if playing or studio.sim.status.playing:
+                raise
+    controls = studio.sim_panel.controls
     wait_until(
         lambda: studio.sim.status.playing == playing,
-        describe=lambda: f"status {studio.sim.status}, panel {studio.sim_panel._playing}",
+        describe=lambda: (
+            f"status {studio.sim.status}, Pause shown {controls['pause'].visible}, "
+            f"Play shown {controls['play'].visible}"
+        ),
     )
 
 
@@ -513,7 +524,13 @@ def test_hold_redecides_the_same_tick_when_alpha_moves(live: dict[str, Any]) -> 
     _reset_and_step(page, studio, 75)
     page.get_by_role("button", name="Hold frame", exact=True).click()
     wait_until(lambda: studio.sim.status.held)
-    wait_until(lambda: page.get_by_role("button", name="Let go", exact=True).count() == 1)
+    # One of the two is shown at a time, in the page too.
+    wait_until(
+        lambda: (
+            page.get_by_role("button", name="Let go", exact=True).count() == 1
+            and page.get_by_role("button", name="Hold frame", exact=True).count() == 0
+        )
+    )
     overview = studio.overview_panel
     wait_until(lambda: "HELD" in overview.command_text and "**tick 75**" in overview.command_text)
     hard_before = hashlib.sha1(overview.images["F"]._data).hexdigest()

@@ -59,7 +59,12 @@ def _drive(page, studio: Studio, tmp_path: Path) -> None:
     pump(page, lambda: status.status.recording is not None)
     page.get_by_role("button", name="Play", exact=True).click()
     pump(page, lambda: status.status.recording_frames >= 60)
-    page.get_by_role("button", name="Stop recording", exact=True).click()
+    try:
+        page.get_by_role("button", name="Stop recording", exact=True).click(timeout=10_000)
+    except playwright_api.TimeoutError:
+        # It may go away before it is pressed: the run's end (at 4× speed) closes the file.
+        if status.status.recorded is None:
+            raise
     path = Path(pump(page, lambda: status.status.recorded))
     # The page names the saved file, and offers it for opening. The server's text first, then
     # the page's: a failure then says which of the two never had it.
@@ -73,7 +78,8 @@ def _drive(page, studio: Studio, tmp_path: Path) -> None:
         20.0,
         pause=pumped,
         describe=lambda: (
-            f"the server's text {record_status.content!r}, display alive "
+            f"the server's text {record_status.content!r} (saved: {path.name}), status "
+            f"{status.status}, display alive "
             f"{studio.display.alive}, frames drawn {studio.display.frames}, "
             f"errors {studio.display.errors}"
         ),

@@ -93,6 +93,35 @@ def test_record_stop_open_scrub_and_see_the_comparison_change(studio: Studio) ->
     assert studio.display.errors == ()
 
 
+def test_a_late_record_or_stop_press_keeps_the_file_it_found(studio: Studio) -> None:
+    """Record and Stop recording are two buttons, one shown at a time, and each asks for its
+    own state: a Record press that crossed the first keeps the file being written, and a Stop
+    press after the file closed starts nothing (one button that flipped a flag started a new
+    recording, and a new run, on such a press)."""
+    controls = studio.recording_panel.controls
+    controls["record"].value = True  # a press runs its callback, as a browser's does
+    wait_until(lambda: studio.sim.status.recording is not None)
+    path = studio.sim.status.recording
+    wait_until(lambda: controls["stop_recording"].visible and not controls["record"].visible)
+    studio.post(Play(True))
+    wait_until(lambda: studio.sim.status.recording_frames >= 10)
+    run = studio.sim.status.run_id
+    controls["record"].value = True  # late: the page still showed Record
+    wait_until(lambda: studio.sim.status.recording_frames >= 20)
+    assert (studio.sim.status.recording, studio.sim.status.run_id) == (path, run)
+
+    controls["stop_recording"].value = True
+    wait_until(lambda: studio.sim.status.recorded == path)
+    wait_until(lambda: controls["record"].visible and not controls["stop_recording"].visible)
+    controls["stop_recording"].value = True  # late: the file is closed
+    studio.post(Play(False))  # after it, in the sim's queue: when it shows, both were applied
+    wait_until(lambda: not studio.sim.status.playing)
+    status = studio.sim.status
+    assert (status.recording, status.recorded, status.run_id) == (None, path, run)
+    wait_until(lambda: f"saved `{Path(path).name}`" in controls["record_status"].content)
+    assert len(read_recording(Path(path)).frames) == status.recording_frames >= 20
+
+
 def test_a_bad_recording_is_refused_and_the_studio_keeps_its_replay(studio: Studio) -> None:
     good = record_run(studio)
     studio.recording_panel.open(good)

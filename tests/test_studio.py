@@ -658,6 +658,39 @@ def test_hold_redecides_the_held_tick_on_every_change(studio: Studio) -> None:
     wait_until(lambda: studio.sim.status.tick_id == 76 and not studio.sim.status.held)
 
 
+def test_a_late_press_asks_for_what_its_button_said_not_the_opposite(studio: Studio) -> None:
+    """Play and Pause (Hold frame and Let go) are two buttons, one shown at a time.
+
+    A press that arrives after the state changed (a run ended as the user pressed Pause) asks
+    for the state the sim is already in, and changes nothing: with one button that flipped a
+    flag, that press restarted the run."""
+    controls = studio.sim_panel.controls
+    studio.start()
+    wait_until(lambda: controls["play"].visible and not controls["pause"].visible)
+    controls["play"].value = True  # a press runs its callback, as a browser's does
+    wait_until(lambda: studio.sim.status.playing)
+    wait_until(lambda: controls["pause"].visible and not controls["play"].visible)
+    controls["pause"].value = True
+    wait_until(lambda: not studio.sim.status.playing)
+    wait_until(lambda: controls["play"].visible and not controls["pause"].visible)
+    run, tick = studio.sim.status.run_id, studio.sim.status.tick_id
+
+    controls["pause"].value = True  # late: the page still showed Pause
+    controls["let_go"].value = True  # late: nothing is held
+    studio.post(Step())  # after both, in the sim's queue: when it shows, both were applied
+    wait_until(lambda: studio.sim.status.tick_id == tick + 1)
+    status = studio.sim.status
+    assert (status.playing, status.held, status.run_id) == (False, False, run)
+
+    controls["hold"].value = True
+    wait_until(lambda: studio.sim.status.held)
+    wait_until(lambda: controls["let_go"].visible and not controls["hold"].visible)
+    controls["let_go"].value = True
+    wait_until(lambda: not studio.sim.status.held)
+    wait_until(lambda: controls["hold"].visible and not controls["let_go"].visible)
+    assert (studio.sim.status.tick_id, studio.sim.status.run_id) == (tick + 1, run)
+
+
 def test_a_loaded_preset_is_the_one_shown(studio: Studio) -> None:
     studio.start()
     studio.post(SetPreset("sharp"))

@@ -71,7 +71,8 @@ class SetSpeed:
 @dataclass(frozen=True)
 class Record:
     """Start (True) or stop (False) recording. Starting restarts the run: one file per run,
-    from its first frame, so that a replay with the recorded parameters decides alike."""
+    from its first frame, so that a replay with the recorded parameters decides alike. Either
+    is a no-op in its own state: starting while recording keeps the file being written."""
 
     on: bool
 

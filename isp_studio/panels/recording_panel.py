@@ -35,6 +35,7 @@ from ..recording.source import (
 )
 from .commands import CommandQueue, Published, Record
 from .plots_panel import _spike, add_profile_plot, clip_neg_inf, plot_floor
+from .toggle import Face, ToggleButtons
 
 #: The recorded chosen column on the replay's camera view and plot.
 RECORDED_RGB = (255, 140, 0)
@@ -110,18 +111,23 @@ class RecordingPanel:
         self._source = source
         self._dir = recordings_dir
         self._notify = notify
-        self._recording = False
         self._shown_status: tuple[object, ...] | None = None
         self._drawn_version = -1
         self._shown_error: str | None = None
         self._last_replay_draw_s = -math.inf
         self._labels = render.LabelColours()
 
-        self._gui_record = gui.add_button(
-            "Record",
-            icon=viser.Icon.PLAYER_RECORD,
-            color="red",
-            hint="restart the run and record it into an MCAP file (opens in Foxglove)",
+        self._record = ToggleButtons(
+            gui,
+            off=Face(
+                "Record",
+                viser.Icon.PLAYER_RECORD,
+                "red",
+                "restart the run and record it into an MCAP file (opens in Foxglove)",
+            ),
+            on=Face("Stop recording", viser.Icon.PLAYER_STOP, "red", "close the file"),
+            state=False,
+            request=lambda wanted: self._commands.post(Record(wanted)),
         )
         self._gui_record_status = gui.add_markdown(f"recordings go to `{recordings_dir}`")
         files = list_recordings(recordings_dir)
@@ -134,7 +140,14 @@ class RecordingPanel:
         self._gui_timeline = gui.add_slider(
             "frame", min=0, max=1, step=1, initial_value=0, disabled=True
         )
-        self._gui_play = gui.add_button("Play replay", icon=viser.Icon.PLAYER_PLAY, disabled=True)
+        self._play = ToggleButtons(
+            gui,
+            off=Face("Play replay", viser.Icon.PLAYER_PLAY),
+            on=Face("Pause replay", viser.Icon.PLAYER_PAUSE),
+            state=False,
+            request=lambda wanted: source.post(PlayReplay(wanted)),
+            disabled=True,
+        )
         self._gui_step = gui.add_button("Step frame", color="gray", disabled=True)
         self._gui_close = gui.add_button("Close recording", color="gray", disabled=True)
         self._gui_compare = gui.add_markdown(compare_text(ReplayView(version=0)))
@@ -191,24 +204,23 @@ class RecordingPanel:
                 "parameters decide. Dashed lines: the two accelerations (right axis)."
             )
 
-        self._gui_record.on_click(lambda _: self._on_record())
         self._gui_open.on_click(lambda _: self._on_open())
         self._gui_timeline.on_update(lambda _: self._on_seek())
-        self._gui_play.on_click(lambda _: self._on_play())
         self._gui_step.on_click(lambda _: source.post(StepReplay()))
         self._gui_close.on_click(lambda _: source.post(Close()))
-        self._playing = False
         self._shown_index = 0
 
     @property
     def controls(self) -> dict[str, object]:
         """The handles by name, for tests."""
         return {
-            "record": self._gui_record,
+            "record": self._record.off,
+            "stop_recording": self._record.on,
             "file": self._gui_file,
             "open": self._gui_open,
             "timeline": self._gui_timeline,
-            "play": self._gui_play,
+            "play": self._play.off,
+            "pause": self._play.on,
             "step": self._gui_step,
             "close": self._gui_close,
             "compare": self._gui_compare,
@@ -216,9 +228,6 @@ class RecordingPanel:
         }
 
     # -- callbacks (viser's thread pool): post only ------------------------------------------
-
-    def _on_record(self) -> None:
-        self._commands.post(Record(not self._recording))
 
     def open(self, path: Path) -> None:
         """Open `path` in the replay (also `serve --replay`)."""
@@ -237,9 +246,6 @@ class RecordingPanel:
         if index != self._shown_index:  # not the echo of our own assignment
             self._source.post(Seek(index))
 
-    def _on_play(self) -> None:
-        self._source.post(PlayReplay(not self._playing))
-
     # -- display thread ---------------------------------------------------------------------
 
     def draw(self, view: Published) -> None:
@@ -255,11 +261,7 @@ class RecordingPanel:
             return
         ended = self._shown_status is not None and self._shown_status[1] != status.recorded
         self._shown_status = key
-        self._recording = status.recording is not None
-        self._gui_record.label = "Stop recording" if self._recording else "Record"
-        self._gui_record.icon = (
-            viser.Icon.PLAYER_STOP if self._recording else viser.Icon.PLAYER_RECORD
-        )
+        self._record.show(status.recording is not None)
         if status.recording is not None:
             text = (
                 f"**● recording** `{Path(status.recording).name}` · "
@@ -293,15 +295,15 @@ class RecordingPanel:
         self._shown_error = view.error
         with self._server.atomic():
             is_open = view.path is not None
-            for handle in (self._gui_timeline, self._gui_play, self._gui_step, self._gui_close):
+            self._play.disabled = not is_open
+            for handle in (self._gui_timeline, self._gui_step, self._gui_close):
                 handle.disabled = not is_open
             if is_open:
                 self._gui_timeline.max = max(1, view.frames - 1)
                 self._shown_index = view.index
                 if self._gui_timeline.value != view.index:
                     self._gui_timeline.value = view.index
-            self._playing = view.playing
-            self._gui_play.label = "Pause replay" if view.playing else "Play replay"
+            self._play.show(view.playing)
             text = compare_text(view)
             self._gui_compare.content = text
             self._gui_tab_compare.content = text

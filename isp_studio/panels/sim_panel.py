@@ -1,8 +1,9 @@
 """Sim controls: scenario, seed, agents, play/pause, step, reset, speed; and the sim's status.
 
 Every control only posts a command to the sim thread (`CommandQueue`); nothing here touches the
-Session. The status line and the play button's label are drawn from the `SimStatus` the sim
-thread publishes, so they show what the sim does, not what was last clicked.
+Session. The status line, and which of Play and Pause (Hold frame and Let go) is shown, are
+drawn from the `SimStatus` the sim thread publishes, so they show what the sim does, not what
+was last clicked; each of those buttons asks for its own state (`toggle.ToggleButtons`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from .commands import (
     Step,
     Switch,
 )
+from .toggle import Face, ToggleButtons
 
 #: Scenarios that take an agent count, with their default count (the scenario registry's).
 AGENT_DEFAULTS = sim2d.AGENT_DEFAULTS
@@ -84,7 +86,6 @@ class SimPanel:
         self._commands = commands
         self._notify = notify
         self._notified_error: str | None = None
-        self._playing = playing
         self._shown_status: tuple[object, ...] | None = None
 
         self._gui_scenario = gui.add_dropdown(
@@ -106,19 +107,27 @@ class SimPanel:
             disabled=scenario not in AGENT_DEFAULTS,
             hint="agent count (crowd, crossing); other scenarios have a fixed cast",
         )
-        self._gui_play = gui.add_button(
-            _PAUSE_LABEL if playing else _PLAY_LABEL,
-            icon=viser.Icon.PLAYER_PAUSE if playing else viser.Icon.PLAYER_PLAY,
+        self._play = ToggleButtons(
+            gui,
+            off=Face(_PLAY_LABEL, viser.Icon.PLAYER_PLAY),
+            on=Face(_PAUSE_LABEL, viser.Icon.PLAYER_PAUSE),
+            state=playing,
+            request=lambda wanted: self._commands.post(Play(wanted)),
         )
         self._gui_step = gui.add_button("Step", hint="one tick (while paused)", color="gray")
-        self._gui_hold = gui.add_button(
-            _HOLD_LABEL,
-            icon=viser.Icon.HAND_STOP,
-            color="gray",
-            hint="keep this frame: every parameter change re-runs the pipeline on it (the tick "
-            "does not change); Play, Step or Reset let go",
+        self._hold = ToggleButtons(
+            gui,
+            off=Face(
+                _HOLD_LABEL,
+                viser.Icon.HAND_STOP,
+                "gray",
+                "keep this frame: every parameter change re-runs the pipeline on it (the tick "
+                "does not change); Play, Step or Reset let go",
+            ),
+            on=Face(_RELEASE_LABEL, viser.Icon.HAND_STOP, "orange", "go back to the live run"),
+            state=False,
+            request=lambda wanted: self._commands.post(Hold(wanted)),
         )
-        self._held = False
         self._gui_reset = gui.add_button(
             "Reset", hint="start the scenario again with the current parameters", color="gray"
         )
@@ -136,9 +145,7 @@ class SimPanel:
         self._gui_scenario.on_update(lambda _: self._on_scenario())
         self._gui_seed.on_update(lambda _: self._post_switch())
         self._gui_agents.on_update(lambda _: self._post_switch())
-        self._gui_play.on_click(lambda _: self._on_play())
         self._gui_step.on_click(lambda _: self._commands.post(Step()))
-        self._gui_hold.on_click(lambda _: self._commands.post(Hold(not self._held)))
         self._gui_reset.on_click(lambda _: self._commands.post(Reset()))
         self._gui_speed.on_update(
             lambda _: self._commands.post(SetSpeed(float(self._gui_speed.value)))
@@ -146,14 +153,17 @@ class SimPanel:
 
     @property
     def controls(self) -> dict[str, object]:
-        """The handles by name (scenario, seed, agents, play, step, reset, speed), for tests."""
+        """The handles by name, for tests: scenario, seed, agents, play and pause (one shown at
+        a time), step, hold and let_go (likewise), reset, speed."""
         return {
             "scenario": self._gui_scenario,
             "seed": self._gui_seed,
             "agents": self._gui_agents,
-            "play": self._gui_play,
+            "play": self._play.off,
+            "pause": self._play.on,
             "step": self._gui_step,
-            "hold": self._gui_hold,
+            "hold": self._hold.off,
+            "let_go": self._hold.on,
             "reset": self._gui_reset,
             "speed": self._gui_speed,
         }
@@ -181,10 +191,6 @@ class SimPanel:
         seed = max(0, int(self._gui_seed.value))
         self._commands.post(Switch(scenario, seed, agents))
 
-    def _on_play(self) -> None:
-        self._playing = not self._playing
-        self._commands.post(Play(self._playing))
-
     # -- display thread ---------------------------------------------------------------------
 
     def draw(self, view: Published) -> None:
@@ -211,18 +217,8 @@ class SimPanel:
         if key == self._shown_status:
             return
         self._shown_status = key
-        self._playing = status.playing
-        self._held = status.held
-        hold_label = _RELEASE_LABEL if status.held else _HOLD_LABEL
-        if self._gui_hold.label != hold_label:
-            self._gui_hold.label = hold_label
-            self._gui_hold.color = "orange" if status.held else "gray"
-        label = _PAUSE_LABEL if status.playing else _PLAY_LABEL
-        if self._gui_play.label != label:
-            self._gui_play.label = label
-            self._gui_play.icon = (
-                viser.Icon.PLAYER_PAUSE if status.playing else viser.Icon.PLAYER_PLAY
-            )
+        self._play.show(status.playing)
+        self._hold.show(status.held)
         state = "running" if status.playing else ("done" if status.done else "paused")
         if status.held:
             state = "held"

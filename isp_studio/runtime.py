@@ -72,6 +72,14 @@ class Metrics:
     tau_pairs: list[tuple[float, float]] = field(default_factory=list)
     #: The ego's speed after the last tick [m/s] (0 before the first).
     speed_mps: float = 0.0
+    # The errors of the default window, for `to_dict` at every studio tick: recomputing all of
+    # them took ~0.4 ms a tick late in a crowd run, twice. Extended with the pairs appended to
+    # `_pairs` since (the Session only appends); another list starts them again.
+    _errors: list[float] = field(default_factory=list, init=False, repr=False, compare=False)
+    _pairs: list[tuple[float, float]] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
+    _errors_of: int = field(default=0, init=False, repr=False, compare=False)
 
     def tau_rel_errors(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> list[float]:
         """|τ_est − τ_true|/τ_true of every pair with lo_s < τ_true <= hi_s, in frame order.
@@ -79,11 +87,22 @@ class Metrics:
         An infinite estimate gives an infinite error; the list is empty when no pair is in the
         window.
         """
-        return [abs(est - true) / true for true, est in self.tau_pairs if lo_s < true <= hi_s]
+        return list(self._window(lo_s, hi_s))
+
+    def _window(self, lo_s: float, hi_s: float) -> list[float]:
+        # The errors in the window, the cached list itself for the default one (do not change).
+        pairs = self.tau_pairs
+        if (lo_s, hi_s) != (0.0, TAU_ERROR_MAX_S):
+            return _errors(pairs, lo_s, hi_s)
+        if pairs is not self._pairs or len(pairs) < self._errors_of:
+            self._errors, self._pairs, self._errors_of = [], pairs, 0
+        self._errors += _errors(pairs[self._errors_of :], lo_s, hi_s)
+        self._errors_of = len(pairs)
+        return self._errors
 
     def tau_rel_error_median(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> float:
         """Median of `tau_rel_errors(lo_s, hi_s)`; NaN when there are none."""
-        errors = self.tau_rel_errors(lo_s, hi_s)
+        errors = self._window(lo_s, hi_s)
         return float(np.median(errors)) if errors else math.nan
 
     def tau_rel_error_p90(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> float:
@@ -93,7 +112,7 @@ class Metrics:
         (numpy's "inverted_cdf": always one of the errors, never an interpolation, so an
         infinite error gives +inf and never NaN).
         """
-        errors = self.tau_rel_errors(lo_s, hi_s)
+        errors = self._window(lo_s, hi_s)
         if not errors:
             return math.nan
         return float(np.percentile(errors, 90, method="inverted_cdf"))
@@ -136,6 +155,10 @@ class Metrics:
             "tau_rel_error_p90": self.tau_rel_error_p90(),
             "stopped_short": self.stopped_short,
         }
+
+
+def _errors(pairs: list[tuple[float, float]], lo_s: float, hi_s: float) -> list[float]:
+    return [abs(est - true) / true for true, est in pairs if lo_s < true <= hi_s]
 
 
 @dataclass(frozen=True)

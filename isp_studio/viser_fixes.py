@@ -62,11 +62,20 @@ from viser import _messages
 
 
 class LoopSafeEvent(asyncio.Event):
-    """An `asyncio.Event` that may be `set()` from any thread: off the loop, it defers to it."""
+    """An `asyncio.Event` that may be `set()` from any thread: off the loop, it defers to it.
+
+    Off the loop, a `set()` while the event is set, or while an earlier one is on its way to
+    the loop, does nothing: viser sets the event for every message queued, dozens per drawn
+    frame, and each hand-over writes to the loop's wake-up pipe (a system call that lets go of
+    the GIL) and wakes the loop once more. Skipping is safe because viser's only waiter clears
+    the event and then looks for messages: a message queued before the clear is found then,
+    and one queued after it finds the event clear and hands a `set()` over.
+    """
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         super().__init__()
         self._owner_loop = loop
+        self._handing_over = False
 
     def set(self) -> None:
         try:
@@ -76,10 +85,19 @@ class LoopSafeEvent(asyncio.Event):
         if running is self._owner_loop:
             super().set()
             return
+        if self.is_set() or self._handing_over:
+            return
+        self._handing_over = True
         try:
-            self._owner_loop.call_soon_threadsafe(super().set)
+            self._owner_loop.call_soon_threadsafe(self._set_on_loop)
         except RuntimeError:  # the loop is closed: nobody waits any more
-            pass
+            self._handing_over = False
+
+    def _set_on_loop(self) -> None:
+        # Cleared first: a set() from now on hands over again, and this one wakes the waiter
+        # after every message queued before it.
+        self._handing_over = False
+        super().set()
 
 
 class ViserFixSkipped(UserWarning):

@@ -691,6 +691,28 @@ def test_a_late_press_asks_for_what_its_button_said_not_the_opposite(studio: Stu
     assert (studio.sim.status.tick_id, studio.sim.status.run_id) == (tick + 1, run)
 
 
+def test_the_3d_view_says_which_moment_it_shows_when_it_does_not_follow_the_run(
+    studio: Studio,
+) -> None:
+    world = studio.world_panel
+    assert world.max_hz == 0.0  # by default: drawn when a run starts and when paused
+    note = world._gui_note
+    studio.start()
+    studio.post(Play(True))
+    wait_until(lambda: _ticks(studio) > 30)
+    # Playing, it still shows the run's start, and says so.
+    wait_until(lambda: "t = 0.0 s" in note.content and "3D view [Hz]" in note.content)
+    studio.post(Play(False))
+    wait_until(lambda: note.content == "")  # paused: it shows the current moment
+    world.max_hz = 2.0
+    studio.post(Play(True))
+    wait_until(lambda: _ticks(studio) > 60)
+    assert note.content == ""  # following the run
+    world.max_hz = 0.0
+    wait_until(lambda: re.search(r"t = \d+\.\d s", note.content) is not None)
+    assert "t = 0.0 s" not in note.content  # the moment it last drew, not the run's start
+
+
 def test_a_loaded_preset_is_the_one_shown(studio: Studio) -> None:
     studio.start()
     studio.post(SetPreset("sharp"))

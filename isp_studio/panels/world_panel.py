@@ -20,12 +20,13 @@ jobs loading the box), the camera images reached the page 25–34 times a second
 view frozen and 9–17 times with it moving. Hence:
 
 - the scene is redrawn at most `max_hz` times a second (the "3D view [Hz]" control, default
-  `SCENE_MAX_HZ`; 0 freezes it between runs) while the sim runs;
+  `SCENE_MAX_HZ`) while the sim runs; at 0 it is drawn when a run starts and whenever the sim
+  is paused, and a line under the control says which moment it shows;
 - nothing casts or receives shadows: the shadow pass roughly doubled the render cost (camera
   images ~9 → ~17 frames/s when it was turned off);
 - no environment map (image-based lighting): without it a 3-D frame costs ~30 % less (the page's
   animation frames went 8.4 → 12.8 a second, idle box); a hemisphere light replaces it;
-- the default rate is 1 Hz. Each update keeps the canvas rendering for 250 ms, and the page's
+- the default rate is 0. Each update keeps the canvas rendering for 250 ms, and the page's
   main thread waits for those frames: the compositor reads the canvas back at the commit after
   a new 3-D frame (in Chromium's trace at 2 Hz, 25 waits in 11.5 s, 4.5 s in all, up to 340 ms
   each), and no image can change meanwhile. The scene is 12 draw calls and 6 k triangles, and
@@ -33,7 +34,8 @@ view frozen and 9–17 times with it moving. Hence:
   much: the number of 3-D frames is the lever, not their content. `python -m benchmarks
   --only studio` on the 2-core box (crowd, the overview shown): the overview's images reached
   the page 18.1 times a second at 2 Hz with the detail tabs at 10 Hz, 24.9–27.1 at 1 Hz with
-  them at 5 Hz (four runs, the same session). With a GPU, raise it to 10.
+  them at 5 Hz (four runs, one day); the next day 18.4–18.7 at 1 Hz and 24.2–28.4 at 0 (three
+  runs), hence 0. With a GPU, raise it to 10.
 """
 
 from __future__ import annotations
@@ -49,8 +51,9 @@ from .. import render
 from ..isp.params import Params
 from .commands import Published
 
-#: The 3-D scene is redrawn at most this often by default (positions, trail).
-SCENE_MAX_HZ = 1.0
+#: The 3-D scene is redrawn at most this often by default while the sim plays (positions,
+#: trail); 0: only when a run starts and whenever the sim is paused or held.
+SCENE_MAX_HZ = 0.0
 #: Upper end of the "3D view [Hz]" control.
 SCENE_HZ_LIMIT = 10.0
 #: The trail is subsampled to at most this many segments.
@@ -174,10 +177,14 @@ class WorldPanel:
             max=SCENE_HZ_LIMIT,
             step=1.0,
             initial_value=float(max_hz),
-            hint="how often the 3-D world is redrawn while the sim runs (0: frozen). Without "
-            "a GPU each 3-D frame can hold the page's images up for a third of a second; with "
-            "one, 10 is smooth.",
+            hint="how often the 3-D world is redrawn while the sim runs (0: when a run starts "
+            "and when paused). Without a GPU each 3-D frame can hold the page's images up for "
+            "a third of a second; with one, 10 is smooth.",
         )
+        # Says which moment the 3-D view shows when it does not follow the run (it changes
+        # only when the view is drawn or the rate is changed: every update is a message).
+        self._gui_note = gui.add_markdown("")
+        self._drawn_t_s: float | None = None
         self._scene = server.scene
         self._scene.set_up_direction("+z")
         self._scene.configure_default_lights(cast_shadow=False)
@@ -311,8 +318,11 @@ class WorldPanel:
             and status.playing
             and (max_hz <= 0.0 or now - self._last_draw_s < 1.0 / max_hz)
         ):
+            self._show_note(max_hz, status.playing)
             return
         self._last_draw_s = now
+        self._drawn_t_s = snap.t_s
+        self._show_note(max_hz, status.playing)
         if new_run:
             self._run_key = run_key
             self._build_run(snap, scenario_changed=status.scenario != self._scenario)
@@ -322,6 +332,17 @@ class WorldPanel:
         self._gui_ego.position = (x, y, 0.0)
         self._gui_ego.wxyz = tuple(yaw_wxyz(heading))
         self._update_trail(snap.trail_xy)
+
+    def _show_note(self, max_hz: float, playing: bool) -> None:
+        if max_hz > 0.0 or not playing or self._drawn_t_s is None:
+            text = ""
+        else:
+            text = (
+                f"<small>3-D view: t = {self._drawn_t_s:.1f} s, redrawn when a run starts and "
+                "when paused; raise 3D view [Hz] to follow the run</small>"
+            )
+        if self._gui_note.content != text:
+            self._gui_note.content = text
 
     def _colors(self, labels: np.ndarray) -> np.ndarray:
         if labels.size and int(labels.max()) >= self._palette.shape[0]:

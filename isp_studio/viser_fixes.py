@@ -64,12 +64,15 @@ from viser import _messages
 class LoopSafeEvent(asyncio.Event):
     """An `asyncio.Event` that may be `set()` from any thread: off the loop, it defers to it.
 
-    Off the loop, a `set()` while the event is set, or while an earlier one is on its way to
-    the loop, does nothing: viser sets the event for every message queued, dozens per drawn
-    frame, and each hand-over writes to the loop's wake-up pipe (a system call that lets go of
-    the GIL) and wakes the loop once more. Skipping is safe because viser's only waiter clears
-    the event and then looks for messages: a message queued before the clear is found then,
-    and one queued after it finds the event clear and hands a `set()` over.
+    Off the loop, a `set()` while an earlier one is on its way to the loop does nothing: viser
+    sets the event for every message queued, dozens per drawn frame, and each hand-over writes
+    to the loop's wake-up pipe (a system call that lets go of the GIL) and wakes the loop once
+    more. Skipping is safe: the pending `set()` runs after the skipped message was queued and
+    wakes every waiter then, and a waiter not yet waiting looks for messages before it waits
+    (on the loop, with nothing in between). Skipping because the event is already set is not:
+    every client's sender waits on the broadcast buffer's event, and one that wakes clears it
+    before another starts waiting, which then sleeps past the message (pages opened together
+    never got their controls).
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -85,7 +88,7 @@ class LoopSafeEvent(asyncio.Event):
         if running is self._owner_loop:
             super().set()
             return
-        if self.is_set() or self._handing_over:
+        if self._handing_over:
             return
         self._handing_over = True
         try:

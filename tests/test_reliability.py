@@ -773,8 +773,10 @@ def test_a_loop_safe_event_set_from_another_thread_wakes_waiters_on_the_loop_onl
 
 
 def test_a_loop_safe_event_hands_one_set_over_to_its_loop_at_a_time() -> None:
-    """viser sets the event for every message queued: off the loop, a set while the event is
-    set, or while an earlier set is on its way, must not write to the loop's wake-up pipe."""
+    """viser sets the event for every message queued: off the loop, a set while an earlier one
+    is on its way must not write to the loop's wake-up pipe again. One while the event is set
+    must: another waiter may clear it before the next one waits (every client's sender waits
+    on the broadcast buffer's event)."""
     loop = asyncio.new_event_loop()
     try:
         event = viser_fixes.LoopSafeEvent(loop)
@@ -803,12 +805,11 @@ def test_a_loop_safe_event_hands_one_set_over_to_its_loop_at_a_time() -> None:
         loop.run_until_complete(asyncio.wait_for(waiter, timeout=5))
         assert event.is_set()
         from_a_thread()
-        assert len(handed) == 1  # set already: nothing to hand over
-        event.clear()  # what viser's waiter does before it looks for messages
-        from_a_thread()
-        assert len(handed) == 2
-        loop.run_until_complete(asyncio.sleep(0))
-        assert event.is_set()
+        assert len(handed) == 2  # set, and still handed over once
+        event.clear()  # one waiter woke and cleared it; the set on its way wakes the others
+        second = loop.create_task(event.wait())
+        loop.run_until_complete(asyncio.wait_for(second, timeout=5))
+        assert event.is_set() and len(handed) == 2
     finally:
         loop.close()
 

@@ -124,7 +124,12 @@ class SimPanel:
                 "keep this frame: every parameter change re-runs the pipeline on it (the tick "
                 "does not change); Play, Step or Reset let go",
             ),
-            on=Face(_RELEASE_LABEL, viser.Icon.HAND_STOP, "orange", "go back to the live run"),
+            on=Face(
+                _RELEASE_LABEL,
+                viser.Icon.HAND_STOP,
+                "orange",
+                "stop re-running the pipeline on this frame (the sim stays paused)",
+            ),
             state=False,
             request=lambda wanted: self._commands.post(Hold(wanted)),
         )

@@ -21,7 +21,7 @@ import viser
 
 @dataclass(frozen=True)
 class Face:
-    """One of the two buttons: what it shows and what it asks for when pressed."""
+    """How one of the two buttons looks: label, icon, colour and hover hint."""
 
     label: str
     icon: viser.IconName | None = None
@@ -69,11 +69,6 @@ class ToggleButtons:
             visible=visible,
             disabled=disabled,
         )
-
-    @property
-    def state(self) -> bool:
-        """The state shown."""
-        return self._state
 
     def show(self, state: bool) -> None:
         """Show the button of `state` (display thread; nothing is sent if it is shown)."""

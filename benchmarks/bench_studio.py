@@ -1,10 +1,9 @@
 """Benchmark 4: the studio in a real headless Chromium at 640×480 with every view.
 
 An in-process `Studio` on a `viser.ViserServer(port=0)` runs a scenario in real time; Debian's
-Chromium, driven by Playwright, shows it. Measured twice (`CASES`): as the studio starts (the
-3-D view redrawn when a run starts and when paused), and with the 3-D view following the run
-once a second, which shows what the browser's software WebGL costs the image views on a machine
-without a GPU. Two numbers each:
+Chromium, driven by Playwright, shows it. Measured twice (`CASES`): as the studio starts, and
+with the 3-D view frozen, which shows what the browser's software WebGL costs the image views on
+a machine without a GPU. Two numbers each:
 
 - frames per second delivered: every `src` change of an `<img>` in the page is counted by a
   MutationObserver over a fixed wall-clock window; the rate of each image of the overview (the
@@ -130,9 +129,9 @@ def _wait(page: Any, predicate: Any, what: str, timeout_s: float = 30.0) -> Any:
         raise TimeoutError(f"{what}: {err}") from err
 
 
-#: The cases measured: the studio as it starts, and with the 3-D view following the run once a
-#: second (what the browser's software WebGL costs the image views on a machine without a GPU).
-CASES = (("3-D view at its default rate", None), ("3-D view at 1 Hz", 1.0))
+#: The cases measured: the studio as it starts, and with the 3-D view frozen (what the browser's
+#: software WebGL costs the image views on a machine without a GPU).
+CASES = (("3-D view at its default rate", None), ("3-D view frozen", 0.0))
 
 
 def run(quick: bool = False) -> dict[str, Any]:

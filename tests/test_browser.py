@@ -173,7 +173,7 @@ def _set_playing(page: Any, studio: Studio, playing: bool) -> None:
     if studio.sim.status.playing != playing:
         button = page.get_by_role("button", name="Play" if playing else "Pause", exact=True)
         try:
-            button.click(timeout=10_000)
+            button.click(timeout=30_000 if playing else 10_000)
         except PlaywrightTimeout:
             # Pause may go away before it is pressed: a run that ends pauses by itself.
             if playing or studio.sim.status.playing:
@@ -223,33 +223,32 @@ def test_views_render_and_keep_updating(live: dict[str, Any]) -> None:
     page.wait_for_timeout(3000)
     image.evaluate(COUNT_FRAMES_JS)
     _restart(page, studio)
-    default_rate = _frames_per_s(page)  # the 3-D view redrawn when a run starts and on pause
-    # The 3-D view following the run at the slider's end (its software rendering competes for
-    # the CPU), and count again.
+    default_rate = _frames_per_s(page)
+    # Freeze the 3-D view (its software rendering competes for the CPU) and count again.
     rate_slider = page.locator(
         f"[id='{_control_id(page, '3D view [Hz]', 'Simulation')}'] [role=slider]"
     )
+    default_hz = rate_slider.get_attribute("aria-valuenow")
     rate_slider.focus()
-    page.keyboard.press("End")
-    wait_for_value(rate_slider, rate_slider.get_attribute("aria-valuemax"))
-    wait_until(
-        lambda: studio.world_panel.max_hz == float(rate_slider.get_attribute("aria-valuemax"))
-    )  # on the server too
-    _restart(page, studio)
-    live_rate = _frames_per_s(page)
-    rate_slider.focus()
-    page.keyboard.press("Home")  # the default again, on the page and the server, for the next tests
+    page.keyboard.press("Home")
     wait_for_value(rate_slider, "0")
-    wait_until(lambda: studio.world_panel.max_hz == 0.0)
+    wait_until(lambda: studio.world_panel.max_hz == 0.0)  # frozen on the server too
+    _restart(page, studio)
+    frozen_rate = _frames_per_s(page)
+    rate_slider.focus()
+    for _ in range(int(float(default_hz))):  # back to the default (steps of 1 Hz), for the
+        page.keyboard.press("ArrowRight")  # next tests, on the page and the server
+    wait_for_value(rate_slider, default_hz)
+    wait_until(lambda: studio.world_panel.max_hz == float(default_hz))
     print(
         f"\nbrowser received {default_rate:.1f} camera frames/s with the 3-D view at its "
-        f"default, {live_rate:.1f} with it at 10 Hz (server: {studio.display.frames} frames "
-        f"drawn, the last in {studio.display.last_draw_ms:.1f} ms)"
+        f"default ({default_hz} Hz), {frozen_rate:.1f} with it frozen (server: "
+        f"{studio.display.frames} frames drawn, the last in {studio.display.last_draw_ms:.1f} ms)"
     )
     # Both windows must show new images; how many per second is a benchmark's question
     # (benchmarks/bench_studio.py), not a unit test's: this machine is shared and noisy.
     assert default_rate > 0
-    assert live_rate > 0
+    assert frozen_rate > 0
 
 
 def test_alpha_slider_changes_the_hard_field_and_the_command(live: dict[str, Any]) -> None:

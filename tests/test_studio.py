@@ -695,7 +695,7 @@ def test_the_3d_view_says_which_moment_it_shows_when_it_does_not_follow_the_run(
     studio: Studio,
 ) -> None:
     world = studio.world_panel
-    assert world.max_hz == 0.0  # by default: drawn when a run starts and when paused
+    world.max_hz = 0.0  # drawn when a run starts and when paused
     note = world._gui_note
     studio.start()
     studio.post(Play(True))

@@ -26,7 +26,7 @@ view frozen and 9–17 times with it moving. Hence:
   images ~9 → ~17 frames/s when it was turned off);
 - no environment map (image-based lighting): without it a 3-D frame costs ~30 % less (the page's
   animation frames went 8.4 → 12.8 a second, idle box); a hemisphere light replaces it;
-- the default rate is 0. Each update keeps the canvas rendering for 250 ms, and the page's
+- the default rate is 1 Hz. Each update keeps the canvas rendering for 250 ms, and the page's
   main thread waits for those frames: the compositor reads the canvas back at the commit after
   a new 3-D frame (in Chromium's trace at 2 Hz, 25 waits in 11.5 s, 4.5 s in all, up to 340 ms
   each), and no image can change meanwhile. The scene is 12 draw calls and 6 k triangles, and
@@ -34,8 +34,10 @@ view frozen and 9–17 times with it moving. Hence:
   much: the number of 3-D frames is the lever, not their content. `python -m benchmarks
   --only studio` on the 2-core box (crowd, the overview shown): the overview's images reached
   the page 18.1 times a second at 2 Hz with the detail tabs at 10 Hz, 24.9–27.1 at 1 Hz with
-  them at 5 Hz (four runs, one day); the next day 18.4–18.7 at 1 Hz and 24.2–28.4 at 0 (three
-  runs), hence 0. With a GPU, raise it to 10.
+  them at 5 Hz (four runs); an hour later 18.4–18.7 at 1 Hz and 24.2–28.4 at 0 (three
+  runs). 0 is not the default: with the scene frozen while the sim plays, pages opened then did
+  not all get their controls (tests/test_soak.py, not understood yet). With a GPU, raise it to
+  10.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ from .commands import Published
 
 #: The 3-D scene is redrawn at most this often by default while the sim plays (positions,
 #: trail); 0: only when a run starts and whenever the sim is paused or held.
-SCENE_MAX_HZ = 0.0
+SCENE_MAX_HZ = 1.0
 #: Upper end of the "3D view [Hz]" control.
 SCENE_HZ_LIMIT = 10.0
 #: The trail is subsampled to at most this many segments.

@@ -68,11 +68,9 @@ class LoopSafeEvent(asyncio.Event):
     sets the event for every message queued, dozens per drawn frame, and each hand-over writes
     to the loop's wake-up pipe (a system call that lets go of the GIL) and wakes the loop once
     more. Skipping is safe: the pending `set()` runs after the skipped message was queued and
-    wakes every waiter then, and a waiter not yet waiting looks for messages before it waits
-    (on the loop, with nothing in between). Skipping because the event is already set is not:
-    every client's sender waits on the broadcast buffer's event, and one that wakes clears it
-    before another starts waiting, which then sleeps past the message (pages opened together
-    never got their controls).
+    wakes every waiter then (every client's sender waits on the broadcast buffer's event), and
+    a sender not waiting yet looks for messages before it waits, on the loop with nothing in
+    between, so it finds the message.
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:

@@ -774,9 +774,8 @@ def test_a_loop_safe_event_set_from_another_thread_wakes_waiters_on_the_loop_onl
 
 def test_a_loop_safe_event_hands_one_set_over_to_its_loop_at_a_time() -> None:
     """viser sets the event for every message queued: off the loop, a set while an earlier one
-    is on its way must not write to the loop's wake-up pipe again. One while the event is set
-    must: another waiter may clear it before the next one waits (every client's sender waits
-    on the broadcast buffer's event)."""
+    is on its way must not write to the loop's wake-up pipe again, and the one on its way wakes
+    every waiter."""
     loop = asyncio.new_event_loop()
     try:
         event = viser_fixes.LoopSafeEvent(loop)
@@ -805,8 +804,8 @@ def test_a_loop_safe_event_hands_one_set_over_to_its_loop_at_a_time() -> None:
         loop.run_until_complete(asyncio.wait_for(waiter, timeout=5))
         assert event.is_set()
         from_a_thread()
-        assert len(handed) == 2  # set, and still handed over once
-        event.clear()  # one waiter woke and cleared it; the set on its way wakes the others
+        assert len(handed) == 2  # set already, and handed over once more
+        event.clear()  # a waiter woke and cleared it; the set on its way wakes the next one
         second = loop.create_task(event.wait())
         loop.run_until_complete(asyncio.wait_for(second, timeout=5))
         assert event.is_set() and len(handed) == 2

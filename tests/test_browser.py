@@ -623,7 +623,14 @@ def test_f_star_shows_the_margin_layer_when_an_object_is_near(live: dict[str, An
 
 def test_keyboard_space_plays_and_pauses_dot_steps_r_resets(live: dict[str, Any]) -> None:
     page, studio = live["page"], live["studio"]
-    _set_playing(page, studio, True)
+    _restart(page, studio)  # a fresh run: one that ends would pause by itself
+
+    def shows(name: str) -> None:
+        # Space presses the one of Play and Pause the page shows (a user looks first): the
+        # page may draw the sim's new state after the server has it.
+        wait_until(lambda: page.get_by_role("button", name=name, exact=True).count() == 1)
+
+    shows("Pause")
     page.locator("body").click(position={"x": 700, "y": 500})  # focus the page, not a control
     page.keyboard.press(" ")
     wait_until(lambda: not studio.sim.status.playing)
@@ -633,6 +640,7 @@ def test_keyboard_space_plays_and_pauses_dot_steps_r_resets(live: dict[str, Any]
     run = studio.sim.status.run_id
     page.keyboard.press("r")
     wait_until(lambda: studio.sim.status.run_id == run + 1)
+    shows("Play")
     page.keyboard.press(" ")
     wait_until(lambda: studio.sim.status.playing)
 

@@ -62,21 +62,11 @@ from viser import _messages
 
 
 class LoopSafeEvent(asyncio.Event):
-    """An `asyncio.Event` that may be `set()` from any thread: off the loop, it defers to it.
-
-    Off the loop, a `set()` while an earlier one is on its way to the loop does nothing: viser
-    sets the event for every message queued, dozens per drawn frame, and each hand-over writes
-    to the loop's wake-up pipe (a system call that lets go of the GIL) and wakes the loop once
-    more. Skipping is safe: the pending `set()` runs after the skipped message was queued and
-    wakes every waiter then (every client's sender waits on the broadcast buffer's event), and
-    a sender not waiting yet looks for messages before it waits, on the loop with nothing in
-    between, so it finds the message.
-    """
+    """An `asyncio.Event` that may be `set()` from any thread: off the loop, it defers to it."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         super().__init__()
         self._owner_loop = loop
-        self._handing_over = False
 
     def set(self) -> None:
         try:
@@ -86,19 +76,10 @@ class LoopSafeEvent(asyncio.Event):
         if running is self._owner_loop:
             super().set()
             return
-        if self._handing_over:
-            return
-        self._handing_over = True
         try:
-            self._owner_loop.call_soon_threadsafe(self._set_on_loop)
+            self._owner_loop.call_soon_threadsafe(super().set)
         except RuntimeError:  # the loop is closed: nobody waits any more
-            self._handing_over = False
-
-    def _set_on_loop(self) -> None:
-        # Cleared first: a set() from now on hands over again, and this one wakes the waiter
-        # after every message queued before it.
-        self._handing_over = False
-        super().set()
+            pass
 
 
 class ViserFixSkipped(UserWarning):

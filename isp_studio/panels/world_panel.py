@@ -34,10 +34,10 @@ view frozen and 9–17 times with it moving. Hence:
   much: the number of 3-D frames is the lever, not their content. `python -m benchmarks
   --only studio` on the 2-core box (crowd, the overview shown): the overview's images reached
   the page 18.1 times a second at 2 Hz with the detail tabs at 10 Hz, 24.9–27.1 at 1 Hz with
-  them at 5 Hz (four runs); an hour later 18.4–18.7 at 1 Hz and 24.2–28.4 at 0 (three
-  runs). 0 is not the default: with the scene frozen while the sim plays, pages opened then did
-  not all get their controls (tests/test_soak.py, not understood yet). With a GPU, raise it to
-  10.
+  them at 5 Hz (four runs); an hour later 1 Hz cost a third of the frames
+  (`benchmarks/RESULTS.md` §4). 0 is not the default: with the scene frozen while the sim
+  plays, pages opened then did not all get their controls (tests/test_soak.py, not understood
+  yet). With a GPU, raise it to 10.
 """
 
 from __future__ import annotations
@@ -187,6 +187,7 @@ class WorldPanel:
         # only when the view is drawn or the rate is changed: every update is a message).
         self._gui_note = gui.add_markdown("")
         self._drawn_t_s: float | None = None
+        self._note_of: float | None = None  # the drawn time the note names (None: no note)
         self._scene = server.scene
         self._scene.set_up_direction("+z")
         self._scene.configure_default_lights(cast_shadow=False)
@@ -336,15 +337,17 @@ class WorldPanel:
         self._update_trail(snap.trail_xy)
 
     def _show_note(self, max_hz: float, playing: bool) -> None:
-        if max_hz > 0.0 or not playing or self._drawn_t_s is None:
-            text = ""
-        else:
-            text = (
-                f"<small>3-D view: t = {self._drawn_t_s:.1f} s, redrawn when a run starts and "
-                "when paused; raise 3D view [Hz] to follow the run</small>"
-            )
-        if self._gui_note.content != text:
-            self._gui_note.content = text
+        # Every frame while the sim plays: the text is made only when what it names changes.
+        shown = self._drawn_t_s if max_hz <= 0.0 and playing else None
+        if shown == self._note_of:
+            return
+        self._note_of = shown
+        self._gui_note.content = (
+            ""
+            if shown is None
+            else f"<small>3-D view: t = {shown:.1f} s, redrawn when a run starts and when "
+            "paused; raise 3D view [Hz] to follow the run</small>"
+        )
 
     def _colors(self, labels: np.ndarray) -> np.ndarray:
         if labels.size and int(labels.max()) >= self._palette.shape[0]:

@@ -79,6 +79,8 @@ logger = logging.getLogger(__name__)
 #: The display draws at most this often. 30 Hz matches the sim's DT_S and the ~30 JPEG frames a
 #: second Chromium was measured to take at 640×480 (docs/architecture.md).
 DISPLAY_MAX_HZ = 30.0
+#: Lower end of the "Display [Hz]" control (the display's rate while the sim plays).
+DISPLAY_MIN_HZ = 1.0
 #: A sim that falls further behind its schedule than this drops the debt instead of racing to
 #: catch up (it then runs slower than real time, and the achieved factor says so).
 MAX_LAG_S = 0.25
@@ -468,6 +470,9 @@ class DisplayLoop:
         housekeeping: called every iteration (at most `max_hz` times a second, also while
             nothing is drawn), outside atomic(): the `EchoReconciler` and the `MemoryTrimmer`.
         max_hz: the frame-rate cap.
+        playing_hz: the cap, at most `max_hz`, after a frame of a playing sim that is not held
+            (the "Display [Hz]" control); None: `max_hz`. A paused or held frame is the
+            answer to a user's change, and the next one may follow it after 1 / `max_hz`.
     """
 
     def __init__(
@@ -480,6 +485,7 @@ class DisplayLoop:
         params_watchers: Sequence[ParamsWatcher],
         housekeeping: Sequence[Callable[[], None]] = (),
         max_hz: float = DISPLAY_MAX_HZ,
+        playing_hz: Callable[[], float] | None = None,
     ) -> None:
         self._server = server
         self._housekeeping = tuple(housekeeping)
@@ -488,6 +494,7 @@ class DisplayLoop:
         self._preparers = tuple(preparers)
         self._watchers = tuple(params_watchers)
         self._period_s = 1.0 / max_hz
+        self._playing_hz = playing_hz
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="isp-display", daemon=True)
         self._params_version: int | None = None
@@ -564,9 +571,20 @@ class DisplayLoop:
                 continue
             start = time.monotonic()
             self.draw(view)
-            rest = self._period_s - (time.monotonic() - start)
+            rest = self.pace_s(view) - (time.monotonic() - start)
             if rest > 0:
                 self._stop.wait(rest)
+
+    def pace_s(self, drawn: Published | None) -> float:
+        """How long the frame just drawn holds the display before the next may be drawn."""
+        if self._playing_hz is None or drawn is None:
+            return self._period_s
+        if not drawn.status.playing or drawn.status.held:
+            return self._period_s
+        hz = self._guarded(self._playing_hz)
+        if not isinstance(hz, float) or not hz > 0.0:
+            return self._period_s
+        return max(self._period_s, 1.0 / hz)
 
 
 class Studio:
@@ -652,6 +670,17 @@ class Studio:
                 notify=self._notify_all,
             )
             self.world_panel = WorldPanel(server, preset.params, gui)
+            self._gui_display_hz = gui.add_slider(
+                "Display [Hz]",
+                min=DISPLAY_MIN_HZ,
+                max=DISPLAY_MAX_HZ,
+                step=1.0,
+                initial_value=DISPLAY_MAX_HZ,
+                hint="how many frames a second the studio draws and sends to every open page "
+                "while the sim runs; paused or held, every change is drawn at once. Each frame "
+                "costs every page CPU: without a GPU one page at 30 takes about a core, so lower "
+                "it when several pages share a small machine.",
+            )
             self._gui_detail_hz = add_detail_rate(gui)
             self.metrics_panel = MetricsPanel(gui)
         with gui.add_folder("Parameters"):
@@ -728,7 +757,17 @@ class Studio:
                 self.world_panel.on_params,
             ),
             housekeeping=(self.echoes.run_due, MemoryTrimmer(), self.recording_panel.draw_replay),
+            playing_hz=lambda: self.display_hz,
         )
+
+    @property
+    def display_hz(self) -> float:
+        """The "Display [Hz]" control's value: the display's frame-rate cap while the sim plays."""
+        return float(self._gui_display_hz.value)
+
+    @display_hz.setter
+    def display_hz(self, value: float) -> None:
+        self._gui_display_hz.value = float(min(max(value, DISPLAY_MIN_HZ), DISPLAY_MAX_HZ))
 
     @property
     def detail_hz(self) -> float:

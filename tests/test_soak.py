@@ -1,6 +1,7 @@
 """Load and soak in real headless Chromium against one in-process studio.
 
-- Load: 5 pages (one browser, 5 contexts) move the same sliders at once for `LOAD_S`; the
+- Load: 5 pages (one browser, 5 contexts) move the same sliders at once for `LOAD_S`, the
+  display at `MANY_PAGES_HZ` ("Display [Hz]", as a user with five pages on 2 cores sets it); the
   server stays up, every page ends showing the same values as the server, and nothing is
   logged at ERROR (nor printed as a traceback by viser's callback pool).
 - Soak: one page for `SOAK_S` with the sim running (finished runs are restarted, as a user
@@ -9,7 +10,7 @@
   the last `WINDOW_S` are at least `MIN_FPS_RATIO` of those in the first `WINDOW_S` after the
   warm-up. `benchmarks/bench_soak.py` is the 10-minute version (`isp_studio.browser.soak`).
 - Disconnect: a page closed while images stream (and while its sliders are moving) leaves no
-  thread, client state or upload buffer behind.
+  thread, client state or upload buffer behind (also at `MANY_PAGES_HZ`: up to 3 pages at once).
 
 The sliders are moved from inside each page (a `setInterval` dispatching key events to the
 slider thumbs), so the five renderers really act at once; the Python side only pumps
@@ -68,6 +69,12 @@ CONVERGE_S = 45.0
 #: once. Not LOAD_S / MOVE_PERIOD_MS: a CPU-starved renderer throttles its timers (132–177
 #: presses a minute were measured on a loaded 2-core box against the nominal 1500).
 MIN_PRESSES = 30
+#: "Display [Hz]" while several pages are open at once (the load and disconnect tests). At 30 one
+#: page showing the overview made CDP's TaskDuration for its renderer grow 1.6 s a second on a
+#: 2-core box without GPU, so five pages asked for about five cores: in CI one page's timer
+#: pressed 28 keys in a minute, and in the next test a new page showed no image within 30 s.
+#: A user with several pages on a small machine lowers the rate the same way.
+MANY_PAGES_HZ = 10.0
 #: The sliders the pages fight over: (label, folder title prefix). Both have an open lower
 #: bound (α, β > 0), so "Home" is refused and reverted: refusals happen under load too.
 SLIDERS = (("alpha", "Hard constraint"), ("beta", "Hard constraint"))
@@ -113,6 +120,17 @@ def live() -> Iterator[Live]:
         yield running
 
 
+@pytest.fixture
+def many_pages(live: Live) -> Iterator[Live]:
+    """`live` with the display at `MANY_PAGES_HZ`, put back afterwards for the next test."""
+    rate = live.studio.display_hz
+    live.studio.display_hz = MANY_PAGES_HZ
+    try:
+        yield live
+    finally:
+        live.studio.display_hz = rate
+
+
 def say(capfd: pytest.CaptureFixture[str], text: str) -> None:
     """Print the measured numbers past the capture (the test reads stderr for tracebacks)."""
     with capfd.disabled():
@@ -140,9 +158,9 @@ def served_ok(url: str) -> bool:
 
 
 def test_five_pages_moving_sliders_at_once_end_on_the_same_values(
-    live: Live, capfd: pytest.CaptureFixture[str]
+    many_pages: Live, capfd: pytest.CaptureFixture[str]
 ) -> None:
-    browser, studio, url = live.browser, live.studio, live.url
+    browser, studio, url = many_pages.browser, many_pages.studio, many_pages.url
     opened = open_pages(browser, url, PAGES)
     pages = [page for _, page in opened]
     try:
@@ -245,8 +263,9 @@ def _viser_client_state(server: viser.ViserServer) -> dict[str, int]:
 
 
 def test_a_page_closed_mid_update_leaves_no_thread_or_client_state_behind(
-    live: Live, capfd: pytest.CaptureFixture[str]
+    many_pages: Live, capfd: pytest.CaptureFixture[str]
 ) -> None:
+    live = many_pages
     browser, studio, server, url = live.browser, live.studio, live.server, live.url
 
     def connect_and_vanish(count: int) -> None:

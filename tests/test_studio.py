@@ -32,7 +32,7 @@ from isp_studio.panels.params_panel import CHANGED_MARK, SLIDER_MAX_STEPS
 from isp_studio.panels.views_panel import DetailGate
 from isp_studio.preset import Preset, load_preset, save_preset
 from isp_studio.runtime import Session, Tick
-from isp_studio.server import Studio, quiet_websockets
+from isp_studio.server import DISPLAY_MAX_HZ, DISPLAY_MIN_HZ, Studio, quiet_websockets
 from isp_studio.surface import (
     CAUSE_EDGE_MEMORY,
     CAUSE_FINITE,
@@ -563,6 +563,39 @@ def test_the_detail_gate_keeps_its_rate_while_playing_and_lets_every_change_thro
     hz[0] = 5.0
     assert gate(_status(True, run_id=3), now_s=9.3)
     assert not gate(_status(True, run_id=3), now_s=9.4)
+
+
+def test_the_display_rate_paces_a_playing_sim_and_never_a_change(studio: Studio) -> None:
+    display = studio.display
+    fastest = 1.0 / DISPLAY_MAX_HZ
+    studio.display_hz = 4.0
+    assert display.pace_s(_status(True)) == pytest.approx(0.25)  # type: ignore[arg-type]
+    # Paused or held, the next frame is the answer to the user's next change.
+    assert display.pace_s(_status(False)) == pytest.approx(fastest)  # type: ignore[arg-type]
+    assert display.pace_s(_status(True, held=True)) == pytest.approx(fastest)  # type: ignore[arg-type]
+    # The control's range bounds the rate.
+    studio.display_hz = 1000.0
+    assert studio.display_hz == DISPLAY_MAX_HZ
+    assert display.pace_s(_status(True)) == pytest.approx(fastest)  # type: ignore[arg-type]
+    studio.display_hz = 0.0
+    assert studio.display_hz == DISPLAY_MIN_HZ
+    assert display.pace_s(_status(True)) == pytest.approx(1.0 / DISPLAY_MIN_HZ)  # type: ignore[arg-type]
+
+
+def test_a_playing_sim_is_drawn_at_most_at_the_display_rate(studio: Studio) -> None:
+    studio.display_hz = 2.0
+    studio.start()
+    studio.post(Play(True))
+    wait_until(lambda: studio.display.frames >= 2)
+    start_frames, start = studio.display.frames, time.monotonic()
+    ticks_before = studio.sim.status.tick_id
+    time.sleep(3.0)
+    drawn, elapsed = studio.display.frames - start_frames, time.monotonic() - start
+    # A cap: one frame per 0.5 s at most, whatever the machine (the sim ticked ~30 times as many).
+    assert drawn <= 2.0 * elapsed + 1, (drawn, elapsed)
+    assert drawn >= 1
+    assert studio.sim.status.tick_id - ticks_before > 3 * drawn
+    assert studio.display.errors == ()
 
 
 def _label_tick(label: str) -> int:

@@ -471,8 +471,9 @@ class DisplayLoop:
             nothing is drawn), outside atomic(): the `EchoReconciler` and the `MemoryTrimmer`.
         max_hz: the frame-rate cap.
         playing_hz: the cap, at most `max_hz`, after a frame of a playing sim that is not held
-            (the "Display [Hz]" control); None: `max_hz`. A paused or held frame is the
-            answer to a user's change, and the next one may follow it after 1 / `max_hz`.
+            (the "Display [Hz]" control); None: `max_hz`. A frame taken before it is due
+            waits, and a newer one replaces it; a paused or held frame (the answer to a user's
+            change) or a parameter change is drawn at once.
     """
 
     def __init__(
@@ -563,28 +564,44 @@ class DisplayLoop:
             return None
 
     def _run(self) -> None:
+        # A playing frame taken before it is due waits here (a newer one replaces it); a paused
+        # or held one, or a parameter change, is drawn at once, the `max_hz` cap aside.
+        waiting: Published | None = None
+        due_s = 0.0
         while not self._stop.is_set():
-            view = self._source.take(timeout_s=self._period_s)
+            wait_s = self._period_s
+            if waiting is not None:
+                wait_s = min(wait_s, max(0.0, due_s - time.monotonic()))
+            taken = self._source.take(timeout_s=wait_s)
             for chore in self._housekeeping:
                 self._guarded(chore)
-            if view is None and self._params.version == self._params_version:
-                continue
+            if taken is not None:
+                waiting = taken
             start = time.monotonic()
-            self.draw(view)
-            rest = self.pace_s(view) - (time.monotonic() - start)
+            if waiting is not None and _paced(waiting) and start < due_s:
+                continue
+            if waiting is None and self._params.version == self._params_version:
+                continue
+            drawn, waiting = waiting, None
+            self.draw(drawn)
+            due_s = start + self.pace_s(drawn)
+            rest = self._period_s - (time.monotonic() - start)
             if rest > 0:
                 self._stop.wait(rest)
 
     def pace_s(self, drawn: Published | None) -> float:
         """How long the frame just drawn holds the display before the next may be drawn."""
-        if self._playing_hz is None or drawn is None:
-            return self._period_s
-        if not drawn.status.playing or drawn.status.held:
+        if self._playing_hz is None or drawn is None or not _paced(drawn):
             return self._period_s
         hz = self._guarded(self._playing_hz)
         if not isinstance(hz, float) or not hz > 0.0:
             return self._period_s
         return max(self._period_s, 1.0 / hz)
+
+
+def _paced(view: Published) -> bool:
+    """Whether `view` is a frame of a playing sim, not held (drawn at the "Display [Hz]" rate)."""
+    return view.status.playing and not view.status.held
 
 
 class Studio:

@@ -7,6 +7,7 @@ callbacks synchronously; posted commands), and stops it, checking that no thread
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -19,6 +20,7 @@ from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -28,11 +30,18 @@ from waiting import wait_until
 from isp_studio import render
 from isp_studio.isp.params import Params, declarations
 from isp_studio.panels import Hold, Play, Reset, SetPreset, SetSpeed, Step, Switch, control_kind
+from isp_studio.panels.commands import LatestSlot, ParamsSlot
 from isp_studio.panels.params_panel import CHANGED_MARK, SLIDER_MAX_STEPS
 from isp_studio.panels.views_panel import DetailGate
 from isp_studio.preset import Preset, load_preset, save_preset
 from isp_studio.runtime import Session, Tick
-from isp_studio.server import DISPLAY_MAX_HZ, DISPLAY_MIN_HZ, Studio, quiet_websockets
+from isp_studio.server import (
+    DISPLAY_MAX_HZ,
+    DISPLAY_MIN_HZ,
+    DisplayLoop,
+    Studio,
+    quiet_websockets,
+)
 from isp_studio.surface import (
     CAUSE_EDGE_MEMORY,
     CAUSE_FINITE,
@@ -580,6 +589,41 @@ def test_the_display_rate_paces_a_playing_sim_and_never_a_change(studio: Studio)
     studio.display_hz = 0.0
     assert studio.display_hz == DISPLAY_MIN_HZ
     assert display.pace_s(_status(True)) == pytest.approx(1.0 / DISPLAY_MIN_HZ)  # type: ignore[arg-type]
+
+
+class _Atomic:
+    """The one thing `DisplayLoop` asks of a viser server: `atomic()`."""
+
+    @contextlib.contextmanager
+    def atomic(self) -> Iterator[None]:
+        yield
+
+
+def test_a_pause_is_drawn_at_once_while_a_playing_frame_waits_its_turn() -> None:
+    source: LatestSlot[Any] = LatestSlot()
+    drawn: list[Any] = []
+    display = DisplayLoop(
+        _Atomic(),  # type: ignore[arg-type]
+        source,
+        ParamsSlot(Params()),
+        preparers=(drawn.append,),
+        params_watchers=(),
+        playing_hz=lambda: 0.05,  # one playing frame every 20 s
+    )
+    display.start()
+    try:
+        source.put(_status(True))
+        wait_until(lambda: len(drawn) == 1)
+        source.put(_status(True))
+        time.sleep(0.5)
+        assert len(drawn) == 1  # the next playing frame is due 20 s after the first
+        paused = _status(False)
+        source.put(paused)
+        wait_until(lambda: len(drawn) == 2, timeout_s=5.0)
+        assert drawn[-1] is paused  # the waiting playing frame was replaced, never drawn
+    finally:
+        display.stop()
+    assert not display.alive
 
 
 def test_a_playing_sim_is_drawn_at_most_at_the_display_rate(studio: Studio) -> None:

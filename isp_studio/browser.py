@@ -232,7 +232,7 @@ def soak(
     finally:
         # The rate is the studio's, not the page's: put it back for the pages that come next
         # (with the scene frozen, a page opened on a loaded 2-core box took over 20 s to show
-        # its first image, or never did).
+        # its first image, or never did: why is in panels/world_panel.py).
         studio.world_panel.max_hz = max_hz
 
 

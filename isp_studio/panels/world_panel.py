@@ -35,9 +35,12 @@ view frozen and 9–17 times with it moving. Hence:
   --only studio` on the 2-core box (crowd, the overview shown): the overview's images reached
   the page 18.1 times a second at 2 Hz with the detail tabs at 10 Hz, 24.9–27.1 at 1 Hz with
   them at 5 Hz (four runs); an hour later 1 Hz cost a third of the frames
-  (`benchmarks/RESULTS.md` §4). 0 is not the default: with the scene frozen while the sim
-  plays, pages opened then did not all get their controls (tests/test_soak.py, not understood
-  yet). With a GPU, raise it to 10.
+  (`benchmarks/RESULTS.md` §4). 0 is not the default: the world would not follow the run,
+  and a page applies a batch of GUI updates at once, in the task that received it, unless a
+  scene update waits ahead of it for the next animation frame. With the scene frozen a page
+  that falls behind handles every frame separately and may never catch up: three pages opened
+  at once while crowd played did not show their controls within 60 s (10–72 s at 1 Hz).
+  With a GPU, raise it to 10.
 """
 
 from __future__ import annotations

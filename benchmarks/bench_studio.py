@@ -315,6 +315,8 @@ def _latency(
                 break
             except _RunEnded:  # press again: `_one_step` first restarts the run
                 continue
+            except _NothingChanged:  # press again: the next step may change what is shown
+                continue
         to_params.append(params_s)
         latencies.append(image_s)
     if hold:
@@ -363,6 +365,13 @@ class _RunEnded(Exception):
     """The run ended between a key press and a tick decided with its value."""
 
 
+class _NothingChanged(Exception):
+    """The held frame re-decided with the new value looks the same: no image to wait for.
+
+    viser sends an image only when its pixels change, and a step of α can leave every overview
+    image as it was (the benchmark once waited for one in vain)."""
+
+
 def _one_step(
     page: Any, studio: Any, draws: _DrawLog, updates: _UpdateLog, key: str, *, hold: bool = False
 ) -> tuple[float, float]:
@@ -375,6 +384,7 @@ def _one_step(
     if not hold and _keep_playing(page, studio):
         page.wait_for_timeout(500)
     before = studio.params.get().hard.alpha
+    shown_before = [handle.image.copy() for handle in studio.overview_panel.images.values()]
     keys_before = page.evaluate("() => window.__keyTimes.length")
     updates_before = len(updates.times)
     page.keyboard.press(key)
@@ -390,6 +400,9 @@ def _one_step(
         return drawn
 
     drawn = _wait(page, drawn_with_alpha, f"a frame drawn with α = {alpha:g}")
+    images = studio.overview_panel.images.values()
+    if hold and all(np.array_equal(a, h.image) for a, h in zip(shown_before, images, strict=True)):
+        raise _NothingChanged  # a held frame is drawn once: what it shows is final
     shown = _wait(
         page,
         lambda: next(

@@ -471,9 +471,9 @@ class DisplayLoop:
             nothing is drawn), outside atomic(): the `EchoReconciler` and the `MemoryTrimmer`.
         max_hz: the frame-rate cap.
         playing_hz: the cap, at most `max_hz`, after a frame of a playing sim that is not held
-            (the "Display [Hz]" control); None: `max_hz`. A frame taken before it is due
-            waits, and a newer one replaces it; a paused or held frame (the answer to a user's
-            change) or a parameter change is drawn at once.
+            (the "Display [Hz]" control); None: `max_hz`. A playing frame taken before it is
+            due waits, and a newer one replaces it (a parameter change then shows with it); a
+            paused or held frame, the answer to a user's change, is drawn at once.
     """
 
     def __init__(
@@ -565,7 +565,7 @@ class DisplayLoop:
 
     def _run(self) -> None:
         # A playing frame taken before it is due waits here (a newer one replaces it); a paused
-        # or held one, or a parameter change, is drawn at once, the `max_hz` cap aside.
+        # or held one is drawn at once, the `max_hz` cap aside.
         waiting: Published | None = None
         due_s = 0.0
         while not self._stop.is_set():

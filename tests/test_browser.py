@@ -426,6 +426,13 @@ _VISIBLE_BOXES_JS = """
 }
 """
 
+# [x min, x max] of every shown uPlot chart (viser registers each inline chart as a testpoint).
+_CHART_X_RANGES_JS = """
+() => Object.values((window.__viserTestpoints || {}).uplots || {})
+  .filter((t) => t.chart.root.getBoundingClientRect().width > 0)
+  .map((t) => [t.chart.scales.x.min, t.chart.scales.x.max])
+"""
+
 # The text of the visible image label starting with `prefix`.
 _IMAGE_LABEL_JS = """
 (prefix) => {
@@ -511,6 +518,14 @@ def test_overview_shows_four_live_images_and_the_chart_in_the_viewport(
                 )
                 < len(sources)
             )
+        )
+        # The chart spans the image's columns. With an automatic x scale, the page left it
+        # unset (an empty chart) in 3 of 10 scratch runs of crowd paused at tick 451; this
+        # flow did not show that, so it guards the fixed range rather than reproducing it.
+        last_column = float(studio.params.get().camera.width_px - 1)
+        wait_until(
+            lambda: page.evaluate(_CHART_X_RANGES_JS) == [[0.0, last_column]],
+            describe=lambda: f"chart x ranges {page.evaluate(_CHART_X_RANGES_JS)}",
         )
     finally:
         page.set_viewport_size(VIEWPORT)

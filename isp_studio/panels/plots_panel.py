@@ -91,7 +91,10 @@ def add_profile_plot(
         series=series,  # type: ignore[arg-type]
         title=title,
         scales={
-            **_X_SCALE,
+            # The columns, fixed: with an automatic x scale the page now and then kept no x
+            # range at all after a pause (uPlot's x min and max null), and the chart stayed
+            # empty, axes drawn, until the page was reloaded.
+            "x": {"time": False, "auto": False, "range": (0.0, float(width_px - 1))},
             "y": y_scale if y_scale is not None else {"distr": 4, "asinh": 1.0},
             "accel": {"auto": False, "range": (-1.1, 1.1)},
         },

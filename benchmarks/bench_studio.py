@@ -384,7 +384,8 @@ def _one_step(
     if not hold and _keep_playing(page, studio):
         page.wait_for_timeout(500)
     before = studio.params.get().hard.alpha
-    shown_before = [handle.image.copy() for handle in studio.overview_panel.images.values()]
+    images = studio.overview_panel.images.values()
+    shown_before = [handle.image.copy() for handle in images] if hold else []
     keys_before = page.evaluate("() => window.__keyTimes.length")
     updates_before = len(updates.times)
     page.keyboard.press(key)
@@ -400,7 +401,6 @@ def _one_step(
         return drawn
 
     drawn = _wait(page, drawn_with_alpha, f"a frame drawn with α = {alpha:g}")
-    images = studio.overview_panel.images.values()
     if hold and all(np.array_equal(a, h.image) for a, h in zip(shown_before, images, strict=True)):
         raise _NothingChanged  # a held frame is drawn once: what it shows is final
     shown = _wait(

@@ -593,8 +593,8 @@ class DisplayLoop:
         """How long the frame just drawn holds the display before the next may be drawn."""
         if self._playing_hz is None or drawn is None or not _paced(drawn):
             return self._period_s
-        hz = self._guarded(self._playing_hz)
-        if not isinstance(hz, float) or not hz > 0.0:
+        hz = self._guarded(self._playing_hz)  # None if it raised (logged once)
+        if hz is None or not hz > 0.0:
             return self._period_s
         return max(self._period_s, 1.0 / hz)
 

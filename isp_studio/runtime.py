@@ -80,6 +80,15 @@ class Metrics:
         default=None, init=False, repr=False, compare=False
     )
     _errors_of: int = field(default=0, init=False, repr=False, compare=False)
+    # float64 copies of `_errors` and `pipeline_ms`, for the order statistics of `to_dict`:
+    # converting the whole list at every tick cost ~0.6 ms a tick late in a crowd run, and
+    # grew with the run. Same values in the same order, so the statistics are identical.
+    _errors_array: _Mirror = field(
+        default_factory=lambda: _Mirror(), init=False, repr=False, compare=False
+    )
+    _ms_array: _Mirror = field(
+        default_factory=lambda: _Mirror(), init=False, repr=False, compare=False
+    )
 
     def tau_rel_errors(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> list[float]:
         """|τ_est − τ_true|/τ_true of every pair with lo_s < τ_true <= hi_s, in frame order.
@@ -102,8 +111,8 @@ class Metrics:
 
     def tau_rel_error_median(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> float:
         """Median of `tau_rel_errors(lo_s, hi_s)`; NaN when there are none."""
-        errors = self._window(lo_s, hi_s)
-        return float(np.median(errors)) if errors else math.nan
+        errors = self._window_array(lo_s, hi_s)
+        return float(np.median(errors)) if errors.size else math.nan
 
     def tau_rel_error_p90(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> float:
         """90th percentile of `tau_rel_errors(lo_s, hi_s)`; NaN when there are none.
@@ -112,10 +121,16 @@ class Metrics:
         (numpy's "inverted_cdf": always one of the errors, never an interpolation, so an
         infinite error gives +inf and never NaN).
         """
-        errors = self._window(lo_s, hi_s)
-        if not errors:
+        errors = self._window_array(lo_s, hi_s)
+        if not errors.size:
             return math.nan
         return float(np.percentile(errors, 90, method="inverted_cdf"))
+
+    def _window_array(self, lo_s: float, hi_s: float) -> np.ndarray:
+        errors = self._window(lo_s, hi_s)
+        if (lo_s, hi_s) != (0.0, TAU_ERROR_MAX_S):
+            return np.asarray(errors, dtype=np.float64)
+        return self._errors_array.of(errors)
 
     @property
     def stopped_short(self) -> bool:
@@ -134,7 +149,7 @@ class Metrics:
 
     def to_dict(self) -> dict[str, Any]:
         """The metrics with the keys of METRIC_KEYS (non-finite numbers stay floats)."""
-        ms = np.asarray(self.pipeline_ms) if self.pipeline_ms else np.array([math.nan])
+        ms = self._ms_array.of(self.pipeline_ms) if self.pipeline_ms else np.array([math.nan])
         return {
             "scenario": self.scenario,
             "preset": self.preset,
@@ -155,6 +170,30 @@ class Metrics:
             "tau_rel_error_p90": self.tau_rel_error_p90(),
             "stopped_short": self.stopped_short,
         }
+
+
+class _Mirror:
+    """A float64 array holding the values of an append-only list, extended by what was appended
+    since the last call (a different list, or a shorter one, starts it again)."""
+
+    def __init__(self) -> None:
+        self._buffer = np.empty(256, dtype=np.float64)
+        self._size = 0
+        self._of: list[float] | None = None
+
+    def of(self, values: list[float]) -> np.ndarray:
+        """The array of `values` (a view: valid until the next call; do not change it)."""
+        if values is not self._of or len(values) < self._size:
+            self._of, self._size = values, 0
+        new = len(values) - self._size
+        if new:
+            if len(values) > self._buffer.size:
+                grown = np.empty(max(len(values), 2 * self._buffer.size), dtype=np.float64)
+                grown[: self._size] = self._buffer[: self._size]
+                self._buffer = grown
+            self._buffer[self._size : len(values)] = values[self._size :]
+            self._size = len(values)
+        return self._buffer[: self._size]
 
 
 def _errors(pairs: list[tuple[float, float]], lo_s: float, hi_s: float) -> list[float]:

@@ -9,10 +9,12 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from isp_studio.cli import json_safe
 from isp_studio.isp.params import Params
-from isp_studio.runtime import METRIC_KEYS, Session
+from isp_studio.runtime import METRIC_KEYS, Metrics, Session
 
 REQUIRED_KEYS = {
     "scenario",
@@ -167,3 +169,46 @@ def test_pipeline_timings_are_recorded():
     tick = session.tick()
     assert set(tick.output.timings_ms) >= {"perception", "fields", "control", "total"}
     assert np.isfinite(tick.output.timings_ms["total"])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    chunks=st.lists(
+        st.lists(
+            st.tuples(
+                st.floats(0.1, 50.0),  # the tick's pipeline time [ms]
+                st.floats(0.01, 12.0),  # τ_true [s] (some outside the 10 s window)
+                st.one_of(st.floats(0.0, 30.0), st.just(math.inf)),  # τ_est
+            ),
+            max_size=8,
+        ),
+        min_size=1,
+        max_size=12,
+    ),
+    restart_at=st.integers(0, 12),
+)
+def test_the_statistics_read_at_every_tick_equal_those_of_the_whole_lists(chunks, restart_at):
+    """`to_dict` keeps float64 copies of the lists it takes order statistics of, extended as
+    the run appends; its values are those of numpy over the whole lists, bit for bit (a new
+    list, as a caller may assign, starts the copies again)."""
+    metrics = Metrics(scenario="crowd", preset="default", seed=0, agents=None)
+    for index, chunk in enumerate(chunks):
+        if index == restart_at:
+            metrics.pipeline_ms = list(metrics.pipeline_ms[:1])
+            metrics.tau_pairs = list(metrics.tau_pairs[:2])
+        for ms, true, est in chunk:
+            metrics.pipeline_ms.append(ms)
+            metrics.tau_pairs.append((true, est))
+        got = metrics.to_dict()
+        ms_all = np.asarray(metrics.pipeline_ms) if metrics.pipeline_ms else np.array([math.nan])
+        errors = [abs(e - t) / t for t, e in metrics.tau_pairs if 0.0 < t <= 10.0]
+        want = {
+            "pipeline_ms_median": float(np.median(ms_all)),
+            "pipeline_ms_p95": float(np.percentile(ms_all, 95)),
+            "tau_rel_error_median": float(np.median(errors)) if errors else math.nan,
+            "tau_rel_error_p90": (
+                float(np.percentile(errors, 90, method="inverted_cdf")) if errors else math.nan
+            ),
+        }
+        for key, value in want.items():
+            assert got[key] == value or (math.isnan(got[key]) and math.isnan(value)), key

@@ -62,11 +62,22 @@ from viser import _messages
 
 
 class LoopSafeEvent(asyncio.Event):
-    """An `asyncio.Event` that may be `set()` from any thread: off the loop, it defers to it."""
+    """An `asyncio.Event` that may be `set()` from any thread: off the loop, it defers to it.
+
+    Off the loop, a `set()` while an earlier one is on its way to the loop does nothing: viser
+    sets the event for every message queued, a dozen or more per drawn frame, and each
+    hand-over writes to the loop's wake-up pipe and wakes the loop once more (18 % of the
+    display thread's time in a py-spy profile of the studio). Skipping is safe: the pending
+    `set()` runs after the skipped message was queued and wakes every waiter then, and viser's
+    sender reads the message counter before it waits, on the loop with nothing in between.
+    Skipping because the event is already set would not be: every client's sender waits on the
+    broadcast buffer's event, and one that wakes clears it before another starts waiting.
+    """
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         super().__init__()
         self._owner_loop = loop
+        self._handing_over = False
 
     def set(self) -> None:
         try:
@@ -76,10 +87,19 @@ class LoopSafeEvent(asyncio.Event):
         if running is self._owner_loop:
             super().set()
             return
+        if self._handing_over:
+            return
+        self._handing_over = True
         try:
-            self._owner_loop.call_soon_threadsafe(super().set)
+            self._owner_loop.call_soon_threadsafe(self._set_on_loop)
         except RuntimeError:  # the loop is closed: nobody waits any more
-            pass
+            self._handing_over = False
+
+    def _set_on_loop(self) -> None:
+        # Cleared first: a set() from now on hands over again, and this one wakes the waiters
+        # after every message queued before it.
+        self._handing_over = False
+        super().set()
 
 
 class ViserFixSkipped(UserWarning):

@@ -772,6 +772,48 @@ def test_a_loop_safe_event_set_from_another_thread_wakes_waiters_on_the_loop_onl
     event.set()  # a closed loop: nothing to wake, no error
 
 
+def test_a_loop_safe_event_hands_one_set_over_to_its_loop_at_a_time() -> None:
+    """viser sets the event for every message queued: off the loop, a set while an earlier one
+    is on its way must not write to the loop's wake-up pipe again. One while the event is set
+    must: another waiter may clear it before the next one waits (every client's sender waits
+    on the broadcast buffer's event)."""
+    loop = asyncio.new_event_loop()
+    try:
+        event = viser_fixes.LoopSafeEvent(loop)
+        handed: list[object] = []
+        hand_over = loop.call_soon_threadsafe
+
+        def counted(callback: Any, *args: Any) -> Any:
+            handed.append(callback)
+            return hand_over(callback, *args)
+
+        loop.call_soon_threadsafe = counted  # type: ignore[method-assign]
+        waiter = loop.create_task(event.wait())
+        loop.run_until_complete(asyncio.sleep(0))
+
+        def set_many() -> None:
+            for _ in range(100):
+                event.set()
+
+        def from_a_thread() -> None:
+            setter = threading.Thread(target=set_many)
+            setter.start()
+            setter.join()
+
+        from_a_thread()
+        assert len(handed) == 1 and not event.is_set()  # one on its way, not set yet
+        loop.run_until_complete(asyncio.wait_for(waiter, timeout=5))
+        assert event.is_set()
+        from_a_thread()
+        assert len(handed) == 2  # set, and still handed over once
+        event.clear()  # one waiter woke and cleared it; the set on its way wakes the others
+        second = loop.create_task(event.wait())
+        loop.run_until_complete(asyncio.wait_for(second, timeout=5))
+        assert event.is_set() and len(handed) == 2
+    finally:
+        loop.close()
+
+
 def test_the_memory_trimmer_trims_once_a_period() -> None:
     trimmer = server.MemoryTrimmer(period_s=0.2)
     trimmer()

@@ -35,6 +35,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import cv2
 import viser
 
 from . import sim2d, viser_fixes
@@ -840,7 +841,14 @@ class Studio:
         self.commands.post(command)
 
     def start(self) -> None:
-        """Start the sim, replay and display threads (and open `replay`, if given)."""
+        """Start the sim, replay and display threads (and open `replay`, if given).
+
+        Also limits OpenCV to one thread in this process: its pool split each small call (the
+        colour tables, viser's image encoding) over both cores of the 2-core box, which the
+        browser needs, and the studio with no page open used 0.70 cores with the pool and
+        0.57 without (medians of four alternating 6 s runs, crowd); the results are the same.
+        """
+        cv2.setNumThreads(1)
         self.sim.start()
         self.replay.start()
         self.display.start()

@@ -22,6 +22,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 import viser
@@ -84,6 +85,17 @@ def _ticks(studio: Studio) -> int:
 
 
 # -- parameters ------------------------------------------------------------------------------
+
+
+def test_the_started_studio_runs_opencv_on_one_thread(studio: Studio) -> None:
+    """OpenCV's pool split every small call over the cores the browser needs (server.py)."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        studio.start()
+        assert cv2.getNumThreads() == 1
+    finally:
+        cv2.setNumThreads(before)
 
 
 def test_every_declaration_has_a_control_of_the_right_kind(studio: Studio) -> None:

@@ -21,10 +21,12 @@ While the sim plays, these tabs (and Profiles) redraw at most "Detail tabs [Hz]"
 (`DetailGate`); the overview, the default tab, shows every frame. viser does not tell the server
 which tab a page shows, so without a limit every frame coloured, encoded and sent every tab's
 full-size images: with the limit, a display frame of crowd on the 2-core box went from ~35 to
-~13 ms (no page connected). The default is 5 Hz: on 2 cores the server's CPU is the browser's
-CPU, and at 10 Hz the overview reached the page 2–5 frames a second less (crowd, the 3-D view
-frozen). Paused or held, every change redraws every tab at once. Each view's label names the
-tick it shows.
+~13 ms (no page connected). The default is 2 Hz: on 2 cores the server's CPU is the browser's
+CPU. At 10 Hz the overview reached the page 2–5 frames a second less than at 5 (crowd, the 3-D
+view frozen), and at 5 it reached it 21.1, 23.2 and 26.1 times a second where 2 gave 23.4, 22.6
+and 28.7 (alternating 12 s windows, the 3-D view at 1 Hz; a detail frame takes ~18 ms of the
+display thread). The overview is the live view; the detail tabs are for looking closely, paused
+or held, when every change redraws every tab at once. Each view's label names the tick it shows.
 """
 
 from __future__ import annotations
@@ -79,7 +81,7 @@ LEGENDS = {
 
 
 #: The detail tabs redraw at most this often by default while the sim plays ("Detail tabs [Hz]").
-DETAIL_MAX_HZ = 5.0
+DETAIL_MAX_HZ = 2.0
 #: Upper end of the "Detail tabs [Hz]" control (the display draws at most 30 frames a second).
 DETAIL_HZ_LIMIT = 30.0
 

@@ -81,8 +81,9 @@ class Metrics:
     )
     _errors_of: int = field(default=0, init=False, repr=False, compare=False)
     # float64 copies of `_errors` and `pipeline_ms`, for the order statistics of `to_dict`:
-    # converting the whole list at every tick cost ~0.6 ms a tick late in a crowd run, and
-    # grew with the run. Same values in the same order, so the statistics are identical.
+    # converting both whole lists at every studio tick made `to_dict` take 0.66 ms late in a
+    # crowd run (0.31 with the copies), growing with the run. Same values in the same order,
+    # so the statistics are identical.
     _errors_array: _Mirror = field(
         default_factory=lambda: _Mirror(), init=False, repr=False, compare=False
     )

@@ -846,7 +846,8 @@ class Studio:
         Also limits OpenCV to one thread in this process: its pool split each small call (the
         colour tables, viser's image encoding) over both cores of the 2-core box, which the
         browser needs, and the studio with no page open used 0.70 cores with the pool and
-        0.57 without (medians of four alternating 6 s runs, crowd); the results are the same.
+        0.57 without (medians of four alternating 6 s runs, crowd). The results do not change:
+        a 300-tick crowd run gave the same commands and fields, tick for tick, on 1 and 2.
         """
         cv2.setNumThreads(1)
         self.sim.start()

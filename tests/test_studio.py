@@ -84,9 +84,6 @@ def _ticks(studio: Studio) -> int:
     return studio.sim.session.metrics.frames
 
 
-# -- parameters ------------------------------------------------------------------------------
-
-
 def test_the_started_studio_runs_opencv_on_one_thread(studio: Studio) -> None:
     """OpenCV's pool split every small call over the cores the browser needs (server.py)."""
     before = cv2.getNumThreads()
@@ -96,6 +93,9 @@ def test_the_started_studio_runs_opencv_on_one_thread(studio: Studio) -> None:
         assert cv2.getNumThreads() == 1
     finally:
         cv2.setNumThreads(before)
+
+
+# -- parameters ------------------------------------------------------------------------------
 
 
 def test_every_declaration_has_a_control_of_the_right_kind(studio: Studio) -> None:

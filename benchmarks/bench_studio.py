@@ -310,6 +310,8 @@ def _latency(
         page.wait_for_timeout(rng.uniform(100, 300))  # sample every phase of the 30 Hz loops
         key = "ArrowRight" if i % 2 == 0 else "ArrowLeft"
         while True:
+            # Again at every press: a restarted run must not leave the keys going elsewhere.
+            slider.focus()
             try:
                 params_s, image_s = _one_step(page, studio, draws, updates, key, hold=hold)
                 break
@@ -342,6 +344,16 @@ _RECORD_KEYS_JS = """
 () => {
   window.__keyTimes = [];
   document.addEventListener("keydown", () => window.__keyTimes.push(Date.now()), {capture: true});
+}
+"""
+
+
+# What has the keyboard focus: tag, role and id of the element and of its parent.
+_FOCUSED_JS = """
+() => {
+  const e = document.activeElement;
+  const name = (n) => n ? `${n.tagName}[role=${n.getAttribute("role")}]#${n.id}` : "none";
+  return `${name(e)} in ${name(e && e.parentElement)}`;
 }
 """
 
@@ -389,7 +401,12 @@ def _one_step(
     keys_before = page.evaluate("() => window.__keyTimes.length")
     updates_before = len(updates.times)
     page.keyboard.press(key)
-    _wait(page, lambda: studio.params.get().hard.alpha != before, f"α moved by {key}")
+    try:
+        _wait(page, lambda: studio.params.get().hard.alpha != before, f"α moved by {key}")
+    except TimeoutError as err:  # say where the key went (seen once, cause unknown)
+        focused = page.evaluate(_FOCUSED_JS)
+        keys = page.evaluate("() => window.__keyTimes.length") - keys_before
+        raise TimeoutError(f"{err} (keys seen by the page: {keys}; focus: {focused})") from err
     t0 = page.evaluate(f"() => window.__keyTimes[{keys_before}]") / 1e3
     to_params = _wait(page, lambda: updates.times[updates_before:], "the update logged")[0] - t0
     alpha = studio.params.get().hard.alpha

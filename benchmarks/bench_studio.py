@@ -396,8 +396,8 @@ def _one_step(
     if not hold and _keep_playing(page, studio):
         page.wait_for_timeout(500)
     before = studio.params.get().hard.alpha
-    images = studio.overview_panel.images.values()
-    shown_before = [handle.image.copy() for handle in images] if hold else []
+    images = list(studio.overview_panel.images.values()) if hold else []
+    shown_before = [handle.image.copy() for handle in images]
     keys_before = page.evaluate("() => window.__keyTimes.length")
     updates_before = len(updates.times)
     page.keyboard.press(key)

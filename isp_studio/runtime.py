@@ -50,6 +50,30 @@ METRIC_KEYS = (
 )
 
 
+class _Mirror:
+    """A float64 array holding the values of an append-only list, extended by what was appended
+    since the last call (a different list, or a shorter one, starts it again)."""
+
+    def __init__(self) -> None:
+        self._buffer = np.empty(256, dtype=np.float64)
+        self._size = 0
+        self._of: list[float] | None = None
+
+    def of(self, values: list[float]) -> np.ndarray:
+        """The array of `values` (a view: valid until the next call; do not change it)."""
+        if values is not self._of or len(values) < self._size:
+            self._of, self._size = values, 0
+        new = len(values) - self._size
+        if new:
+            if len(values) > self._buffer.size:
+                grown = np.empty(max(len(values), 2 * self._buffer.size), dtype=np.float64)
+                grown[: self._size] = self._buffer[: self._size]
+                self._buffer = grown
+            self._buffer[self._size : len(values)] = values[self._size :]
+            self._size = len(values)
+        return self._buffer[: self._size]
+
+
 @dataclass
 class Metrics:
     """What one run achieved so far. Owned and updated by the Session's thread."""
@@ -84,12 +108,8 @@ class Metrics:
     # converting both whole lists at every studio tick made `to_dict` take 0.66 ms late in a
     # crowd run (0.31 with the copies), growing with the run. Same values in the same order,
     # so the statistics are identical.
-    _errors_array: _Mirror = field(
-        default_factory=lambda: _Mirror(), init=False, repr=False, compare=False
-    )
-    _ms_array: _Mirror = field(
-        default_factory=lambda: _Mirror(), init=False, repr=False, compare=False
-    )
+    _errors_array: _Mirror = field(default_factory=_Mirror, init=False, repr=False, compare=False)
+    _ms_array: _Mirror = field(default_factory=_Mirror, init=False, repr=False, compare=False)
 
     def tau_rel_errors(self, lo_s: float = 0.0, hi_s: float = TAU_ERROR_MAX_S) -> list[float]:
         """|τ_est − τ_true|/τ_true of every pair with lo_s < τ_true <= hi_s, in frame order.
@@ -171,30 +191,6 @@ class Metrics:
             "tau_rel_error_p90": self.tau_rel_error_p90(),
             "stopped_short": self.stopped_short,
         }
-
-
-class _Mirror:
-    """A float64 array holding the values of an append-only list, extended by what was appended
-    since the last call (a different list, or a shorter one, starts it again)."""
-
-    def __init__(self) -> None:
-        self._buffer = np.empty(256, dtype=np.float64)
-        self._size = 0
-        self._of: list[float] | None = None
-
-    def of(self, values: list[float]) -> np.ndarray:
-        """The array of `values` (a view: valid until the next call; do not change it)."""
-        if values is not self._of or len(values) < self._size:
-            self._of, self._size = values, 0
-        new = len(values) - self._size
-        if new:
-            if len(values) > self._buffer.size:
-                grown = np.empty(max(len(values), 2 * self._buffer.size), dtype=np.float64)
-                grown[: self._size] = self._buffer[: self._size]
-                self._buffer = grown
-            self._buffer[self._size : len(values)] = values[self._size :]
-            self._size = len(values)
-        return self._buffer[: self._size]
 
 
 def _errors(pairs: list[tuple[float, float]], lo_s: float, hi_s: float) -> list[float]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -76,6 +77,13 @@ _COMMAND_TEXT_JS = """
 
 
 _PAGE: list[Any] = []  # the live page, so that waiting keeps Playwright's connection pumped
+# The page's last console lines (viser's client logs its connections there), for failures.
+_CONSOLE: deque[str] = deque(maxlen=20)
+
+
+def _keep_console_line(message: Any) -> None:
+    if not message.text.startswith("[.WebGL"):  # software WebGL's stall notes, many a second
+        _CONSOLE.append(message.text)
 
 
 def _pause() -> None:
@@ -145,6 +153,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
         )
         try:
             page = browser.new_page(viewport=VIEWPORT)
+            page.on("console", _keep_console_line)
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             wait_for_studio(page)
             _PAGE.append(page)
@@ -188,9 +197,23 @@ def _set_playing(page: Any, studio: Studio, playing: bool) -> None:
     )
 
 
+_INPUT_VALUE_JS = "(id) => { const box = document.getElementById(id); return box && box.value; }"
+_OPEN_OPTIONS_JS = "() => [...document.querySelectorAll('[role=option]')].map((o) => o.textContent)"
+
+
 def _select(page: Any, text: str, folder: str, option: str) -> None:
-    page.locator(f"[id='{_control_id(page, text, folder)}']").click()
+    """Choose `option` in the dropdown labelled `text`, and wait until the page shows it."""
+    control = _control_id(page, text, folder)
+    page.locator(f"[id='{control}']").click()
     page.get_by_role("option", name=option, exact=True).click()
+    wait_until(
+        lambda: page.evaluate(_INPUT_VALUE_JS, control) == option,
+        describe=lambda: (
+            f"the {text!r} dropdown shows {page.evaluate(_INPUT_VALUE_JS, control)!r}; "
+            f"options open: {page.evaluate(_OPEN_OPTIONS_JS)}; the console's last lines: "
+            f"{list(_CONSOLE)}"
+        ),
+    )
 
 
 def _frames_per_s(page: Any, seconds: float = 5.0) -> float:
@@ -681,6 +704,7 @@ def test_saving_writes_the_changed_values_and_the_chosen_regression_policy(
     live: dict[str, Any],
 ) -> None:
     page, studio, presets_dir = live["page"], live["studio"], live["presets_dir"]
+    clients = sorted(studio.server.get_clients())  # a reconnected page has a new id
     (presets_dir / "promised.yaml").write_text(
         "schema_version: 1\nname: promised\nregression:\n"
         "  - {scenario: open_road, seed: 0, duration_s: 1.0, expect: {collisions: 0}}\n"
@@ -704,7 +728,12 @@ def test_saving_writes_the_changed_values_and_the_chosen_regression_policy(
     for policy, saved_as in (("re-measured by check", "tuned_checked"), ("none", "tuned_none")):
         _select(page, "regression", "Presets", policy)
         wait_until(
-            lambda policy=policy: studio.presets_panel.controls["regression"].value == policy
+            lambda policy=policy: studio.presets_panel.controls["regression"].value == policy,
+            describe=lambda: (
+                f"the server holds {studio.presets_panel.controls['regression'].value!r}; "
+                f"clients {sorted(studio.server.get_clients())} (at the start: {clients}); "
+                f"the console's last lines: {list(_CONSOLE)}"
+            ),
         )
         name.fill(saved_as)
         name.press("Enter")

@@ -24,10 +24,15 @@
 3. **Lost updates.** The browser sends GUI updates through one 50 ms throttle shared by *all*
    controls, keeping only the latest message: a page that moves β and then α within 50 ms
    never sends β, and goes on showing a β the server never received (the 5-page load test
-   ended with one page on a stale β in 2 of 4 runs). The server cannot know, so
-   `EchoReconciler` also re-sends every control every `SWEEP_S` once no client has moved any
-   control for `IDLE_S` (an update then in flight is as unlikely as it gets): such a page falls
-   back to the value in effect a few seconds after its user stops.
+   ended with one page on a stale β in 2 of 4 runs). The server cannot know, so once no client
+   has moved any control for `IDLE_S` after a client moved one, `EchoReconciler` re-sends every
+   control, once (an update then in flight is as unlikely as it gets): such a page falls back
+   to the value in effect a second after its user stops. A re-send can still cross an update:
+   a page that moved a control just as the re-send left shows the older value after its own
+   (a page in Chromium showed α = 25.5 while the server held 25.0). That update counts as a move
+   like any other, so the next sweep corrects the page once the clients are idle again.
+   Sweeping only after a move (earlier: every 2 s while idle, forever) leaves a page that
+   resumes after a longer pause nothing to cross.
 
 4. **Unbounded uploads.** viser buffers every part of an upload in memory and hands the studio
    the assembled file; it has no size limit, so a client could make the server hold any amount
@@ -276,11 +281,10 @@ def broadcast_value(handle: viser.GuiInputHandle[Any]) -> None:
 #: A control several clients moved is re-sent to every client this long after their last
 #: update [s]: longer than the client's 50 ms send throttle, so a drag in progress is left alone.
 QUIET_S = 0.3
-#: Every control is re-sent this often [s] (see 3. in the module docstring) while the clients
-#: are idle. ~60 small GUI-only messages; a page ignores an unchanged value.
-SWEEP_S = 2.0
-#: A sweep waits until no client has moved any control for this long [s]: a loaded page sent a
-#: key press 0.37 s after showing it, and a sweep in between put the old value back on it.
+#: Every control is re-sent (see 3. in the module docstring), once, when no client has moved
+#: any control for this long [s] after one moved: a loaded page sent a key press 0.37 s after
+#: showing it, and a sweep in between put the old value back on it. ~60 small GUI-only
+#: messages; a page ignores an unchanged value.
 IDLE_S = 1.0
 
 
@@ -291,8 +295,9 @@ class EchoReconciler:
         server: whose input controls (all of them existing now, buttons excluded) to watch.
         quiet_s: a control moved by more than one client is re-sent this long after the last
             move.
-        sweep_s: every control is re-sent this often, while no client moves anything.
-        idle_s: how long no client may have moved any control before a sweep.
+        idle_s: every control is re-sent once no client has moved any control for this long
+            after a client moved one (a sweep); then not until a client moves one again.
+        clock: the time in seconds (monotonic), read at every move and every `run_due()`.
 
     `run_due()` does the sending; the studio's display thread calls it every iteration.
     """
@@ -302,12 +307,12 @@ class EchoReconciler:
         server: viser.ViserServer,
         *,
         quiet_s: float = QUIET_S,
-        sweep_s: float = SWEEP_S,
         idle_s: float = IDLE_S,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self._quiet_s = quiet_s
-        self._sweep_s = sweep_s
         self._idle_s = idle_s
+        self._clock = clock
         self._lock = threading.Lock()
         self._handles: dict[str, viser.GuiInputHandle[Any]] = {}
         handles = getattr(server.gui, "_gui_input_handle_from_uuid", None)
@@ -322,7 +327,7 @@ class EchoReconciler:
         self._last_move_s: dict[str, float] = {}  # uuid → the clients' last update
         self._movers: dict[str, set[int]] = {}  # uuid → clients that moved it since it was quiet
         self._last_any_move_s = -math.inf  # the clients' last update of any control
-        self._next_sweep_s = time.monotonic() + sweep_s
+        self._moved_since_sweep = False
         self.sent = 0
         self.sweeps = 0
         for handle in self._handles.values():
@@ -332,10 +337,11 @@ class EchoReconciler:
         if event.client_id is None:  # set by the server: viser already sent it to everyone
             return
         uuid = event.target._impl.uuid
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             self._last_move_s[uuid] = now
             self._last_any_move_s = now
+            self._moved_since_sweep = True
             self._movers.setdefault(uuid, set()).add(event.client_id)
 
     @property
@@ -346,10 +352,12 @@ class EchoReconciler:
 
     def run_due(self) -> None:
         """Re-send the controls that are due: quiet after moves by several clients, or every
-        control per sweep while the clients are idle."""
-        now = time.monotonic()
+        control once the clients are idle after a move (a sweep)."""
+        now = self._clock()
         with self._lock:
-            sweep = now >= self._next_sweep_s and now - self._last_any_move_s >= self._idle_s
+            sweep = self._moved_since_sweep and now - self._last_any_move_s >= self._idle_s
+            if sweep:  # a move from now on, one crossing this sweep too, makes the next one due
+                self._moved_since_sweep = False
             # Between sweeps only the moved controls are looked at (this runs ~30 times a second).
             quiet = [
                 uuid for uuid in self._movers if now - self._last_move_s[uuid] >= self._quiet_s
@@ -358,7 +366,6 @@ class EchoReconciler:
             for uuid in quiet:
                 del self._movers[uuid]
         if sweep:
-            self._next_sweep_s = now + self._sweep_s
             self.sweeps += 1
         resend = list(self._handles) if sweep else crossed
         for uuid in resend:

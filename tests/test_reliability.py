@@ -725,23 +725,29 @@ def test_crossed_updates_from_two_clients_end_with_both_on_the_servers_value(
         second.close()
 
 
-def test_every_control_is_re_sent_to_every_client_while_nobody_moves_it(
+def test_every_control_is_re_sent_to_every_client_once_they_are_idle_after_a_move(
     studio: Studio, hostile: HostileClient
 ) -> None:
     # The browser's one throttle for all controls can drop a page's update to one control
-    # when it moves another within 50 ms: the page shows a value the server never got. The
-    # sweep re-sends every quiet control, so such a page falls back to the value in effect.
+    # when it moves another within 50 ms: the page shows a value the server never got. Once
+    # the clients are idle after a move, the sweep re-sends every control, so such a page
+    # falls back to the value in effect; with nobody moving anything, nothing is re-sent.
     controls = studio.params_panel.controls
+    sweeps = studio.echoes.sweeps
+    time.sleep(2.5 * viser_fixes.IDLE_S)
+    assert studio.echoes.sweeps == sweeps
+    hostile.set(controls["hard.alpha"], 31.0)
+    wait_until(lambda: studio.params.get().hard.alpha == 31.0)
+    hostile.values.clear()  # from now on: what the server sends after the move
     wanted = {
         controls[path]._impl.uuid: controls[path].value
         for path in ("hard.alpha", "soft.beta", "camera.hfov_deg")
     }
-    sweeps = studio.echoes.sweeps
     wait_until(
         lambda: all(hostile.values.get(uuid) == value for uuid, value in wanted.items()),
-        timeout_s=3 * viser_fixes.SWEEP_S,
+        timeout_s=10 * viser_fixes.IDLE_S,
     )
-    assert studio.echoes.sweeps > sweeps
+    assert studio.echoes.sweeps == sweeps + 1
 
 
 def test_viser_fixes_apply_to_this_viser(studio: Studio) -> None:

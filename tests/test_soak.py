@@ -61,7 +61,9 @@ VANISHING_PAGES = 3
 #: Each page presses a key on one of the sliders this often (ms).
 MOVE_PERIOD_MS = 40
 #: After the last press, every page must show the server's values within this time [s]. The
-#: server re-sends every control each 2 s (`viser_fixes.SWEEP_S`); the rest is the pages' lag:
+#: server re-sends every control once the pages have been idle 1 s (`viser_fixes.IDLE_S`), and
+#: again after any update that reached it later (one that crossed the re-send); the rest is
+#: the pages' lag:
 #: on a loaded 2-core box one read of five pages' sliders took 3-8 s, and a renderer starved
 #: while images stream drains its message queue seconds late (15 s was too short there once).
 CONVERGE_S = 45.0

@@ -189,7 +189,7 @@ def test_fix_2_a_control_one_client_moved_is_not_sent_back_to_it(
     # and the server's value sent back would replace it on the page (a loaded page sent a key
     # press 0.37 s after showing it). Once quiet, nothing is re-sent, and the control is done.
     slider = plain.gui.add_slider("beta", min=0.0, max=10.0, step=0.5, initial_value=1.0)
-    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.0, sweep_s=1e9)
+    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.0, idle_s=1e9)
     slider.value = 3.0  # what viser does with client 7's update before calling back
     _moved(reconciler, slider, 7)
     _moved(reconciler, slider, 7)
@@ -203,7 +203,7 @@ def test_fix_2_a_control_two_clients_moved_is_re_sent_to_every_client_once_quiet
     plain: viser.ViserServer,
 ) -> None:
     slider = plain.gui.add_slider("beta", min=0.0, max=10.0, step=0.5, initial_value=1.0)
-    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.2, sweep_s=1e9)
+    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.2, idle_s=1e9)
     update = _messages.GuiUpdateMessage(slider._impl.uuid, {"value": 3.0})
     on_loop(plain, plain.gui._handle_gui_updates(7, update))  # echoed to all but client 7
     _moved(reconciler, slider, 8)
@@ -216,6 +216,16 @@ def test_fix_2_a_control_two_clients_moved_is_re_sent_to_every_client_once_quiet
     assert _value_echoes(plain, slider) == [(3.0, None)]  # now to client 7 as well
 
 
+class _Clock:
+    """A monotonic clock the test advances by hand."""
+
+    def __init__(self) -> None:
+        self.now_s = 100.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
 def test_fix_3_the_sweep_waits_until_no_client_moves_anything(plain: viser.ViserServer) -> None:
     # A sweep re-sends every control; while any client moves any control it waits, for the
     # same reason as above. Once the clients have been idle for idle_s, it runs.
@@ -223,13 +233,50 @@ def test_fix_3_the_sweep_waits_until_no_client_moves_anything(plain: viser.Viser
         plain.gui.add_slider(name, min=0.0, max=10.0, step=0.5, initial_value=1.0)
         for name in ("alpha", "beta")
     ]
-    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.0, sweep_s=0.0, idle_s=0.3)
+    clock = _Clock()
+    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.0, idle_s=0.3, clock=clock)
     _moved(reconciler, sliders[0], 7)
+    clock.now_s += 0.29
     reconciler.run_due()
     assert (reconciler.sweeps, reconciler.sent) == (0, 0)
-    time.sleep(0.35)
+    clock.now_s += 0.02
     reconciler.run_due()
     assert (reconciler.sweeps, reconciler.sent) == (1, 2)
+
+
+def test_fix_3_sweeps_once_per_pause_and_again_after_an_update_that_crossed_it(
+    plain: viser.ViserServer,
+) -> None:
+    # Nothing is re-sent before a client moves something, nor again while all stay idle: a
+    # page that resumes after a long pause has no re-send to cross. An update the server gets
+    # after a sweep may have crossed it (the page then shows the swept, older value after its
+    # own), so it makes the next sweep due, once the clients are idle again.
+    sliders = [
+        plain.gui.add_slider(name, min=0.0, max=10.0, step=0.5, initial_value=1.0)
+        for name in ("alpha", "beta")
+    ]
+    clock = _Clock()
+    reconciler = viser_fixes.EchoReconciler(plain, quiet_s=0.0, idle_s=1.0, clock=clock)
+    clock.now_s += 10.0
+    reconciler.run_due()
+    assert (reconciler.sweeps, reconciler.sent) == (0, 0)
+    _moved(reconciler, sliders[1], 7)
+    for _ in range(3):  # a pause of 3 s: one sweep after its first second
+        clock.now_s += 1.0
+        reconciler.run_due()
+    assert (reconciler.sweeps, reconciler.sent) == (1, 2)
+    # Client 7's update, sent as the sweep left, arrives.
+    update = _messages.GuiUpdateMessage(sliders[0]._impl.uuid, {"value": 4.0})
+    on_loop(plain, plain.gui._handle_gui_updates(7, update))
+    _moved(reconciler, sliders[0], 7)
+    assert _value_echoes(plain, sliders[0]) == [(4.0, 7)]  # to every client but 7
+    clock.now_s += 0.5
+    reconciler.run_due()
+    assert reconciler.sweeps == 1  # not while client 7 may be moving it still
+    clock.now_s += 0.5
+    reconciler.run_due()
+    assert (reconciler.sweeps, reconciler.sent) == (2, 4)
+    assert _value_echoes(plain, sliders[0]) == [(4.0, None)]  # now to client 7 as well
 
 
 # ----------------------------------------------------------------------------------------------

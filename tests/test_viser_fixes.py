@@ -261,8 +261,8 @@ def test_fix_3_sweeps_once_per_pause_and_again_after_an_update_that_crossed_it(
     reconciler.run_due()
     assert (reconciler.sweeps, reconciler.sent) == (0, 0)
     _moved(reconciler, sliders[1], 7)
-    for _ in range(3):  # a pause of 3 s: one sweep after its first second
-        clock.now_s += 1.0
+    for _ in range(3):  # a pause of 3.6 s: one sweep, at its first check past 1 s
+        clock.now_s += 1.2
         reconciler.run_due()
     assert (reconciler.sweeps, reconciler.sent) == (1, 2)
     # Client 7's update, sent as the sweep left, arrives.
@@ -273,7 +273,7 @@ def test_fix_3_sweeps_once_per_pause_and_again_after_an_update_that_crossed_it(
     clock.now_s += 0.5
     reconciler.run_due()
     assert reconciler.sweeps == 1  # not while client 7 may be moving it still
-    clock.now_s += 0.5
+    clock.now_s += 0.6
     reconciler.run_due()
     assert (reconciler.sweeps, reconciler.sent) == (2, 4)
     assert _value_echoes(plain, sliders[0]) == [(4.0, None)]  # now to client 7 as well

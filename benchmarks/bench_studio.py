@@ -339,10 +339,14 @@ def _latency(
     }
 
 
-# Records Date.now() of every key event as the page receives it (capture phase, before React).
+# Records Date.now() of every key event as the page receives it (capture phase, before React),
+# from now on. One listener per page: a second one (each latency stage called this) logged each
+# key twice.
 _RECORD_KEYS_JS = """
 () => {
   window.__keyTimes = [];
+  if (window.__keyListener) return;
+  window.__keyListener = true;
   document.addEventListener("keydown", () => window.__keyTimes.push(Date.now()), {capture: true});
 }
 """
@@ -403,7 +407,7 @@ def _one_step(
     page.keyboard.press(key)
     try:
         _wait(page, lambda: studio.params.get().hard.alpha != before, f"α moved by {key}")
-    except TimeoutError as err:  # say where the key went (seen once, cause unknown)
+    except TimeoutError as err:  # say where the key went (docs/viser-fixes.md, 3)
         focused = page.evaluate(_FOCUSED_JS)
         keys = page.evaluate("() => window.__keyTimes.length") - keys_before
         raise TimeoutError(f"{err} (keys seen by the page: {keys}; focus: {focused})") from err
